@@ -1,0 +1,1 @@
+"""Task environments: the eight DemoGen simulation tasks on MetaWorld's Sawyer."""

@@ -1,0 +1,281 @@
+"""The DemoGen tasks on MetaWorld's Sawyer, with absolute EE-pose actions.
+
+:class:`MetaWorldTaskEnv` is the unwrapped env behind every ``DemoGen/<Task>-v0`` id.
+Its observation is the raw sensor data — ``agent_pos`` and the camera's depth image
+(plus colour and per-pixel labels when asked); the point-cloud wrappers in
+``demogen_gym.wrappers`` turn that into the DemoGen observation. Its action is the
+absolute EE target pose (see :mod:`demogen_gym.pose`): the target drives MetaWorld's
+mocap body, which is MetaWorld's own IK.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from demogen_gym import keys
+from demogen_gym.camera import CameraSpec
+from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
+from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
+from demogen_gym.exceptions import InvalidPoseError
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, GRIPPER, POS, QUAT, canonical_quat, quat_to_matrix
+
+__all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
+
+CAMERA_NAME = "demogen_camera"
+_MAX_DEPTH = 10.0
+
+
+def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
+    """A subclass of the task's MetaWorld env that builds its model through MjSpec.
+
+    MjSpec lets the task edit MetaWorld's scene (a cube instead of a puck, a second cube,
+    a smaller button) and lets us add our camera without copying MetaWorld's XML files.
+    """
+    base = task.metaworld_env
+
+    def _initialize_simulation(self: Any) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        spec = mujoco.MjSpec.from_file(self.fullpath)
+        task.edit_spec(spec)
+        spec.worldbody.add_camera(
+            name=CAMERA_NAME, pos=list(camera.position), quat=list(camera.quat_mujoco), fovy=camera.fovy
+        )
+        model = spec.compile()
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, camera.width, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, camera.height, self.height)
+        cheapen_visuals(model)
+        return model, mujoco.MjData(model)
+
+    return type(f"DemoGen{base.__name__}", (base,), {"_initialize_simulation": _initialize_simulation})
+
+
+class MetaWorldTaskEnv(gym.Env):
+    """A DemoGen task on MetaWorld's Sawyer with absolute EE-pose actions.
+
+    Observation (``Dict``): ``agent_pos`` ``(8,)`` float32 (EE position, EE quaternion
+    w,x,y,z, gripper opening in [0, 1]) and ``depth`` ``(H, W)`` float32 metres; with
+    ``rgb=True`` also ``rgb`` ``(H, W, 3)`` uint8, with ``labels=True`` also
+    ``segmentation`` ``(H, W)`` int32 (0 robot/other, k for ``object_names[k - 1]``).
+
+    Action: ``Box(8,)`` float32 — EE target position (clipped to the reachable box,
+    ``info["action_clipped"]`` says when), target quaternion (normalised), gripper
+    command in [-1, 1] (+1 closes).
+
+    Info (always): ``is_success`` (bool), ``object_poses`` ({name: 7-vector}),
+    ``action_clipped`` (bool).
+
+    Reset options: ``{"object_poses": {name: [x, y, z, qw, qx, qy, qz]}}`` places the named
+    objects exactly there; the rest are sampled from the workspace. Unknown names and
+    poses out of range raise ``ValueError`` naming the object, value and range.
+
+    Example:
+        >>> import gymnasium as gym, demogen_gym
+        >>> env = gym.make("DemoGen/PickCube-v0")
+        >>> obs, info = env.reset(seed=0)
+        >>> sorted(obs), obs["point_cloud"].shape
+        (['agent_pos', 'point_cloud'], (512, 3))
+        >>> env.close()
+
+    Args:
+        task: the task definition.
+        workspace: ``"evaluation"`` (default) or ``"generation"`` randomisation range.
+        camera: the depth camera's placement and resolution.
+        rgb: also render colour.
+        labels: also render per-pixel object labels.
+        terminate_on_success: end the episode at the first successful step.
+        render_mode: ``"rgb_array"`` for :meth:`render` images from the camera.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 80}
+
+    def __init__(
+        self,
+        task: SawyerTask,
+        workspace: str = "evaluation",
+        camera: CameraSpec | None = None,
+        rgb: bool = False,
+        labels: bool = False,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.task = task
+        self.workspace_name = workspace
+        self.workspace = task.workspace(workspace)
+        self.camera = camera or CameraSpec()
+        self.render_mode = render_mode
+        self._rgb = rgb
+        self._labels = labels
+        self.terminate_on_success = terminate_on_success
+
+        cls = _metaworld_subclass(task, self.camera)
+        self._mw = cls(width=self.camera.width, height=self.camera.height)
+        self._mw._set_task_called = True  # we place objects ourselves, not via set_task
+        self._mw._partially_observable = False
+        self._mw._freeze_rand_vec = True
+        self._mw.max_path_length = 10**9
+        self._mw.hand_init_pos = np.asarray(task.hand_init, dtype=np.float64)
+        task.configure(self._mw)
+        self.model, self.data = self._mw.model, self._mw.data
+
+        geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
+        self._renderer: SceneRenderer | None = SceneRenderer(
+            self.model, CAMERA_NAME, self.camera.width, self.camera.height, geom_labels
+        )
+        self._hand_id = self.model.body("hand").id
+        self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
+        self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
+        self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
+
+        h, w = self.camera.height, self.camera.width
+        obs_spaces: dict[str, spaces.Space] = {
+            keys.AGENT_POS: spaces.Box(-np.inf, np.inf, (AGENT_POS_DIM,), np.float32),
+            keys.DEPTH: spaces.Box(0.0, np.inf, (h, w), np.float32),
+        }
+        if rgb:
+            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        if labels:
+            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, len(task.objects), (h, w), np.int32)
+        self.observation_space = spaces.Dict(obs_spaces)
+        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
+        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+
+        # The EE frame is the hand body moved to the fingertip centre (what touches the
+        # objects), with the hand's orientation. Measured once at the rest pose.
+        self._mw._reset_hand()
+        mujoco.mj_forward(self.model, self.data)
+        R = self.data.xmat[self._hand_id].reshape(3, 3)
+        self.tcp_offset = R.T @ (np.asarray(self._mw.tcp_center) - self.data.xpos[self._hand_id])
+        self._gripper_command = -1.0
+        self._target_quat = np.asarray(TOP_DOWN_QUAT)
+
+    # --- public properties ---------------------------------------------------------
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """The task's objects; point label k is ``object_names[k - 1]``."""
+        return self.task.object_names
+
+    @property
+    def camera_intrinsics(self) -> NDArray[np.float64]:
+        """3x3 pinhole K of the depth camera."""
+        return self.camera.intrinsics
+
+    @property
+    def camera_extrinsics(self) -> NDArray[np.float64]:
+        """4x4 world-from-camera transform (OpenCV axes), read from the compiled model."""
+        from demogen_gym.camera import mujoco_to_opencv
+
+        cam = self.data.cam(CAMERA_NAME)
+        return mujoco_to_opencv(cam.xmat.reshape(3, 3), cam.xpos)
+
+    # --- state readers --------------------------------------------------------------
+    def ee_pose(self) -> NDArray[np.float64]:
+        """Current EE pose 7-vector (fingertip centre, hand orientation)."""
+        R = self.data.xmat[self._hand_id].reshape(3, 3)
+        pos = self.data.xpos[self._hand_id] + R @ self.tcp_offset
+        return np.concatenate([pos, canonical_quat(self.data.xquat[self._hand_id])])
+
+    def gripper_opening(self) -> float:
+        """Finger separation normalised to [0, 1] (1 = fully open), as MetaWorld defines it."""
+        right, left = self.data.body("rightclaw").xpos, self.data.body("leftclaw").xpos
+        return float(np.clip(np.linalg.norm(right - left) / 0.1, 0.0, 1.0))
+
+    def object_poses(self) -> dict[str, NDArray[np.float64]]:
+        """World pose 7-vector of every object's reference body."""
+        return {
+            name: np.concatenate([self.data.xpos[b], canonical_quat(self.data.xquat[b])])
+            for name, b in self._pose_body_ids.items()
+        }
+
+    def privileged_state(self) -> dict[str, Any]:
+        """Simulator state for scripted experts: object poses, EE pose, task extras."""
+        return {
+            keys.OBJECT_POSES: self.object_poses(),
+            "ee_pose": self.ee_pose(),
+            "gripper_opening": self.gripper_opening(),
+            **self.task.privileged_state(self._mw),
+        }
+
+    # --- gym API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        requested = options.pop(keys.OPT_OBJECT_POSES, None) or {}
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: ['{keys.OPT_OBJECT_POSES}']")
+        poses = self.workspace.sample(self.np_random, fixed=requested)
+        self._mw._last_rand_vec = self.task.rand_vec(poses)
+        self._mw.reset()
+        self.task.place(self._mw, poses)
+        mujoco.mj_forward(self.model, self.data)
+        self._gripper_command = -1.0
+        self._target_quat = np.asarray(TOP_DOWN_QUAT)
+        return self._observe(), self._info(clipped=False)
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (ACTION_DIM,):
+            raise InvalidPoseError(f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], got shape {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        pos = np.clip(a[POS], self._reach_low, self._reach_high)
+        clipped = bool(np.any(pos != a[POS]))
+        q = a[QUAT]
+        norm = np.linalg.norm(q)
+        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
+            self._target_quat = q / norm
+        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
+        R = quat_to_matrix(self._target_quat)
+        self.data.mocap_pos[0] = pos - R @ self.tcp_offset
+        self.data.mocap_quat[0] = self._target_quat
+        self._mw.do_simulation([self._gripper_command, -self._gripper_command], n_frames=self._mw.frame_skip)
+        mujoco.mj_forward(self.model, self.data)
+        info = self._info(clipped=clipped)
+        info[keys.EE_TARGET] = np.concatenate([pos, self._target_quat])
+        success = info[keys.IS_SUCCESS]
+        return self._observe(), float(success), bool(success and self.terminate_on_success), False, info
+
+    def render(self) -> NDArray | None:
+        if self._renderer is None or self.render_mode is None:
+            return None
+        if self.render_mode == "depth_array":
+            return self._renderer.depth(self.data)
+        return self._renderer.rgb(self.data)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._mw.close()
+
+    # --- helpers ------------------------------------------------------------------
+    def _observe(self) -> dict[str, NDArray]:
+        if self._renderer is None:
+            raise RuntimeError("env is closed")
+        ee = self.ee_pose()
+        obs: dict[str, NDArray] = {
+            keys.AGENT_POS: np.concatenate([ee, [self.gripper_opening()]]).astype(np.float32),
+            keys.DEPTH: np.minimum(self._renderer.depth(self.data), _MAX_DEPTH),
+        }
+        if self._rgb:
+            obs[keys.RGB] = self._renderer.rgb(self.data)
+        if self._labels:
+            obs[keys.SEGMENTATION] = self._renderer.labels(self.data)
+        return obs
+
+    def _info(self, clipped: bool) -> dict[str, Any]:
+        return {
+            keys.IS_SUCCESS: self.task.is_success(self._mw, self._gripper_command),
+            keys.OBJECT_POSES: self.object_poses(),
+            keys.ACTION_CLIPPED: clipped,
+        }

@@ -1,0 +1,48 @@
+"""Exceptions raised by demogen-gym.
+
+Every error a user can trigger with bad input derives from :class:`DemoGenError`, so a
+caller can catch the whole family, while the specific types say what went wrong.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "DemoGenError",
+    "InvalidPoseError",
+    "WorkspaceError",
+    "UnknownObjectError",
+    "DatasetError",
+    "MissingKeyError",
+    "MalformedDatasetError",
+]
+
+
+class DemoGenError(Exception):
+    """Base class of every error raised on purpose by this package."""
+
+
+class InvalidPoseError(DemoGenError, ValueError):
+    """A pose or quaternion is malformed (wrong shape, non-finite, zero norm)."""
+
+
+class WorkspaceError(DemoGenError, ValueError):
+    """An object pose lies outside the allowed range of a workspace."""
+
+
+class UnknownObjectError(DemoGenError, ValueError):
+    """An object name is not one of the task's ``object_names``."""
+
+
+class DatasetError(DemoGenError):
+    """A dataset on disk cannot be used."""
+
+
+class MissingKeyError(DatasetError, KeyError):
+    """A required key is absent from a dataset file."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable.
+        return str(self.args[0]) if self.args else ""
+
+
+class MalformedDatasetError(DatasetError, ValueError):
+    """A dataset key is present but has the wrong shape, dtype or content."""

@@ -1,0 +1,58 @@
+"""Every key that names data in observations, infos, options and files.
+
+One module owns them so that a reader and a writer can never disagree on a name (the
+official DemoGen code reads ``state`` and writes ``agent_pos`` for the same array).
+"""
+
+from __future__ import annotations
+
+# --- observation keys -------------------------------------------------------------
+POINT_CLOUD = "point_cloud"
+"""``(N, 3)`` xyz or ``(N, 6)`` xyz+rgb (rgb in [0, 1]), world frame, metres."""
+AGENT_POS = "agent_pos"
+"""``(8,)`` EE position (3), EE quaternion w,x,y,z (4), gripper opening in [0, 1] (1)."""
+POINT_LABELS = "point_labels"
+"""``(N,)`` int: 0 robot/other, k for ``object_names[k - 1]``."""
+POINT_MASK = "point_mask"
+"""``(M,)`` bool: which rows of an un-sampled cloud are valid points."""
+DEPTH = "depth"
+"""``(H, W)`` float32 metric depth along the camera axis."""
+RGB = "rgb"
+"""``(H, W, 3)`` uint8 colour image."""
+SEGMENTATION = "segmentation"
+"""``(H, W)`` int32 per-pixel object label (same code as ``point_labels``)."""
+
+# --- info keys ----------------------------------------------------------------------
+IS_SUCCESS = "is_success"
+OBJECT_POSES = "object_poses"
+ACTION_CLIPPED = "action_clipped"
+EE_TARGET = "ee_target"
+
+# --- reset option keys --------------------------------------------------------------
+OPT_OBJECT_POSES = "object_poses"
+
+# --- zarr dataset layout (diffusion_policy / DP3 ReplayBuffer compatible) -----------
+DATA_GROUP = "data"
+META_GROUP = "meta"
+DATA_POINT_CLOUD = f"{DATA_GROUP}/{POINT_CLOUD}"
+DATA_AGENT_POS = f"{DATA_GROUP}/{AGENT_POS}"
+DATA_ACTION = f"{DATA_GROUP}/action"
+META_EPISODE_ENDS = f"{META_GROUP}/episode_ends"
+META_INITIAL_OBJECT_POSES = f"{META_GROUP}/initial_object_poses"
+"""``(E, K, 7)``: per episode, per object, pose at reset."""
+META_FIRST_FRAME_LABELS = f"{META_GROUP}/first_frame_point_labels"
+"""``(E, N)``: per episode, the labels of the first observation's points."""
+META_CAMERA_INTRINSICS = f"{META_GROUP}/camera_intrinsics"
+"""``(3, 3)`` pinhole matrix K."""
+META_CAMERA_EXTRINSICS = f"{META_GROUP}/camera_extrinsics"
+"""``(4, 4)`` camera-to-world transform (OpenCV camera axes: x right, y down, z forward)."""
+META_EPISODE_SEEDS = f"{META_GROUP}/episode_seeds"
+
+# --- zarr attributes (stored on the root group) -------------------------------------
+ATTR_ENV_ID = "env_id"
+ATTR_ENV_KWARGS = "env_kwargs"
+ATTR_OBJECT_NAMES = "object_names"
+ATTR_FORMAT_VERSION = "demogen_format_version"
+ATTR_EPISODES_TRIED = "episodes_tried"
+ATTR_CAMERA_RESOLUTION = "camera_resolution"
+FORMAT_VERSION = 1

@@ -1,0 +1,204 @@
+"""Object configuration ranges of a task: sampling, validation and overlap rejection.
+
+A task's *workspace* says where each object may be placed: an x-y rectangle for the
+object's reference frame at a fixed resting height, and a yaw interval about the vertical
+axis relative to the object's nominal orientation. The paper evaluates on one range and
+generates on a larger one; a task holds both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
+from demogen_gym.pose import POSE_DIM, normalize_quat, quat_to_matrix, yaw_quat
+
+__all__ = ["ObjectRange", "Workspace", "quat_multiply"]
+
+_EPS = 1e-6
+_Z_TOL = 1e-3
+_TILT_TOL = 1e-3
+
+
+def quat_multiply(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Hamilton product ``a ⊗ b`` of w,x,y,z quaternions (rotation ``b`` then ``a``)."""
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+@dataclass(frozen=True)
+class ObjectRange:
+    """Where one object may be placed.
+
+    Attributes:
+        name: the object's name (one of the task's ``object_names``).
+        center: x, y of the rectangle centre (m).
+        size: full x, y extent of the rectangle (m); the paper's "40 x 40 cm" is (0.4, 0.4).
+        z: resting height of the object's reference frame (m).
+        nominal_quat: orientation at yaw 0 (w, x, y, z).
+        yaw: allowed yaw interval (rad) about world z, relative to ``nominal_quat``.
+        radius: footprint radius (m) used to reject overlapping placements.
+    """
+
+    name: str
+    center: tuple[float, float]
+    size: tuple[float, float]
+    z: float
+    nominal_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    yaw: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.05
+
+    def __post_init__(self) -> None:
+        if min(self.size) < 0:
+            raise ValueError(f"object {self.name!r}: range size must be non-negative, got {self.size}")
+        if self.yaw[0] > self.yaw[1]:
+            raise ValueError(f"object {self.name!r}: yaw interval {self.yaw} is reversed")
+
+    @property
+    def low(self) -> NDArray[np.float64]:
+        """Lower x, y corner."""
+        return np.asarray(self.center) - np.asarray(self.size) / 2
+
+    @property
+    def high(self) -> NDArray[np.float64]:
+        """Upper x, y corner."""
+        return np.asarray(self.center) + np.asarray(self.size) / 2
+
+    def pose(self, x: float, y: float, yaw: float = 0.0) -> NDArray[np.float64]:
+        """The 7-vector pose at ``x, y`` and ``yaw`` on this object's resting plane."""
+        q = quat_multiply(yaw_quat(yaw), self.nominal_quat)
+        return np.concatenate([[x, y, self.z], q])
+
+    def sample(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """A uniformly random pose within the range."""
+        x, y = rng.uniform(self.low, self.high)
+        yaw = rng.uniform(*self.yaw) if self.yaw[1] > self.yaw[0] else self.yaw[0]
+        return self.pose(x, y, yaw)
+
+    def yaw_of(self, quat: ArrayLike) -> float:
+        """Yaw of ``quat`` relative to the nominal orientation.
+
+        Raises:
+            WorkspaceError: if ``quat`` is tilted, not a pure yaw about world z.
+        """
+        q = normalize_quat(quat)
+        nominal_inv = np.asarray(self.nominal_quat) * np.array([1, -1, -1, -1])
+        rel = quat_to_matrix(quat_multiply(q, nominal_inv))
+        if abs(rel[2, 2] - 1.0) > _TILT_TOL:
+            raise WorkspaceError(
+                f"object {self.name!r}: orientation {np.round(q, 4).tolist()} is tilted; only rotations "
+                f"about the vertical axis from {list(self.nominal_quat)} are allowed"
+            )
+        return float(np.arctan2(rel[1, 0], rel[0, 0]))
+
+    def validate(self, pose: ArrayLike) -> NDArray[np.float64]:
+        """Check a pose against the range; return it as float64 with a unit quaternion.
+
+        Raises:
+            InvalidPoseError: if the pose is not 7 finite numbers.
+            WorkspaceError: naming the object, the value and the allowed range.
+        """
+        p = np.asarray(pose, dtype=np.float64).reshape(-1)
+        if p.shape != (POSE_DIM,) or not np.all(np.isfinite(p)):
+            raise InvalidPoseError(
+                f"object {self.name!r}: pose must be 7 finite numbers [x, y, z, qw, qx, qy, qz], got {np.asarray(pose).tolist()}"
+            )
+        for axis, value, lo, hi in (("x", p[0], self.low[0], self.high[0]), ("y", p[1], self.low[1], self.high[1])):
+            if not lo - _EPS <= value <= hi + _EPS:
+                raise WorkspaceError(
+                    f"object {self.name!r}: {axis} = {value:.4f} is outside the allowed range [{lo:.4f}, {hi:.4f}]"
+                )
+        if abs(p[2] - self.z) > _Z_TOL:
+            raise WorkspaceError(
+                f"object {self.name!r}: z = {p[2]:.4f} must be the resting height {self.z:.4f} (±{_Z_TOL})"
+            )
+        p[3:] = normalize_quat(p[3:])
+        yaw = self.yaw_of(p[3:])
+        if not self.yaw[0] - _EPS <= yaw <= self.yaw[1] + _EPS:
+            raise WorkspaceError(
+                f"object {self.name!r}: yaw = {yaw:.4f} rad is outside the allowed range [{self.yaw[0]:.4f}, {self.yaw[1]:.4f}]"
+            )
+        return p
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The ranges of all objects of a task; samples and validates whole configurations.
+
+    Example:
+        >>> ws = Workspace((ObjectRange("cube", (0.0, 0.6), (0.4, 0.4), 0.02),))
+        >>> sorted(ws.sample(np.random.default_rng(0)))
+        ['cube']
+    """
+
+    objects: tuple[ObjectRange, ...]
+    max_tries: int = 1000
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Object names in order."""
+        return tuple(o.name for o in self.objects)
+
+    def range_of(self, name: str) -> ObjectRange:
+        """The range of object ``name``.
+
+        Raises:
+            UnknownObjectError: if no object has that name.
+        """
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise UnknownObjectError(f"unknown object {name!r}; this task's objects are {list(self.names)}")
+
+    def overlapping(self, poses: Mapping[str, NDArray[np.float64]]) -> tuple[str, str] | None:
+        """The first pair of objects whose footprints overlap, or None."""
+        names = list(poses)
+        for i, a in enumerate(names):
+            for b in names[i + 1 :]:
+                gap = np.linalg.norm(np.asarray(poses[a])[:2] - np.asarray(poses[b])[:2])
+                if gap < self.range_of(a).radius + self.range_of(b).radius:
+                    return a, b
+        return None
+
+    def sample(
+        self, rng: np.random.Generator, fixed: Mapping[str, ArrayLike] | None = None
+    ) -> dict[str, NDArray[np.float64]]:
+        """A random non-overlapping configuration; objects in ``fixed`` keep their pose.
+
+        Raises:
+            WorkspaceError: if no non-overlapping sample is found in ``max_tries``.
+        """
+        fixed = self.validate(fixed or {})
+        for _ in range(self.max_tries):
+            poses = {o.name: fixed[o.name] if o.name in fixed else o.sample(rng) for o in self.objects}
+            if self.overlapping(poses) is None:
+                return poses
+        raise WorkspaceError(f"found no non-overlapping placement of {list(self.names)} in {self.max_tries} tries")
+
+    def validate(self, poses: Mapping[str, ArrayLike]) -> dict[str, NDArray[np.float64]]:
+        """Validate named poses (any subset of the objects) and return them as arrays.
+
+        Raises:
+            UnknownObjectError: for a name that is not an object of the task.
+            WorkspaceError: for a pose out of range, or two objects that overlap.
+        """
+        if not isinstance(poses, Mapping):
+            raise WorkspaceError(f"object_poses must be a mapping {{name: [x, y, z, qw, qx, qy, qz]}}, got {type(poses).__name__}")
+        out = {name: self.range_of(name).validate(pose) for name, pose in poses.items()}
+        pair = self.overlapping(out)
+        if pair is not None:
+            raise WorkspaceError(f"objects {pair[0]!r} and {pair[1]!r} overlap at {[out[n][:2].round(4).tolist() for n in pair]}")
+        return out
