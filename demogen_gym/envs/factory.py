@@ -1,3 +1,104 @@
-"""Builds a registered DemoGen env: the task env plus the point-cloud wrapper stack."""
+"""Builds a registered DemoGen env: the task env plus the point-cloud wrapper stack.
+
+``gym.make("DemoGen/PickCube-v0", **kwargs)`` calls :func:`make_metaworld_env`; every
+keyword below can be passed through ``gym.make`` and is recorded in ``env.spec.kwargs``
+(so collected datasets can rebuild exactly the env they came from).
+"""
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import gymnasium as gym
+
+from demogen_gym.camera import CameraSpec
+from demogen_gym.envs.tasks import task_class
+from demogen_gym.wrappers.point_cloud import BackprojectDepth, CropPointCloud, FilterPointCloudOutliers, SamplePointCloud
+
+__all__ = ["make_metaworld_env", "make_task_env", "point_cloud_stack"]
+
+
+def _camera(camera: CameraSpec | Mapping[str, Any] | None) -> CameraSpec:
+    if camera is None or isinstance(camera, CameraSpec):
+        return camera or CameraSpec()
+    if not isinstance(camera, Mapping):
+        raise TypeError(f"camera must be a CameraSpec or a mapping of its fields, got {type(camera).__name__}")
+    fields = {k: tuple(v) if isinstance(v, Sequence) and not isinstance(v, str) else v for k, v in camera.items()}
+    try:
+        return CameraSpec(**fields)
+    except TypeError as err:
+        raise TypeError(f"bad camera options {dict(camera)}: {err}") from None
+
+
+def make_task_env(
+    env_id: str,
+    workspace: str = "evaluation",
+    camera: CameraSpec | Mapping[str, Any] | None = None,
+    rgb: bool = False,
+    labels: bool = False,
+    terminate_on_success: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """The unwrapped task env of ``env_id`` (raw depth observations)."""
+    from demogen_gym.envs.metaworld_env import MetaWorldTaskEnv
+
+    return MetaWorldTaskEnv(
+        task_class(env_id)(),
+        workspace=workspace,
+        camera=_camera(camera),
+        rgb=rgb,
+        labels=labels,
+        terminate_on_success=terminate_on_success,
+        render_mode=render_mode,
+    )
+
+
+def point_cloud_stack(
+    env: gym.Env,
+    num_points: int = 512,
+    crop: tuple[Sequence[float], Sequence[float]] | None = None,
+    dbscan: bool = False,
+) -> gym.Env:
+    """Wrap an env with the depth → crop → (DBSCAN) → FPS observation stack."""
+    env = BackprojectDepth(env)
+    if crop is None:
+        bounds = env.unwrapped.task.crop
+        crop = (bounds.low, bounds.high)
+    env = CropPointCloud(env, tuple(crop[0]), tuple(crop[1]))
+    if dbscan:
+        env = FilterPointCloudOutliers(env)
+    return SamplePointCloud(env, num_points)
+
+
+def make_metaworld_env(
+    task: str,
+    workspace: str = "evaluation",
+    num_points: int = 512,
+    rgb: bool = False,
+    point_labels: bool = False,
+    dbscan: bool = False,
+    crop: tuple[Sequence[float], Sequence[float]] | None = None,
+    camera: CameraSpec | Mapping[str, Any] | None = None,
+    terminate_on_success: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Entry point of the ``DemoGen/<Task>-v0`` ids.
+
+    Args:
+        task: the env id of the task (set by the registration).
+        workspace: ``"evaluation"`` or ``"generation"`` object ranges.
+        num_points: points per observation after FPS.
+        rgb: add colour to the points (``point_cloud`` becomes ``(N, 6)``).
+        point_labels: add ``point_labels`` ``(N,)`` from MuJoCo's segmentation.
+        dbscan: remove outliers with DBSCAN before sampling.
+        crop: ``(low, high)`` workspace bounds; the task's own by default.
+        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields.
+        terminate_on_success: end episodes at the first success.
+        render_mode: ``"rgb_array"`` to render camera images.
+
+    Returns:
+        The wrapped env; ``env.unwrapped`` is the task env.
+    """
+    env = make_task_env(task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode)
+    return point_cloud_stack(env, num_points, crop, dbscan)

@@ -10,10 +10,8 @@ mocap body, which is MetaWorld's own IK.
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 import gymnasium as gym
 import mujoco

@@ -4,22 +4,29 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["register_envs", "METAWORLD_IDS"]
+from demogen_gym.envs.tasks import TASKS
 
-METAWORLD_IDS = {
-    "DemoGen/PickCube-v0": ("pick_cube", 150),
-}
+__all__ = ["register_envs"]
 
 
 def register_envs() -> None:
-    """Register every DemoGen id once (idempotent)."""
-    for env_id, (task, steps) in METAWORLD_IDS.items():
+    """Register every DemoGen id once (idempotent).
+
+    The episode limit is the task's ``max_episode_steps``; it is read from the task
+    module at registration so that the two never disagree.
+    """
+    from demogen_gym.envs.tasks import task_class
+
+    for env_id in TASKS:
         if env_id in gym.registry:
+            continue
+        try:
+            steps = task_class(env_id).max_episode_steps
+        except ImportError:  # a backend that is not installed: its ids stay unregistered
             continue
         gym.register(
             id=env_id,
             entry_point="demogen_gym.envs.factory:make_metaworld_env",
-            kwargs={"task": task},
+            kwargs={"task": env_id},
             max_episode_steps=steps,
-            disable_env_checker=False,
         )

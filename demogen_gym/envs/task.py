@@ -55,7 +55,9 @@ class SawyerTask:
     hand_init: ClassVar[tuple[float, float, float]] = (0.0, 0.6, 0.2)
     reach_low: ClassVar[tuple[float, float, float]] = (-0.5, 0.40, 0.0)
     reach_high: ClassVar[tuple[float, float, float]] = (0.5, 1.0, 0.5)
-    crop: ClassVar[Bounds] = Bounds((-0.6, 0.32, 0.008), (0.6, 1.2, 0.7))
+    # Above the table top (z = 0) and inside the table's retaining walls (inner faces at
+    # y = 0.22 and 0.98, x = +-0.68): what is left is robot and objects.
+    crop: ClassVar[Bounds] = Bounds((-0.6, 0.32, 0.008), (0.6, 0.975, 0.7))
     max_episode_steps: ClassVar[int] = 200
     parse_distance: ClassVar[float] = 0.05
     """EE-to-object distance (m) under which the source demo is in a skill segment."""

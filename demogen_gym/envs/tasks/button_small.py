@@ -1,0 +1,54 @@
+"""Button-Small: press a small button down from above (MetaWorld's button-press-topdown).
+
+MetaWorld's top-down button box, with the button made 4x smaller: the pressable button's
+footprint area is a quarter of MetaWorld's (its radius halved in x and y), while its
+height and travel are kept. The rod and the housing's metal ring around it shrink with
+it so that the button still looks like one part. The task's one object, ``button``, is
+the whole box (the body MetaWorld moves); it is placed anywhere in its x-y range.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from metaworld.envs.sawyer_button_press_topdown_v3 import SawyerButtonPressTopdownEnvV3
+
+from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.workspace import ObjectRange, Workspace
+
+BUTTON_SCALE = 0.5
+"""Factor on the button's radius (x and y); its footprint area shrinks by its square, 4x."""
+BOX_Z = 0.115
+"""Resting height of the box body frame (MetaWorld's)."""
+BUTTON_TOP = 0.193
+"""Height of the button's top face above the box frame when released (MetaWorld's offset)."""
+PRESS_DEPTH = 0.04
+"""Button travel (of 0.06) that counts as pressed."""
+
+_CENTER = (0.0, 0.75)
+
+
+class ButtonSmall(SawyerTask):
+    """Press the small button. One object: ``button``; 40 x 40 cm (eval), 48 x 48 cm (gen)."""
+
+    env_id = "DemoGen/ButtonSmall-v0"
+    metaworld_env = SawyerButtonPressTopdownEnvV3
+    objects = {"button": ObjectBodies("box", ("box",))}
+    evaluation = Workspace((ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, radius=0.12),))
+    generation = Workspace((ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, radius=0.12),))
+    hand_init = (0.0, 0.5, 0.4)
+    max_episode_steps = 150
+
+    def edit_spec(self, spec: mujoco.MjSpec) -> None:
+        # The button's meshes and cylinders are modelled with their axis along the box's
+        # local y, which the box's -90 degree roll turns into world z: the meshes' own x
+        # and y axes (and the cylinders' radii) are world x and y.
+        s = BUTTON_SCALE
+        for name in ("stopbutton", "stopbuttonrod", "stopbuttonrim"):
+            spec.mesh(name).scale = [s, s, 1.0]
+        for geom in spec.body("button").geoms:
+            if geom.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+                geom.size = [geom.size[0] * s, geom.size[1], geom.size[2]]
+
+    def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
+        return np.asarray(poses["button"][:3], dtype=np.float64)

@@ -1,0 +1,115 @@
+"""Pictures of demonstrations: point clouds at key frames, coloured by label, with the EE path.
+
+Example:
+    >>> from demogen_gym.visualize import plot_episode
+    >>> plot_episode("data/source/pick_cube.zarr", episode=0, out="pick_cube.png")  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from demogen_gym.dataset import DemoDataset, Episode, load_dataset  # noqa: E402
+from demogen_gym.exceptions import DemoGenError  # noqa: E402
+from demogen_gym.pose import GRIPPER  # noqa: E402
+
+__all__ = ["plot_episode", "key_frames", "label_colours", "main"]
+
+_ROBOT_COLOUR = (0.55, 0.55, 0.55)
+_OBJECT_COLOURS = plt.get_cmap("tab10").colors
+
+
+def label_colours(labels: NDArray[np.integer]) -> NDArray[np.float64]:
+    """RGB per point: grey for robot/other (0), a tab10 colour per object label."""
+    out = np.tile(np.asarray(_ROBOT_COLOUR), (len(labels), 1))
+    for k in np.unique(labels[labels > 0]):
+        out[labels == k] = _OBJECT_COLOURS[(int(k) - 1) % len(_OBJECT_COLOURS)]
+    return out
+
+
+def key_frames(episode: Episode, count: int = 4) -> list[int]:
+    """First and last frame plus the frames where the gripper command changes, up to ``count``."""
+    grip = episode.action[:, GRIPPER] > 0
+    changes = [int(i) + 1 for i in np.flatnonzero(grip[1:] != grip[:-1])]
+    frames = sorted({0, *changes, episode.length - 1})
+    if len(frames) < count:
+        frames = sorted(set(frames) | set(np.linspace(0, episode.length - 1, count).astype(int).tolist()))
+    if len(frames) > count:
+        keep = np.linspace(0, len(frames) - 1, count).round().astype(int)
+        frames = [frames[i] for i in keep]
+    return frames
+
+
+def plot_episode(dataset: str | Path | DemoDataset, episode: int = 0, out: str | Path = "demo.png", frames: int = 4) -> Path:
+    """Save a PNG of one episode: one 3-D panel per key frame.
+
+    Points are coloured by their label (per-frame labels when the dataset has them, the
+    first-frame labels otherwise for frame 0 and grey later); the EE path is drawn in
+    every panel with the current EE position marked.
+
+    Returns:
+        The path written.
+    """
+    ds = dataset if isinstance(dataset, DemoDataset) else load_dataset(dataset)
+    ep = ds.episode(episode)
+    picks = key_frames(ep, frames)
+    ee = ep.agent_pos[:, :3]
+    allpts = np.concatenate([ep.point_cloud[picks].reshape(-1, ep.point_cloud.shape[2])[:, :3], ee])
+    lo, hi = allpts.min(0), allpts.max(0)
+    centre, half = (lo + hi) / 2, (hi - lo).max() / 2 + 0.02
+
+    fig = plt.figure(figsize=(4.2 * len(picks), 4.4))
+    for j, t in enumerate(picks):
+        ax = fig.add_subplot(1, len(picks), j + 1, projection="3d")
+        pts = ep.point_cloud[t]
+        if ep.point_labels is not None:
+            colours = label_colours(ep.point_labels[t])
+        elif t == 0:
+            colours = label_colours(ep.first_frame_labels)
+        else:
+            colours = np.tile(_ROBOT_COLOUR, (len(pts), 1))
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=2, depthshade=False)
+        ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], color="black", lw=1)
+        ax.scatter(*ee[t], color="magenta", s=30, marker="*")
+        grip = "closed" if ep.action[t, GRIPPER] > 0 else "open"
+        ax.set_title(f"frame {t}/{ep.length - 1} (gripper {grip})", fontsize=9)
+        for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, strict=True):
+            setter(c - half, c + half)
+        ax.view_init(elev=28, azim=-60)
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_zlabel("z")
+    names = ", ".join(f"{n} ({k + 1})" for k, n in enumerate(ds.info.object_names))
+    fig.suptitle(f"{ds.info.env_id} — episode {episode} (seed {ep.seed}); objects: {names}; EE path in black", fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``scripts/visualize.py --dataset PATH [--episode I] --out PNG``."""
+    parser = argparse.ArgumentParser(description="Save a PNG of a demo's point clouds at key frames.")
+    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--episode", type=int, default=0)
+    parser.add_argument("--frames", type=int, default=4)
+    parser.add_argument("--out", required=True)
+    args = parser.parse_args(argv)
+    try:
+        path = plot_episode(args.dataset, args.episode, args.out, args.frames)
+    except (DemoGenError, IndexError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(f"picture -> {path}")
+    return 0
