@@ -66,17 +66,31 @@ class BackprojectDepth(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         self._labels = keys.SEGMENTATION in env.observation_space.spaces
         self.max_depth = max_depth
         m = h * w
+        low, high = self._point_bounds(env, h, w, max_depth)
         add: dict[str, spaces.Space] = {
-            keys.POINT_CLOUD: spaces.Box(-np.inf, np.inf, (m, 6 if self._rgb else 3), np.float32),
+            keys.POINT_CLOUD: spaces.Box(low, high, dtype=np.float32),
             keys.POINT_MASK: spaces.MultiBinary(m),
         }
         if self._labels:
             add[keys.POINT_LABELS] = spaces.Box(0, env.observation_space[keys.SEGMENTATION].high.max(), (m,), np.int32)
         self.observation_space = _replace_spaces(env.observation_space, (keys.DEPTH, keys.RGB, keys.SEGMENTATION), add)
 
+    @staticmethod
+    def _point_bounds(env: gym.Env, h: int, w: int, max_depth: float) -> tuple[NDArray, NDArray]:
+        # Depth is clamped to max_depth, so every point lies within the longest ray (the
+        # image corner's) of the camera centre; rgb columns lie in [0, 1].
+        K = np.asarray(env.get_wrapper_attr("camera_intrinsics"))
+        T = np.asarray(env.get_wrapper_attr("camera_extrinsics"))
+        corner = np.hypot(max(K[0, 2], w - K[0, 2]) / K[0, 0], max(K[1, 2], h - K[1, 2]) / K[1, 1])
+        reach = max_depth * np.sqrt(1.0 + corner**2) + 1e-3
+        low = np.concatenate([T[:3, 3] - reach, np.zeros(3)]).astype(np.float32)
+        high = np.concatenate([T[:3, 3] + reach, np.ones(3)]).astype(np.float32)
+        cols = 6 if keys.RGB in env.observation_space.spaces else 3
+        return np.tile(low[:cols], (h * w, 1)), np.tile(high[:cols], (h * w, 1))
+
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         obs = dict(observation)
-        depth = obs.pop(keys.DEPTH)
+        depth = np.minimum(obs.pop(keys.DEPTH), self.max_depth)
         K = self.env.get_wrapper_attr("camera_intrinsics")
         T = self.env.get_wrapper_attr("camera_extrinsics")
         points = backproject(depth, K, T)
@@ -84,7 +98,7 @@ class BackprojectDepth(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             rgb = obs.pop(keys.RGB).reshape(-1, 3).astype(np.float32) / 255.0
             points = np.concatenate([points, rgb], axis=1)
         obs[keys.POINT_CLOUD] = points.astype(np.float32)
-        obs[keys.POINT_MASK] = (depth.reshape(-1) < self.max_depth).astype(np.int8)
+        obs[keys.POINT_MASK] = (depth.reshape(-1) < self.max_depth - 1e-6).astype(np.int8)
         if self._labels:
             obs[keys.POINT_LABELS] = obs.pop(keys.SEGMENTATION).reshape(-1).astype(np.int32)
         return obs
@@ -158,8 +172,13 @@ class SamplePointCloud(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"num_points must be positive, got {num_points}")
         self.num_points = num_points
         space = env.observation_space
+        cloud = space[keys.POINT_CLOUD]
         add: dict[str, spaces.Space] = {
-            keys.POINT_CLOUD: spaces.Box(-np.inf, np.inf, (num_points, space[keys.POINT_CLOUD].shape[1]), np.float32)
+            keys.POINT_CLOUD: spaces.Box(
+                np.broadcast_to(cloud.low.min(axis=0), (num_points, cloud.shape[1])),
+                np.broadcast_to(cloud.high.max(axis=0), (num_points, cloud.shape[1])),
+                dtype=np.float32,
+            )
         }
         if keys.POINT_LABELS in space.spaces:
             add[keys.POINT_LABELS] = spaces.Box(0, space[keys.POINT_LABELS].high.max(), (num_points,), np.int32)

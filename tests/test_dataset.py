@@ -1,0 +1,162 @@
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from demogen_gym import keys
+from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
+
+INFO = DatasetInfo(
+    env_id="DemoGen/PickCube-v0",
+    env_kwargs={"point_labels": True},
+    object_names=("cube",),
+    camera_intrinsics=np.eye(3),
+    camera_extrinsics=np.eye(4),
+    camera_resolution=(128, 128),
+)
+
+
+def make_episode(t, seed, n=16):
+    rng = np.random.default_rng(seed)
+    return Episode(
+        point_cloud=rng.normal(size=(t, n, 3)).astype(np.float32),
+        agent_pos=rng.normal(size=(t, 8)).astype(np.float32),
+        action=rng.normal(size=(t, 8)).astype(np.float32),
+        initial_object_poses=rng.normal(size=(1, 7)),
+        first_frame_labels=rng.integers(0, 2, n).astype(np.int32),
+        seed=seed,
+        point_labels=rng.integers(0, 2, (t, n)).astype(np.int32),
+        extras={"target": rng.normal(size=(1, 7))},
+    )
+
+
+def write(path, episodes):
+    w = DemoWriter.create(path, INFO, overwrite=True)
+    for ep in episodes:
+        w.append(ep)
+    return w
+
+
+def test_round_trip(tmp_path):
+    eps = [make_episode(5, 0), make_episode(300, 1), make_episode(7, 2)]
+    write(tmp_path / "d.zarr", eps)
+    ds = load_dataset(tmp_path / "d.zarr")
+    assert ds.num_episodes == 3 and ds.num_steps == 312
+    np.testing.assert_array_equal(ds.episode_ends, [5, 305, 312])
+    for i, ep in enumerate(eps):
+        got = ds.episode(i)
+        for field in ("point_cloud", "agent_pos", "action", "initial_object_poses", "first_frame_labels", "point_labels"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(ep, field))
+        assert got.seed == ep.seed
+        np.testing.assert_array_equal(got.extras["target"], ep.extras["target"])
+    assert ds.info.env_id == INFO.env_id and ds.info.object_names == ("cube",)
+    assert ds.info.env_kwargs == {"point_labels": True}
+
+
+def test_layout_is_replay_buffer_compatible(tmp_path):
+    """What diffusion_policy / DP3's ReplayBuffer reads: zarr v2, data/<key> over time, meta/episode_ends."""
+    write(tmp_path / "d.zarr", [make_episode(4, 0), make_episode(6, 1)])
+    root = zarr.open_group(str(tmp_path / "d.zarr"), mode="r", zarr_format=2)
+    assert (tmp_path / "d.zarr" / ".zgroup").exists()
+    assert root["data/point_cloud"].shape == (10, 16, 3)
+    assert root["data/agent_pos"].shape == (10, 8) and root["data/action"].shape == (10, 8)
+    assert root["meta/episode_ends"][:].tolist() == [4, 10]
+    assert json.loads((tmp_path / "d.zarr" / "data" / "action" / ".zarray").read_text())["zarr_format"] == 2
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    path = tmp_path / "d.zarr"
+    write(path, [make_episode(4, 0)])
+    shutil.rmtree(path / "data" / "agent_pos")
+    with pytest.raises(MissingKeyError, match=r"d\.zarr: missing key 'data/agent_pos'"):
+        load_dataset(path)
+
+
+def test_truncated_file_is_rejected(tmp_path):
+    path = tmp_path / "d.zarr"
+    write(path, [make_episode(300, 0), make_episode(300, 1)])
+    chunks = sorted((path / "data" / "point_cloud").glob("[0-9]*"))
+    chunks[-1].unlink()  # a chunk lost
+    with pytest.raises(MalformedDatasetError, match=r"'data/point_cloud' is truncated: 2 of 3 chunks"):
+        load_dataset(path)
+    write(path, [make_episode(300, 0)])
+    chunk = sorted((path / "data" / "action").glob("[0-9]*"))[0]
+    chunk.write_bytes(chunk.read_bytes()[:20])  # a chunk cut short
+    with pytest.raises(MalformedDatasetError, match=r"'data/action' cannot be read"):
+        load_dataset(path)
+
+
+def test_inconsistent_episode_ends_are_rejected(tmp_path):
+    path = tmp_path / "d.zarr"
+    write(path, [make_episode(4, 0), make_episode(4, 1)])
+    root = zarr.open_group(str(path), mode="r+")
+    root["meta/episode_ends"][:] = [4, 12]
+    with pytest.raises(MalformedDatasetError, match="has 8 rows but 'meta/episode_ends' says 12"):
+        load_dataset(path)
+    root["meta/episode_ends"][:] = [4, 4]
+    with pytest.raises(MalformedDatasetError, match="strictly increasing"):
+        load_dataset(path)
+
+
+def test_not_a_dataset(tmp_path):
+    with pytest.raises(DatasetError, match="no such dataset"):
+        load_dataset(tmp_path / "nope.zarr")
+    (tmp_path / "junk.zarr").mkdir()
+    with pytest.raises(DatasetError, match="junk.zarr"):
+        load_dataset(tmp_path / "junk.zarr")
+
+
+def test_create_refuses_to_overwrite(tmp_path):
+    write(tmp_path / "d.zarr", [make_episode(3, 0)])
+    with pytest.raises(DatasetError, match="already exists"):
+        DemoWriter.create(tmp_path / "d.zarr", INFO)
+
+
+_KILLED_WRITER = """
+import os, sys, numpy as np
+sys.path.insert(0, {root!r})
+from tests.test_dataset import make_episode, write
+from demogen_gym.dataset import DemoWriter
+import zarr.core.array as za
+w = write({path!r}, [make_episode(5, 0), make_episode(6, 1)])
+real = za.Array.append
+calls = []
+def dying_append(self, data, axis=0):
+    calls.append(self.path)
+    if len(calls) == 3:  # after two arrays of the third episode, before its commit
+        os._exit(9)
+    return real(self, data, axis)
+za.Array.append = dying_append
+w.append(make_episode(7, 2))
+"""
+
+
+def test_killed_writer_loses_nothing(tmp_path):
+    path = tmp_path / "d.zarr"
+    code = _KILLED_WRITER.format(root=str(Path(__file__).parents[1]), path=str(path))
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 9, proc.stderr
+    with pytest.raises(MalformedDatasetError, match="unfinished write"):
+        load_dataset(path)
+    ds = load_dataset(path, repair=True)
+    assert ds.num_episodes == 2 and ds.num_steps == 11
+    w = DemoWriter.open(path)
+    w.append(make_episode(7, 2))
+    ds = load_dataset(path)
+    assert ds.num_episodes == 3 and ds.episode_ends.tolist() == [5, 11, 18]
+    np.testing.assert_array_equal(ds.episode(2).action, make_episode(7, 2).action)
+    np.testing.assert_array_equal(ds.episode(1).action, make_episode(6, 1).action)
+
+
+def test_episode_validates_shapes():
+    ep = make_episode(3, 0)
+    with pytest.raises(ValueError, match=r"agent_pos must be \(T=3, 8\)"):
+        Episode(ep.point_cloud, ep.agent_pos[:, :7], ep.action, ep.initial_object_poses, ep.first_frame_labels)
+    assert ep.length == 3
+    assert keys.DATA_ACTION == "data/action"

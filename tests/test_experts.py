@@ -1,0 +1,39 @@
+"""Scripted experts succeed (>= 90 % here; the 50-seed figures are in benchmarks/RESULTS.md)."""
+
+import numpy as np
+import pytest
+
+from demogen_gym import keys
+from demogen_gym.policies import EXPERTS, make_expert
+from tests.conftest import ENV_IDS
+
+SEEDS = range(100, 110)
+
+
+def test_every_task_has_an_expert():
+    assert sorted(EXPERTS) == ENV_IDS
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_expert_success_rate(env_id, make_env):
+    env = make_env(env_id)
+    expert = make_expert(env)
+    wins, lengths = 0, []
+    for seed in SEEDS:
+        obs, info = env.reset(seed=seed)
+        expert.reset()
+        for t in range(env.spec.max_episode_steps):
+            action = expert(obs)
+            assert action.shape == (8,) and action.dtype == np.float32 and np.all(np.isfinite(action))
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        wins += info[keys.IS_SUCCESS]
+        lengths.append(t + 1)
+    assert wins >= 0.9 * len(SEEDS), f"{env_id}: {wins}/{len(SEEDS)} (lengths {lengths})"
+
+
+def test_make_expert_rejects_unknown_ids(make_env):
+    env = make_env(ENV_IDS[0])
+    with pytest.raises(ValueError, match="no scripted expert for env id 'Nope-v0'"):
+        make_expert(env, "Nope-v0")
