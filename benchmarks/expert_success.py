@@ -1,0 +1,75 @@
+"""Scripted-expert success rate per task over 50 seeds, on both workspaces.
+
+Usage: python benchmarks/expert_success.py [--seeds 50] [--env ID ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import demogen_gym  # noqa: E402,F401
+from _results import write_section  # noqa: E402
+from demogen_gym import keys  # noqa: E402
+from demogen_gym.envs.tasks import TASKS  # noqa: E402
+from demogen_gym.policies import make_expert  # noqa: E402
+
+
+def success_rate(env_id: str, workspace: str, seeds: range) -> tuple[int, list[int], list[int]]:
+    env = gym.make(env_id, workspace=workspace)
+    expert = make_expert(env)
+    wins, lengths, failed = 0, [], []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        expert.reset()
+        terminated = truncated = False
+        steps = 0
+        while not (terminated or truncated):
+            obs, _, terminated, truncated, info = env.step(expert(obs))
+            steps += 1
+        if info[keys.IS_SUCCESS]:
+            wins += 1
+            lengths.append(steps)
+        else:
+            failed.append(seed)
+    env.close()
+    return wins, lengths, failed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--env", nargs="*", default=sorted(TASKS))
+    args = parser.parse_args()
+    seeds = range(args.seeds)
+    rows = []
+    for env_id in args.env:
+        t0 = time.perf_counter()
+        ev, ev_len, ev_fail = success_rate(env_id, "evaluation", seeds)
+        ge, _, ge_fail = success_rate(env_id, "generation", seeds)
+        n = len(seeds)
+        rows.append(
+            f"| {env_id} | {ev}/{n} ({100 * ev / n:.0f} %) | {ge}/{n} ({100 * ge / n:.0f} %) | "
+            f"{int(np.median(ev_len)) if ev_len else '-'} / {max(ev_len) if ev_len else '-'} | "
+            f"{ev_fail or '-'} | {ge_fail or '-'} | {time.perf_counter() - t0:.0f} |"
+        )
+        print(rows[-1], flush=True)
+    body = [
+        f"Scripted experts in the standard Gym loop (`gym.make(ID, workspace=...)`), seeds 0–{args.seeds - 1}. "
+        "Goal: ≥ 95 % on the evaluation range.",
+        "",
+        "| env | evaluation | generation | median / max steps (eval) | failed seeds (eval) | failed seeds (gen) | s |",
+        "|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    write_section("Expert success", "python benchmarks/expert_success.py", "\n".join(body))
+
+
+if __name__ == "__main__":
+    main()
