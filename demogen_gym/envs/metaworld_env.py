@@ -265,14 +265,18 @@ class MetaWorldTaskEnv(gym.Env):
         if self._renderer is None:
             raise RuntimeError("env is closed")
         ee = self.ee_pose()
+        if self._labels:
+            depth, labels = self._renderer.depth_and_labels(self.data)
+        else:
+            depth, labels = self._renderer.depth(self.data), None
         obs: dict[str, NDArray] = {
             keys.AGENT_POS: np.concatenate([ee, [self.gripper_opening()]]).astype(np.float32),
-            keys.DEPTH: np.minimum(self._renderer.depth(self.data), _MAX_DEPTH),
+            keys.DEPTH: np.minimum(depth, _MAX_DEPTH),
         }
         if self._rgb:
             obs[keys.RGB] = self._renderer.rgb(self.data)
-        if self._labels:
-            obs[keys.SEGMENTATION] = self._renderer.labels(self.data)
+        if labels is not None:
+            obs[keys.SEGMENTATION] = labels
         return obs
 
     def _info(self, clipped: bool) -> dict[str, Any]:
