@@ -40,9 +40,11 @@ class CameraSpec:
         up: world direction that appears upward in the image.
     """
 
-    position: tuple[float, float, float] = (0.0, 1.45, 0.75)
-    lookat: tuple[float, float, float] = (0.0, 0.68, 0.08)
-    fovy: float = 50.0
+    # Front-right, above the table: sees the whole workspace and the gripper from the
+    # side the arm does not cover.
+    position: tuple[float, float, float] = (0.35, 1.2, 0.65)
+    lookat: tuple[float, float, float] = (0.0, 0.62, 0.05)
+    fovy: float = 58.0
     width: int = 128
     height: int = 128
     up: tuple[float, float, float] = field(default=(0.0, 0.0, 1.0))

@@ -56,8 +56,10 @@ class SawyerTask:
     reach_low: ClassVar[tuple[float, float, float]] = (-0.5, 0.40, 0.0)
     reach_high: ClassVar[tuple[float, float, float]] = (0.5, 1.0, 0.5)
     # Above the table top (z = 0) and inside the table's retaining walls (inner faces at
-    # y = 0.22 and 0.98, x = +-0.68): what is left is robot and objects.
-    crop: ClassVar[Bounds] = Bounds((-0.6, 0.32, 0.008), (0.6, 0.975, 0.7))
+    # y = 0.22 and 0.98, x = +-0.68): what is left is objects and robot. The top at 0.45 m
+    # keeps the gripper and wrist but drops the upper arm, whose links do not move
+    # rigidly with the EE (segment-and-transform moves robot points with the EE).
+    crop: ClassVar[Bounds] = Bounds((-0.6, 0.26, 0.008), (0.6, 0.975, 0.45))
     max_episode_steps: ClassVar[int] = 200
     parse_distance: ClassVar[float] = 0.05
     """EE-to-object distance (m) under which the source demo is in a skill segment."""

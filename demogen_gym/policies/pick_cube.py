@@ -17,9 +17,11 @@ class PickCubeExpert(WaypointExpert):
         cube = state[keys.OBJECT_POSES]["cube"][:3]
         above = cube + np.array([0.0, 0.0, 0.10])
         grasp = cube.copy()
+        # Loose tolerances: towards the far edge of the range the arm creeps the last
+        # centimetre in y (along the finger-closing axis, where the fingers centre the cube).
         return [
-            Waypoint(above, OPEN, tolerance=0.015),
-            Waypoint(grasp, OPEN, speed=0.01, tolerance=0.008),
+            Waypoint(above, OPEN, tolerance=0.02),
+            Waypoint(grasp, OPEN, speed=0.01, tolerance=0.012),
             Waypoint(grasp, CLOSE, hold=8, tolerance=0.02),
             Waypoint(cube + np.array([0.0, 0.0, 0.14]), CLOSE, speed=0.01, tolerance=0.02),
         ]

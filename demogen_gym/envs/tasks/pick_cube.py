@@ -23,13 +23,19 @@ def make_cube(spec: mujoco.MjSpec, geom_name: str, rgba: tuple[float, float, flo
 
 
 class PickCube(SawyerTask):
-    """Pick up the cube. One object: ``cube``; ranges 40 x 40 cm (eval), 48 x 48 cm (gen)."""
+    """Pick up the cube. One object: ``cube``; ranges 40 x 40 cm (eval), 48 x 48 cm (gen), centred at (0, 0.54)."""
 
     env_id = "DemoGen/PickCube-v0"
     metaworld_env = SawyerPickPlaceEnvV3
     objects = {"cube": ObjectBodies("obj", ("obj",))}
-    evaluation = Workspace((ObjectRange("cube", (0.0, 0.65), (0.40, 0.40), CUBE_HALF, radius=0.03),))
-    generation = Workspace((ObjectRange("cube", (0.0, 0.65), (0.48, 0.48), CUBE_HALF, radius=0.03),))
+    # Centred at y = 0.54, not further out: with the wrist pointing down the Sawyer's
+    # fingertips reach the table only to ~0.80 m from its base, and converge ever slower
+    # towards that edge (a 48 cm range centred at y = 0.65 put its far corners 3-4 cm out
+    # of reach). The generation range spans y in [0.30, 0.78], so the reachable box starts
+    # nearer the robot than the default.
+    evaluation = Workspace((ObjectRange("cube", (0.0, 0.54), (0.40, 0.40), CUBE_HALF, radius=0.03),))
+    generation = Workspace((ObjectRange("cube", (0.0, 0.54), (0.48, 0.48), CUBE_HALF, radius=0.03),))
+    reach_low = (-0.5, 0.28, 0.0)
     max_episode_steps = 150
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
