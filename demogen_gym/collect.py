@@ -44,7 +44,9 @@ class CollectStats:
     lengths: tuple[int, ...]
 
 
-def record_episode(env: gym.Env, policy: Any, seed: int, options: dict[str, Any] | None = None) -> tuple[Episode, bool]:
+def record_episode(
+    env: gym.Env, policy: Any, seed: int, options: dict[str, Any] | None = None, extra_steps: int = 0
+) -> tuple[Episode, bool]:
     """Run ``policy`` for one episode in the standard Gym loop and record it.
 
     Args:
@@ -52,6 +54,9 @@ def record_episode(env: gym.Env, policy: Any, seed: int, options: dict[str, Any]
         policy: ``obs -> action`` callable (with an optional ``reset()``).
         seed: reset seed.
         options: reset options (e.g. object poses).
+        extra_steps: steps to keep recording after the first success (with an env that
+            does not terminate on success), so a replay does not end on the success
+            threshold itself.
 
     Returns:
         The recorded episode (one obs-action pair per step) and whether it succeeded.
@@ -62,6 +67,7 @@ def record_episode(env: gym.Env, policy: Any, seed: int, options: dict[str, Any]
     initial = np.stack([info[keys.OBJECT_POSES][n] for n in env.unwrapped.object_names])
     clouds, agent, actions, labels = [], [], [], []
     success = False
+    after = 0
     while True:
         action = np.asarray(policy(obs), dtype=np.float32)
         clouds.append(obs[keys.POINT_CLOUD])
@@ -70,7 +76,8 @@ def record_episode(env: gym.Env, policy: Any, seed: int, options: dict[str, Any]
         actions.append(action)
         obs, _, terminated, truncated, info = env.step(action)
         success = success or bool(info[keys.IS_SUCCESS])
-        if terminated or truncated:
+        after += success
+        if terminated or truncated or (success and after > extra_steps):
             break
     episode = Episode(
         point_cloud=np.stack(clouds),
@@ -93,10 +100,12 @@ def collect(
     max_tries: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    extra_steps: int = 10,
 ) -> CollectStats:
     """Collect ``episodes`` successful expert demonstrations of ``env_id`` into ``out``.
 
     Episode ``i`` tried is reset with seed ``seed + i``; failures are dropped and counted.
+    Each kept episode runs ``extra_steps`` past its first success (the expert holds).
 
     Raises:
         DemoGenError: if fewer than ``episodes`` succeed within ``max_tries``
@@ -106,7 +115,7 @@ def collect(
         raise ValueError(f"episodes must be positive, got {episodes}")
     max_tries = max_tries or 3 * episodes
     kwargs = {**(env_kwargs or {}), "point_labels": True}
-    env = gym.make(env_id, **kwargs)
+    env = gym.make(env_id, **{**kwargs, "terminate_on_success": False})
     try:
         expert = make_expert(env, env_id)
         base = env.unwrapped
@@ -119,10 +128,15 @@ def collect(
             camera_resolution=(base.camera.width, base.camera.height),
         )
         writer = DemoWriter.create(out, info, overwrite=overwrite)
+        # What generation needs from the task, so that it runs without the simulator.
+        writer.set_attr(keys.ATTR_PARSE_DISTANCE, base.task.parse_distance)
+        writer.set_attr(
+            keys.ATTR_WORKSPACES, {w: base.task.workspace(w).to_list() for w in ("evaluation", "generation")}
+        )
         kept_seeds, lengths, tried = [], [], 0
         bar = tqdm(total=episodes, desc=f"collect {env_id}", disable=not progress, unit="ep")
         while len(kept_seeds) < episodes and tried < max_tries:
-            episode, success = record_episode(env, expert, seed + tried)
+            episode, success = record_episode(env, expert, seed + tried, extra_steps=extra_steps)
             tried += 1
             if success:
                 writer.append(episode)

@@ -65,6 +65,7 @@ class Episode:
         seed: the reset seed (-1 if none).
         point_labels: ``(T, N)`` per-frame labels, if recorded.
         extras: per-episode arrays stored under ``meta/`` (e.g. target configuration).
+        step_extras: per-step arrays ``(T, ...)`` stored under ``data/`` (e.g. stages).
     """
 
     point_cloud: NDArray[np.float32]
@@ -75,9 +76,13 @@ class Episode:
     seed: int = -1
     point_labels: NDArray[np.int32] | None = None
     extras: Mapping[str, NDArray[Any]] = field(default_factory=dict)
+    step_extras: Mapping[str, NDArray[Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         t = len(self.action)
+        for name, value in self.step_extras.items():
+            if len(value) != t:
+                raise ValueError(f"step extra {name!r} must have T={t} rows, got {len(value)}")
         if t == 0:
             raise ValueError("an episode needs at least one step")
         pc = np.asarray(self.point_cloud)
@@ -215,6 +220,8 @@ class DemoWriter:
         }
         if episode.point_labels is not None:
             steps[_DATA_POINT_LABELS] = np.asarray(episode.point_labels, np.int16)
+        for name, value in episode.step_extras.items():
+            steps[f"{keys.DATA_GROUP}/{name}"] = np.asarray(value)
         per_episode: dict[str, NDArray[Any]] = {
             keys.META_INITIAL_OBJECT_POSES: np.asarray(episode.initial_object_poses, np.float64)[None],
             keys.META_FIRST_FRAME_LABELS: np.asarray(episode.first_frame_labels, np.int16)[None],
@@ -273,6 +280,7 @@ class DemoDataset:
         data: per-step arrays by key (``data/...``).
         meta: per-episode arrays by key (``meta/...``, without the camera matrices).
         episode_ends: ``(E,)`` exclusive ends.
+        attrs: all root attributes as stored.
     """
 
     path: Path
@@ -280,6 +288,7 @@ class DemoDataset:
     data: Mapping[str, NDArray[Any]]
     meta: Mapping[str, NDArray[Any]]
     episode_ends: NDArray[np.int64]
+    attrs: Mapping[str, Any] = field(default_factory=dict)
 
     @property
     def num_episodes(self) -> int:
@@ -304,6 +313,7 @@ class DemoDataset:
         i %= self.num_episodes
         standard = {keys.META_INITIAL_OBJECT_POSES, keys.META_FIRST_FRAME_LABELS, keys.META_EPISODE_SEEDS}
         labels = self.data.get(_DATA_POINT_LABELS)
+        core = {*_STEP_KEYS, _DATA_POINT_LABELS}
         return Episode(
             point_cloud=self.data[keys.DATA_POINT_CLOUD][s],
             agent_pos=self.data[keys.DATA_AGENT_POS][s],
@@ -313,6 +323,7 @@ class DemoDataset:
             seed=int(self.meta[keys.META_EPISODE_SEEDS][i]),
             point_labels=None if labels is None else labels[s].astype(np.int32),
             extras={k.split("/", 1)[1]: v[i] for k, v in self.meta.items() if k not in standard},
+            step_extras={k.split("/", 1)[1]: v[s] for k, v in self.data.items() if k not in core},
         )
 
 
@@ -365,8 +376,8 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
     t, e = (int(ends[-1]) if len(ends) else 0), len(ends)
 
     data: dict[str, NDArray[Any]] = {}
-    optional = [_DATA_POINT_LABELS] if _DATA_POINT_LABELS in group else []
-    for key in (*_STEP_KEYS, *optional):
+    optional = [f"{keys.DATA_GROUP}/{name}" for name, _ in group[keys.DATA_GROUP].arrays()] if keys.DATA_GROUP in group else []
+    for key in dict.fromkeys((*_STEP_KEYS, *optional)):
         arr = _read(group, key, path)
         if len(arr) < t or (len(arr) > t and not repair):
             raise MalformedDatasetError(
@@ -415,4 +426,4 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
         camera_resolution=tuple(attrs.get(keys.ATTR_CAMERA_RESOLUTION) or (0, 0)),
         episodes_tried=attrs.get(keys.ATTR_EPISODES_TRIED),
     )
-    return DemoDataset(path=path, info=info, data=data, meta=meta, episode_ends=ends.astype(np.int64))
+    return DemoDataset(path=path, info=info, data=data, meta=meta, episode_ends=ends.astype(np.int64), attrs=attrs)

@@ -55,4 +55,18 @@ ATTR_OBJECT_NAMES = "object_names"
 ATTR_FORMAT_VERSION = "demogen_format_version"
 ATTR_EPISODES_TRIED = "episodes_tried"
 ATTR_CAMERA_RESOLUTION = "camera_resolution"
+ATTR_WORKSPACES = "workspaces"
+"""``{"evaluation": [...], "generation": [...]}``: each a list of ObjectRange fields."""
+ATTR_PARSE_DISTANCE = "parse_distance"
+"""The task's EE-to-object distance (m) under which the demo is in a skill segment."""
+ATTR_GENERATION = "generation"
+"""How a generated dataset was made (arguments, source path), for resuming safely."""
+
+# --- generated datasets ------------------------------------------------------------
+META_TARGET_OBJECT_POSES = f"{META_GROUP}/target_object_poses"
+"""``(E, K, 7)``: the object configuration each generated episode was made for."""
+META_SOURCE_INDEX = f"{META_GROUP}/source_index"
+"""``(E,)``: which source episode each generated episode was adapted from."""
+DATA_OBJECT_STAGES = f"{DATA_GROUP}/object_stages"
+"""``(T, K)`` int8: per frame and object, 0 to-do, 1 doing, 2 done."""
 FORMAT_VERSION = 1

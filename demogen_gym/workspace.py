@@ -8,8 +8,10 @@ generates on a larger one; a task holds both.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -151,6 +153,22 @@ class Workspace:
     def names(self) -> tuple[str, ...]:
         """Object names in order."""
         return tuple(o.name for o in self.objects)
+
+    def to_list(self) -> list[dict[str, Any]]:
+        """JSON-ready description (stored with datasets, so generation needs no simulator)."""
+        return [dataclasses.asdict(o) for o in self.objects]
+
+    @classmethod
+    def from_list(cls, items: list[Mapping[str, Any]]) -> Workspace:
+        """Inverse of :meth:`to_list`.
+
+        Raises:
+            WorkspaceError: if an entry does not describe an :class:`ObjectRange`.
+        """
+        try:
+            return cls(tuple(ObjectRange(**{k: tuple(v) if isinstance(v, list) else v for k, v in o.items()}) for o in items))
+        except (TypeError, ValueError) as err:
+            raise WorkspaceError(f"bad workspace description {items!r}: {err}") from None
 
     def range_of(self, name: str) -> ObjectRange:
         """The range of object ``name``.

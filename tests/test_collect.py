@@ -41,13 +41,17 @@ def test_replaying_the_recorded_actions_reproduces_the_demo(source, make_env):
     path, _ = source
     ds = load_dataset(path)
     ep = ds.episode(0)
-    env = make_env(ds.info.env_id, **ds.info.env_kwargs)
+    env = make_env(ds.info.env_id, **ds.info.env_kwargs, terminate_on_success=False)
     obs, info = env.reset(seed=ep.seed)
     np.testing.assert_allclose(obs[keys.AGENT_POS], ep.agent_pos[0], atol=1e-6)
+    successes = []
     for t in range(ep.length):
         np.testing.assert_allclose(obs[keys.POINT_CLOUD], ep.point_cloud[t], atol=1e-5)
-        obs, _, terminated, _, info = env.step(ep.action[t])
-    assert terminated and info[keys.IS_SUCCESS]
+        obs, _, _, _, info = env.step(ep.action[t])
+        successes.append(info[keys.IS_SUCCESS])
+    # Recording goes on 10 steps past the first success, and the task stays solved.
+    first = successes.index(True)
+    assert ep.length - 1 - first == 10 and all(successes[first:])
 
 
 def test_picture_is_written(source, tmp_path):

@@ -1,0 +1,35 @@
+"""The DemoGen generation core: pure numpy/scipy, no simulator imports.
+
+One module per concept of the paper:
+
+* :mod:`~demogen_gym.generation.source` — the typed records (source demo, segments, targets);
+* :mod:`~demogen_gym.generation.parsing` — source → alternating motion / skill segments;
+* :mod:`~demogen_gym.generation.motion_planning` — SE(3) interpolation and OMPL RRT-Connect;
+* :mod:`~demogen_gym.generation.action_adaptation` — skills transformed with their object,
+  motions re-planned between them;
+* :mod:`~demogen_gym.generation.observation_synthesis` — proprio and point clouds by
+  segment-and-transform;
+* :mod:`~demogen_gym.generation.target_configurations` — grid / random targets, perturbation,
+  nearest-source choice;
+* :mod:`~demogen_gym.generation.pipeline` — :func:`generate`, the whole thing.
+
+Example:
+    >>> from demogen_gym.generation import generate, random_targets  # doctest: +SKIP
+    >>> demos = generate(source, random_targets(workspace, 100, seed=0))  # doctest: +SKIP
+"""
+
+from demogen_gym.generation.pipeline import GenerationConfig, generate, generate_one
+from demogen_gym.generation.source import GeneratedDemo, Segment, SourceDemo
+from demogen_gym.generation.target_configurations import grid_targets, perturb_targets, random_targets
+
+__all__ = [
+    "GenerationConfig",
+    "GeneratedDemo",
+    "Segment",
+    "SourceDemo",
+    "generate",
+    "generate_one",
+    "grid_targets",
+    "perturb_targets",
+    "random_targets",
+]

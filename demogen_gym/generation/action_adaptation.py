@@ -1,0 +1,126 @@
+"""Action adaptation (the paper's TAMP step).
+
+Skill segments move rigidly with their object: with object poses ``T0`` (source) and
+``T0'`` (target), every EE target of the segment becomes ``T0' · T0^-1 · A`` — the EE
+keeps its pose relative to the object exactly. Motion segments are re-planned between the
+last pose of the previous skill (or the start pose) and the first pose of the next, by
+SE(3) interpolation or RRT-Connect when obstacles are given. Gripper commands are kept.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from demogen_gym.generation.motion_planning import Obstacles, interpolate_poses, plan_rrt_connect
+from demogen_gym.generation.source import Segment
+from demogen_gym.pose import GRIPPER, invert, matrix_to_pose, pose_to_matrix
+
+__all__ = ["AdaptedActions", "object_transforms", "adapt_actions"]
+
+_SAME = 1e-9
+
+
+@dataclass(frozen=True)
+class AdaptedActions:
+    """Actions of a generated demo and where each source segment went.
+
+    Attributes:
+        actions: ``(T', 8)`` float64 actions.
+        source_frame: ``(T',)`` the source frame each output frame comes from (for
+            motion frames: the source frame at the same fraction of the segment).
+        segments: the output frame range of each source segment.
+    """
+
+    actions: NDArray[np.float64]
+    source_frame: NDArray[np.int64]
+    segments: tuple[Segment, ...]
+
+
+def object_transforms(source_poses: NDArray[np.float64], target_poses: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(K, 4, 4)`` world-frame changes ``T0' · T0^-1`` of each object."""
+    return pose_to_matrix(target_poses) @ invert(pose_to_matrix(source_poses))
+
+
+def _motion_length(
+    seg: Segment, start: NDArray[np.float64], end: NDArray[np.float64], actions: NDArray[np.float64], mode: str
+) -> int:
+    if mode == "source":
+        return seg.length
+    # Keep the source's speed: frames = new distance / source distance per frame.
+    src = actions[max(seg.start - 1, 0) : seg.end + 1, :3]
+    per_step = np.linalg.norm(np.diff(src, axis=0), axis=1).mean() if len(src) > 1 else 0.0
+    dist = np.linalg.norm(end[:3, 3] - start[:3, 3])
+    return max(1, int(np.ceil(dist / per_step))) if per_step > 1e-6 else seg.length
+
+
+def adapt_actions(
+    actions: NDArray[np.float64],
+    segments: Sequence[Segment],
+    transforms: NDArray[np.float64],
+    motion_length: Literal["source", "speed"] = "source",
+    obstacles: Obstacles | None = None,
+    planning_bounds: tuple[Sequence[float], Sequence[float]] = ((-0.6, 0.3, 0.0), (0.6, 1.1, 0.6)),
+    seed: int = 0,
+) -> AdaptedActions:
+    """Adapt a source action sequence to new object poses.
+
+    Args:
+        actions: ``(T, 8)`` source actions.
+        segments: the parse of the source.
+        transforms: ``(K, 4, 4)`` per-object world-frame changes (:func:`object_transforms`).
+        motion_length: ``"source"`` keeps each motion's frame count, ``"speed"`` derives it
+            from the new distance at the source's speed.
+        obstacles: plan motions with RRT-Connect around these (interpolation otherwise).
+        planning_bounds: position search box for RRT-Connect.
+        seed: planner seed.
+
+    Returns:
+        The adapted actions, with per-frame provenance and the output segments.
+    """
+    actions = np.asarray(actions, float)
+    T_src = pose_to_matrix(actions[:, :7])
+    out: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
+    provenance: list[NDArray[np.int64]] = [None] * len(segments)  # type: ignore[list-item]
+    for i, seg in enumerate(segments):
+        if seg.kind == "skill":
+            if np.allclose(transforms[seg.obj], np.eye(4), atol=_SAME):
+                out[i] = actions[seg.start : seg.end].copy()  # bit-exact when nothing moved
+            else:
+                moved = transforms[seg.obj] @ T_src[seg.start : seg.end]
+                out[i] = np.concatenate([matrix_to_pose(moved), actions[seg.start : seg.end, GRIPPER : GRIPPER + 1]], 1)
+            provenance[i] = np.arange(seg.start, seg.end)
+    for i, seg in enumerate(segments):
+        if seg.kind != "motion":
+            continue
+        first = i == 0
+        prev_delta = np.eye(4) if first else transforms[segments[i - 1].obj]
+        next_delta = transforms[segments[i + 1].obj] if i + 1 < len(segments) else prev_delta
+        start = T_src[seg.start] if first else prev_delta @ T_src[seg.start - 1]
+        end = next_delta @ T_src[seg.end] if i + 1 < len(segments) else T_src[seg.end - 1]
+        unchanged = np.allclose(prev_delta, np.eye(4), atol=_SAME) and np.allclose(next_delta, np.eye(4), atol=_SAME)
+        n = seg.length if unchanged else _motion_length(seg, start, end, actions, motion_length)
+        # The first motion starts at the robot's start pose (alpha 0); inner motions step
+        # evenly strictly between their neighbouring skills.
+        alphas = np.arange(n) / n if first else (np.arange(n) + 1) / (n + 1)
+        src_idx = seg.start + np.minimum((alphas * seg.length).astype(int), seg.length - 1)
+        if unchanged:  # nothing moved: the source motion is the answer
+            out[i] = actions[seg.start : seg.end].copy()
+            provenance[i] = np.arange(seg.start, seg.end)
+            continue
+        if obstacles is not None:
+            poses = plan_rrt_connect(start, end, alphas, obstacles, planning_bounds, seed=seed + i)
+        else:
+            poses = interpolate_poses(start, end, alphas)
+        grip = actions[src_idx, GRIPPER : GRIPPER + 1]
+        out[i] = np.concatenate([matrix_to_pose(poses), grip], 1)
+        provenance[i] = src_idx
+    cursor, new_segments = 0, []
+    for seg, a in zip(segments, out, strict=True):
+        new_segments.append(Segment(seg.kind, cursor, cursor + len(a), seg.obj))
+        cursor += len(a)
+    return AdaptedActions(np.concatenate(out), np.concatenate(provenance).astype(np.int64), tuple(new_segments))

@@ -1,0 +1,193 @@
+"""``scripts/generate.py``: one source dataset in, a generated (resumable) dataset out.
+
+Example:
+    python scripts/generate.py --source data/source/pick_cube.zarr --n 100 --mode random \\
+        --seed 0 --out data/generated/pick_cube.zarr
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from demogen_gym import keys
+from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
+from demogen_gym.exceptions import DatasetError, DemoGenError
+from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset, workspace_from_dataset
+from demogen_gym.generation.motion_planning import BoxObstacle, Obstacles
+from demogen_gym.generation.parsing import describe_segments
+from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source
+from demogen_gym.generation.source import GenerationError
+from demogen_gym.generation.target_configurations import (
+    grid_targets,
+    nearest_source,
+    perturb_targets,
+    random_targets,
+    validate_targets,
+)
+
+__all__ = ["GenerateArgs", "run_generation", "main"]
+
+_CONFIG_KEYS = {"parse_threshold", "manual_segments", "motion_length", "obstacles", "perturb_offset"}
+
+
+@dataclass(frozen=True)
+class GenerateArgs:
+    """Everything a generation run depends on (stored in the output to resume safely)."""
+
+    source: str
+    n: int
+    mode: str = "random"
+    perturb: bool = False
+    seed: int = 0
+    config: dict[str, Any] | None = None
+
+    def identity(self) -> dict[str, Any]:
+        """The fields that must match for a run to resume another's output."""
+        return {
+            "source": str(Path(self.source).resolve()),
+            "n": self.n,
+            "mode": self.mode,
+            "perturb": self.perturb,
+            "seed": self.seed,
+            "config": self.config or {},
+        }
+
+
+def load_config(path: str | Path) -> dict[str, Any]:
+    """Read a TOML or JSON generation config.
+
+    Raises:
+        GenerationError: for an unreadable file or unknown keys.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+        cfg = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (OSError, ValueError) as err:
+        raise GenerationError(f"{path}: cannot read the generation config ({err})") from None
+    unknown = set(cfg) - _CONFIG_KEYS
+    if unknown:
+        raise GenerationError(f"{path}: unknown config keys {sorted(unknown)}; allowed: {sorted(_CONFIG_KEYS)}")
+    return cfg
+
+
+def _generation_config(cfg: dict[str, Any], default_threshold: float, seed: int) -> GenerationConfig:
+    obstacles = None
+    if cfg.get("obstacles"):
+        o = cfg["obstacles"]
+        obstacles = Obstacles(
+            points=np.asarray(o["points"], float) if o.get("points") else None,
+            boxes=tuple(BoxObstacle(tuple(b["low"]), tuple(b["high"])) for b in o.get("boxes", [])),
+            clearance=float(o.get("clearance", 0.03)),
+        )
+    threshold = cfg.get("parse_threshold", default_threshold)
+    manual = cfg.get("manual_segments")
+    return GenerationConfig(
+        parse_threshold=tuple(threshold) if isinstance(threshold, list) else float(threshold),
+        manual_segments=tuple(tuple(r) for r in manual) if manual else None,
+        motion_length=cfg.get("motion_length", "source"),
+        obstacles=obstacles,
+        seed=seed,
+    )
+
+
+def make_targets(args: GenerateArgs, workspace: Any) -> np.ndarray:
+    """The run's target configurations (deterministic in the arguments)."""
+    base = math.ceil(args.n / 9) if args.perturb else args.n
+    if args.mode == "grid":
+        targets = grid_targets(workspace, base)
+    elif args.mode == "random":
+        targets = random_targets(workspace, base, args.seed)
+    else:
+        raise GenerationError(f"mode must be 'grid' or 'random', got {args.mode!r}")
+    if args.perturb:
+        targets = perturb_targets(targets, workspace, float((args.config or {}).get("perturb_offset", 0.015)))
+    return validate_targets(targets[: args.n], workspace)
+
+
+def run_generation(args: GenerateArgs, out: str | Path, overwrite: bool = False, progress: bool = True) -> int:
+    """Generate ``args.n`` episodes into ``out``, resuming a partial ``out`` of the same run.
+
+    Returns:
+        The number of episodes written by this call.
+
+    Raises:
+        DemoGenError: for bad input (unreadable source, missing labels, bad targets, a
+            parse without skill segments, an ``out`` made by a different run).
+    """
+    ds = load_dataset(args.source)
+    sources = sources_from_dataset(ds)
+    workspace = workspace_from_dataset(ds, "generation")
+    cfg = _generation_config(args.config or {}, float(ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)), args.seed)
+    parsed = [parse_source(s, cfg) for s in sources]
+    for p in parsed:
+        print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
+    targets = make_targets(args, workspace)
+
+    out = Path(out)
+    identity = args.identity()
+    if out.exists() and not overwrite:
+        writer = DemoWriter.open(out)
+        previous = load_dataset(out, repair=True).attrs.get(keys.ATTR_GENERATION)
+        if previous != identity:
+            raise DatasetError(f"{out}: exists and was made by a different run ({previous}); use --overwrite or another --out")
+    else:
+        info = DatasetInfo(
+            env_id=ds.info.env_id,
+            env_kwargs=dict(ds.info.env_kwargs),
+            object_names=ds.info.object_names,
+            camera_intrinsics=ds.info.camera_intrinsics,
+            camera_extrinsics=ds.info.camera_extrinsics,
+            camera_resolution=ds.info.camera_resolution,
+        )
+        writer = DemoWriter.create(out, info, overwrite=True)
+        for name in (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE):
+            if name in ds.attrs:
+                writer.set_attr(name, ds.attrs[name])
+        writer.set_attr(keys.ATTR_GENERATION, identity)
+    done = writer.num_episodes
+    poses = [s.object_poses for s in sources]
+    written = 0
+    for i in tqdm(range(done, len(targets)), desc="generate", unit="demo", disable=not progress, initial=done, total=len(targets)):
+        p = parsed[nearest_source(targets[i], poses)]
+        config_i = GenerationConfig(**{**cfg.__dict__, "seed": args.seed * 100_003 + i})
+        demo = generate_one(p, targets[i], config_i)
+        writer.append(episode_from_generated(demo, p.source.first_frame_labels, seed=i))
+        written += 1
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of ``scripts/generate.py``."""
+    parser = argparse.ArgumentParser(description="DemoGen: generate spatially augmented demos from source demos.")
+    parser.add_argument("--source", required=True, help="source dataset (.zarr from scripts/collect.py)")
+    parser.add_argument("--n", type=int, default=100, help="number of generated demos")
+    parser.add_argument("--mode", choices=("grid", "random"), default="random", help="target layout")
+    parser.add_argument("--perturb", action="store_true", help="each target x a 3x3 grid of +-1.5 cm (paper)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--config", default=None, help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset")
+    parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
+    parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")
+    a = parser.parse_args(argv)
+    if a.n <= 0:
+        parser.error(f"--n must be positive, got {a.n}")
+    try:
+        config = load_config(a.config) if a.config else None
+        args = GenerateArgs(a.source, a.n, a.mode, a.perturb, a.seed, config)
+        written = run_generation(args, a.out, a.overwrite)
+    except DemoGenError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    ds = load_dataset(a.out)
+    print(f"{a.out}: {ds.num_episodes} episodes ({written} written now), {ds.num_steps} obs-action pairs")
+    return 0

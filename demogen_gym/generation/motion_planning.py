@@ -1,0 +1,158 @@
+"""Motion segments: SE(3) interpolation between poses, and OMPL RRT-Connect around obstacles.
+
+A motion segment of a generated demo connects the last pose of one (transformed) skill
+segment to the first pose of the next. Without obstacles the path is the SE(3)
+interpolation — linear in position, slerp in orientation. With obstacles (points or
+axis-aligned boxes to keep a clearance from) the position path is planned by OMPL's
+RRT-Connect in R^3, shortened, and resampled by arc length; orientation is slerped along
+the arc length.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation, Slerp
+
+from demogen_gym.exceptions import DemoGenError
+
+__all__ = ["BoxObstacle", "Obstacles", "PlanningError", "interpolate_poses", "plan_rrt_connect", "path_clearance"]
+
+
+class PlanningError(DemoGenError, RuntimeError):
+    """No collision-free motion was found."""
+
+
+@dataclass(frozen=True)
+class BoxObstacle:
+    """An axis-aligned box (world frame) the EE must keep clear of."""
+
+    low: tuple[float, float, float]
+    high: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """What a motion must avoid, and by how much.
+
+    Attributes:
+        points: ``(M, 3)`` obstacle points (e.g. an obstacle's point cloud).
+        boxes: axis-aligned boxes.
+        clearance: minimum EE distance (m) from every point and box.
+    """
+
+    points: NDArray[np.float64] | None = None
+    boxes: tuple[BoxObstacle, ...] = ()
+    clearance: float = 0.03
+
+    def distance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance of each row of ``p`` ``(Q, 3)`` to the nearest obstacle."""
+        p = np.atleast_2d(p)
+        d = np.full(len(p), np.inf)
+        if self.points is not None and len(self.points):
+            from scipy.spatial import cKDTree
+
+            d = np.minimum(d, cKDTree(self.points).query(p)[0])
+        for box in self.boxes:
+            gap = np.maximum(np.maximum(np.asarray(box.low) - p, p - np.asarray(box.high)), 0.0)
+            d = np.minimum(d, np.linalg.norm(gap, axis=1))
+        return d
+
+
+def interpolate_poses(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> NDArray[np.float64]:
+    """Poses ``(len(alphas), 4, 4)`` between two 4x4 poses: lerp position, slerp rotation.
+
+    ``alpha = 0`` gives ``start`` and ``alpha = 1`` gives ``end`` exactly.
+    """
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    alphas = np.asarray(alphas, float)
+    rots = Rotation.from_matrix(np.stack([start[:3, :3], end[:3, :3]]))
+    out = np.tile(np.eye(4), (len(alphas), 1, 1))
+    out[:, :3, :3] = Slerp([0.0, 1.0], rots)(np.clip(alphas, 0.0, 1.0)).as_matrix()
+    out[:, :3, 3] = (1 - alphas)[:, None] * start[:3, 3] + alphas[:, None] * end[:3, 3]
+    # Slerp rounds; the end points must be the neighbouring skill poses bit for bit.
+    out[alphas == 0.0] = start
+    out[alphas == 1.0] = end
+    return out
+
+
+def path_clearance(positions: ArrayLike, obstacles: Obstacles) -> float:
+    """Smallest obstacle distance along a polyline, checked every 5 mm."""
+    pts = np.asarray(positions, float)
+    dense = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.005)) + 1)
+        dense.append(a + np.linspace(0, 1, n)[1:, None] * (b - a))
+    return float(obstacles.distance(np.concatenate(dense)).min())
+
+
+def plan_rrt_connect(
+    start: ArrayLike,
+    end: ArrayLike,
+    alphas: ArrayLike,
+    obstacles: Obstacles,
+    bounds: tuple[Sequence[float], Sequence[float]],
+    seed: int = 0,
+    timeout: float = 1.0,
+) -> NDArray[np.float64]:
+    """Collision-free poses between two 4x4 poses, sampled at arc-length fractions ``alphas``.
+
+    Args:
+        start: 4x4 start pose (its position must be collision-free).
+        end: 4x4 goal pose.
+        alphas: fractions of the path length at which to return poses.
+        obstacles: what to avoid and the clearance.
+        bounds: ``(low, high)`` of the position search space.
+        seed: OMPL's random seed (plans are deterministic under a seed).
+        timeout: planning time limit (s).
+
+    Raises:
+        PlanningError: if an end point violates the clearance or no path is found.
+    """
+    import ompl.base as ob
+    import ompl.geometric as og
+    import ompl.util as ou
+
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    for name, pose in (("start", start), ("goal", end)):
+        if obstacles.distance(pose[:3, 3])[0] < obstacles.clearance:
+            raise PlanningError(
+                f"motion {name} {np.round(pose[:3, 3], 4).tolist()} is within the clearance "
+                f"{obstacles.clearance} m of an obstacle"
+            )
+    direct = interpolate_poses(start, end, np.linspace(0, 1, 50))
+    if path_clearance(direct[:, :3, 3], obstacles) >= obstacles.clearance:
+        return interpolate_poses(start, end, alphas)
+
+    ou.setLogLevel(ou.LOG_WARN)
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects seed 0
+    space = ob.RealVectorStateSpace(3)
+    rv = ob.RealVectorBounds(3)
+    for i in range(3):
+        rv.setLow(i, float(bounds[0][i]))
+        rv.setHigh(i, float(bounds[1][i]))
+    space.setBounds(rv)
+    setup = og.SimpleSetup(space)
+    clearance = obstacles.clearance
+    setup.setStateValidityChecker(lambda s: bool(obstacles.distance(np.array([[s[0], s[1], s[2]]]))[0] >= clearance))
+    setup.getSpaceInformation().setStateValidityCheckingResolution(0.002)
+    a, b = space.allocState(), space.allocState()
+    for i in range(3):
+        a[i], b[i] = float(start[i, 3]), float(end[i, 3])
+    setup.setStartAndGoalStates(a, b)
+    setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
+    if not setup.solve(timeout) or not setup.haveExactSolutionPath():
+        raise PlanningError(f"RRT-Connect found no path from {start[:3, 3].round(3).tolist()} to {end[:3, 3].round(3).tolist()}")
+    setup.simplifySolution(timeout)
+    path = setup.getSolutionPath()
+    way = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
+    # Resample by arc length; orientation follows the same fraction of the path.
+    seg = np.linalg.norm(np.diff(way, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)]) / max(seg.sum(), 1e-12)
+    alphas = np.asarray(alphas, float)
+    out = interpolate_poses(start, end, alphas)
+    out[:, :3, 3] = np.stack([np.interp(alphas, s, way[:, i]) for i in range(3)], axis=1)
+    return out

@@ -1,0 +1,109 @@
+"""Parsing a source demo into alternating motion and skill segments.
+
+A frame belongs to the skill segment of object k while the EE is within a threshold of
+the centre of object k's first-frame points (the only object information a real robot
+has). Frames before the first skill are a motion from the start pose; frames between two
+skills are a motion; frames after the last skill (a lift or retreat that carries on from
+it) are kept with the last skill. A manual list of frame ranges overrides the automatic
+parse.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from demogen_gym.generation.source import GenerationError, Segment, SourceDemo
+
+__all__ = ["object_centres", "parse_segments", "describe_segments"]
+
+
+def object_centres(source: SourceDemo) -> NDArray[np.float64]:
+    """``(K, 3)`` centre of each object's first-frame points."""
+    pts = source.point_clouds[0][:, :3]
+    return np.stack([pts[source.first_frame_labels == k].mean(0) for k in range(1, len(source.object_names) + 1)])
+
+
+def _first_run(mask: NDArray[np.bool_], max_gap: int) -> tuple[int, int] | None:
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
+        return None
+    breaks = np.flatnonzero(np.diff(idx) > max_gap + 1)
+    end = idx[breaks[0]] if len(breaks) else idx[-1]
+    return int(idx[0]), int(end) + 1
+
+
+def parse_segments(
+    source: SourceDemo,
+    threshold: float | Sequence[float] = 0.05,
+    manual: Sequence[tuple[int, int]] | None = None,
+    max_gap: int = 3,
+) -> tuple[Segment, ...]:
+    """Split ``source`` into motion and skill segments covering all its frames.
+
+    Args:
+        source: the source demo.
+        threshold: EE-to-object-centre distance (m) under which a frame is in contact;
+            one value, or one per object.
+        manual: per object, in object order, its skill's ``(start, end)`` frames — skips
+            the automatic parse.
+        max_gap: frames out of range inside a skill that do not end it (noise).
+
+    Returns:
+        Segments in time order, alternating, covering ``[0, T)``.
+
+    Raises:
+        GenerationError: if an object has no skill frames (naming it and the closest
+            the EE came), or the manual ranges are invalid.
+    """
+    t_len, k_len = source.length, len(source.object_names)
+    if manual is not None:
+        if len(manual) != k_len:
+            raise GenerationError(f"manual parse needs one (start, end) per object {list(source.object_names)}, got {list(manual)}")
+        runs = [(int(s), int(e)) for s, e in manual]
+        for (s, e), name in zip(runs, source.object_names, strict=True):
+            if not 0 <= s < e <= t_len:
+                raise GenerationError(f"manual skill range ({s}, {e}) of {name!r} is not inside [0, {t_len}]")
+    else:
+        thr = np.broadcast_to(np.asarray(threshold, float), (k_len,))
+        if np.any(thr <= 0):
+            raise GenerationError(f"parse thresholds must be positive, got {thr.tolist()}")
+        dist = np.linalg.norm(source.agent_pos[:, None, :3] - object_centres(source)[None], axis=2)
+        runs = []
+        for k, name in enumerate(source.object_names):
+            run = _first_run(dist[:, k] < thr[k], max_gap)
+            if run is None:
+                raise GenerationError(
+                    f"the parse finds no skill segment for object {name!r}: the EE comes no closer than "
+                    f"{dist[:, k].min():.3f} m to its centre (threshold {thr[k]:.3f} m)"
+                )
+            runs.append(run)
+    order = sorted(range(k_len), key=lambda k: runs[k][0])
+    segments: list[Segment] = []
+    cursor = 0
+    for j, k in enumerate(order):
+        start, end = runs[k]
+        if start < cursor:
+            raise GenerationError(
+                f"skills overlap: {source.object_names[k]!r} starts at frame {start} before the previous skill ends ({cursor})"
+            )
+        if j + 1 < len(order):
+            end = min(end, runs[order[j + 1]][0])
+        else:
+            end = t_len  # the tail after the last contact carries on with the last skill
+        if start > cursor:
+            segments.append(Segment("motion", cursor, start))
+        segments.append(Segment("skill", start, end, obj=k))
+        cursor = end
+    return tuple(segments)
+
+
+def describe_segments(segments: Sequence[Segment], object_names: Sequence[str]) -> str:
+    """One line per segment, e.g. ``skill  [ 20,  44) cube`` — the printed parse."""
+    lines = []
+    for s in segments:
+        what = object_names[s.obj] if s.obj is not None else ""
+        lines.append(f"{s.kind:<6} [{s.start:4d}, {s.end:4d}) {what}".rstrip())
+    return "\n".join(lines)

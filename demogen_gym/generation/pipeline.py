@@ -1,0 +1,106 @@
+"""The whole generation: parse each source once, then adapt and synthesise per target.
+
+Example:
+    >>> demos = generate([source], targets, GenerationConfig(parse_threshold=0.05))  # doctest: +SKIP
+    >>> demos[0].actions.shape  # doctest: +SKIP
+    (44, 8)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from demogen_gym.generation.action_adaptation import adapt_actions, object_transforms
+from demogen_gym.generation.motion_planning import Obstacles
+from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse_source, synthesize_observations
+from demogen_gym.generation.parsing import parse_segments
+from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
+from demogen_gym.generation.target_configurations import nearest_source
+
+__all__ = ["GenerationConfig", "ParsedSource", "parse_source", "generate", "generate_one"]
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Every knob of the generation.
+
+    Attributes:
+        parse_threshold: EE-to-object distance (m) of a skill; one value or one per object.
+        manual_segments: per object ``(start, end)`` skill frames, overriding the parse.
+        motion_length: ``"source"`` (keep frame counts) or ``"speed"`` (source speed).
+        obstacles: plan motions with RRT-Connect around these.
+        planning_bounds: RRT-Connect position search box.
+        seed: planner seed.
+    """
+
+    parse_threshold: float | tuple[float, ...] = 0.05
+    manual_segments: tuple[tuple[int, int], ...] | None = None
+    motion_length: Literal["source", "speed"] = "source"
+    obstacles: Obstacles | None = None
+    planning_bounds: tuple[tuple[float, float, float], tuple[float, float, float]] = ((-0.6, 0.3, 0.0), (0.6, 1.1, 0.6))
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.motion_length not in ("source", "speed"):
+            raise ValueError(f"motion_length must be 'source' or 'speed', got {self.motion_length!r}")
+
+
+@dataclass(frozen=True)
+class ParsedSource:
+    """A source with its parse and synthesis analysis (computed once, used per target)."""
+
+    source: SourceDemo
+    segments: tuple[Segment, ...]
+    analysis: SourceAnalysis
+
+
+def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
+    """Parse a source and precompute what synthesis needs."""
+    segments = parse_segments(source, config.parse_threshold, config.manual_segments)
+    if not any(s.kind == "skill" for s in segments):
+        raise GenerationError("the parse finds no skill segment")
+    return ParsedSource(source, segments, analyse_source(source, segments))
+
+
+def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConfig) -> GeneratedDemo:
+    """One generated demo of ``parsed`` for the ``(K, 7)`` object configuration ``target``."""
+    source = parsed.source
+    target = np.asarray(target, float)
+    if target.shape != source.object_poses.shape:
+        raise GenerationError(f"target must be (K={len(source.object_names)}, 7), got {target.shape}")
+    transforms = object_transforms(source.object_poses, target)
+    adapted = adapt_actions(
+        source.actions, parsed.segments, transforms, config.motion_length, config.obstacles, config.planning_bounds, config.seed
+    )
+    agent, clouds, stages = synthesize_observations(source, parsed.analysis, adapted.actions, adapted.source_frame, transforms)
+    return GeneratedDemo(
+        actions=adapted.actions.astype(np.float32),
+        agent_pos=agent,
+        point_clouds=clouds,
+        target_poses=target,
+        source_index=source.index,
+        segments=adapted.segments,
+        stages=stages,
+    )
+
+
+def generate(
+    sources: SourceDemo | Sequence[SourceDemo], targets: ArrayLike, config: GenerationConfig | None = None
+) -> list[GeneratedDemo]:
+    """Generated demos for each ``(K, 7)`` target of ``targets`` ``(M, K, 7)``.
+
+    With several sources, each target is adapted from the source whose initial object
+    configuration is nearest.
+    """
+    config = config or GenerationConfig()
+    sources = [sources] if isinstance(sources, SourceDemo) else list(sources)
+    if not sources:
+        raise GenerationError("no source demo given")
+    parsed = [parse_source(s, config) for s in sources]
+    poses = [s.object_poses for s in sources]
+    return [generate_one(parsed[nearest_source(t, poses)], t, config) for t in np.asarray(targets, float)]
