@@ -45,6 +45,8 @@ __all__ = [
     "quat_to_yaw",
     "quat_angle",
     "make_action",
+    "quat_multiply",
+    "quat_conjugate",
 ]
 
 POS = slice(0, 3)
@@ -157,3 +159,27 @@ def make_action(pos: ArrayLike, quat: ArrayLike, gripper: float) -> NDArray[np.f
     return np.concatenate(
         [np.asarray(pos, dtype=np.float64), normalize_quat(quat), [float(gripper)]]
     ).astype(np.float32)
+
+
+def quat_multiply(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Hamilton product ``a ⊗ b`` of w,x,y,z quaternions (rotation ``b`` then ``a``), batched.
+
+    Pure numpy: on a hot path (a quaternion per generated frame) scipy's per-call
+    overhead dominates.
+    """
+    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conjugate(q: ArrayLike) -> NDArray[np.float64]:
+    """Conjugate (the inverse, for unit quaternions) of w,x,y,z quaternion(s)."""
+    return np.asarray(q, float) * np.array([1.0, -1.0, -1.0, -1.0])

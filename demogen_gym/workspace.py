@@ -17,28 +17,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
-from demogen_gym.pose import POSE_DIM, normalize_quat, quat_to_matrix, yaw_quat
+from demogen_gym.pose import POSE_DIM, normalize_quat, quat_multiply, quat_to_matrix, yaw_quat
 
-__all__ = ["ObjectRange", "Workspace", "quat_multiply"]
+__all__ = ["ObjectRange", "Workspace"]
 
 _EPS = 1e-6
 _Z_TOL = 1e-3
 _TILT_TOL = 1e-3
-
-
-def quat_multiply(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Hamilton product ``a ⊗ b`` of w,x,y,z quaternions (rotation ``b`` then ``a``)."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,16 @@ from numpy.typing import NDArray
 
 from demogen_gym.generation.motion_planning import Obstacles, interpolate_poses, plan_rrt_connect
 from demogen_gym.generation.source import Segment
-from demogen_gym.pose import GRIPPER, invert, matrix_to_pose, pose_to_matrix
+from demogen_gym.pose import (
+    GRIPPER,
+    QUAT,
+    canonical_quat,
+    invert,
+    matrix_to_pose,
+    matrix_to_quat,
+    pose_to_matrix,
+    quat_multiply,
+)
 
 __all__ = ["AdaptedActions", "object_transforms", "adapt_actions"]
 
@@ -34,16 +43,22 @@ class AdaptedActions:
         source_frame: ``(T',)`` the source frame each output frame comes from (for
             motion frames: the source frame at the same fraction of the segment).
         segments: the output frame range of each source segment.
+        matrices: ``(T', 4, 4)`` the actions' poses as matrices (synthesis needs them).
     """
 
     actions: NDArray[np.float64]
     source_frame: NDArray[np.int64]
     segments: tuple[Segment, ...]
+    matrices: NDArray[np.float64] | None = None
 
 
 def object_transforms(source_poses: NDArray[np.float64], target_poses: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(K, 4, 4)`` world-frame changes ``T0' · T0^-1`` of each object."""
     return pose_to_matrix(target_poses) @ invert(pose_to_matrix(source_poses))
+
+
+def _is_identity(T: NDArray[np.float64]) -> bool:
+    return float(np.abs(T - np.eye(4)).max()) <= _SAME
 
 
 def _motion_length(
@@ -66,6 +81,7 @@ def adapt_actions(
     obstacles: Obstacles | None = None,
     planning_bounds: tuple[Sequence[float], Sequence[float]] = ((-0.6, 0.3, 0.0), (0.6, 1.1, 0.6)),
     seed: int = 0,
+    source_matrices: NDArray[np.float64] | None = None,
 ) -> AdaptedActions:
     """Adapt a source action sequence to new object poses.
 
@@ -78,21 +94,28 @@ def adapt_actions(
         obstacles: plan motions with RRT-Connect around these (interpolation otherwise).
         planning_bounds: position search box for RRT-Connect.
         seed: planner seed.
+        source_matrices: ``(T, 4, 4)`` of ``actions`` if already computed (saves time).
 
     Returns:
         The adapted actions, with per-frame provenance and the output segments.
     """
     actions = np.asarray(actions, float)
-    T_src = pose_to_matrix(actions[:, :7])
+    T_src = pose_to_matrix(actions[:, :7]) if source_matrices is None else source_matrices
+    # Quaternions of the object changes, composed directly (cheaper than matrix -> quat).
+    q_delta = matrix_to_quat(transforms[:, :3, :3])
     out: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
+    mats: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
     provenance: list[NDArray[np.int64]] = [None] * len(segments)  # type: ignore[list-item]
     for i, seg in enumerate(segments):
         if seg.kind == "skill":
-            if np.allclose(transforms[seg.obj], np.eye(4), atol=_SAME):
+            mats[i] = transforms[seg.obj] @ T_src[seg.start : seg.end]
+            if _is_identity(transforms[seg.obj]):
                 out[i] = actions[seg.start : seg.end].copy()  # bit-exact when nothing moved
+                mats[i] = T_src[seg.start : seg.end]
             else:
-                moved = transforms[seg.obj] @ T_src[seg.start : seg.end]
-                out[i] = np.concatenate([matrix_to_pose(moved), actions[seg.start : seg.end, GRIPPER : GRIPPER + 1]], 1)
+                quat = canonical_quat(quat_multiply(q_delta[seg.obj], actions[seg.start : seg.end, QUAT]))
+                grip = actions[seg.start : seg.end, GRIPPER : GRIPPER + 1]
+                out[i] = np.concatenate([mats[i][:, :3, 3], quat, grip], 1)
             provenance[i] = np.arange(seg.start, seg.end)
     for i, seg in enumerate(segments):
         if seg.kind != "motion":
@@ -102,7 +125,7 @@ def adapt_actions(
         next_delta = transforms[segments[i + 1].obj] if i + 1 < len(segments) else prev_delta
         start = T_src[seg.start] if first else prev_delta @ T_src[seg.start - 1]
         end = next_delta @ T_src[seg.end] if i + 1 < len(segments) else T_src[seg.end - 1]
-        unchanged = np.allclose(prev_delta, np.eye(4), atol=_SAME) and np.allclose(next_delta, np.eye(4), atol=_SAME)
+        unchanged = _is_identity(prev_delta) and _is_identity(next_delta)
         n = seg.length if unchanged else _motion_length(seg, start, end, actions, motion_length)
         # The first motion starts at the robot's start pose (alpha 0); inner motions step
         # evenly strictly between their neighbouring skills.
@@ -110,6 +133,7 @@ def adapt_actions(
         src_idx = seg.start + np.minimum((alphas * seg.length).astype(int), seg.length - 1)
         if unchanged:  # nothing moved: the source motion is the answer
             out[i] = actions[seg.start : seg.end].copy()
+            mats[i] = T_src[seg.start : seg.end]
             provenance[i] = np.arange(seg.start, seg.end)
             continue
         if obstacles is not None:
@@ -118,9 +142,12 @@ def adapt_actions(
             poses = interpolate_poses(start, end, alphas)
         grip = actions[src_idx, GRIPPER : GRIPPER + 1]
         out[i] = np.concatenate([matrix_to_pose(poses), grip], 1)
+        mats[i] = poses
         provenance[i] = src_idx
     cursor, new_segments = 0, []
     for seg, a in zip(segments, out, strict=True):
         new_segments.append(Segment(seg.kind, cursor, cursor + len(a), seg.obj))
         cursor += len(a)
-    return AdaptedActions(np.concatenate(out), np.concatenate(provenance).astype(np.int64), tuple(new_segments))
+    return AdaptedActions(
+        np.concatenate(out), np.concatenate(provenance).astype(np.int64), tuple(new_segments), np.concatenate(mats)
+    )

@@ -15,11 +15,19 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import DemoGenError
 
-__all__ = ["BoxObstacle", "Obstacles", "PlanningError", "interpolate_poses", "plan_rrt_connect", "path_clearance"]
+__all__ = [
+    "BoxObstacle",
+    "Obstacles",
+    "PlanningError",
+    "interpolate_poses",
+    "plan_rrt_connect",
+    "path_clearance",
+    "slerp_matrices",
+]
 
 
 class PlanningError(DemoGenError, RuntimeError):
@@ -69,14 +77,24 @@ def interpolate_poses(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> ND
     """
     start, end = np.asarray(start, float), np.asarray(end, float)
     alphas = np.asarray(alphas, float)
-    rots = Rotation.from_matrix(np.stack([start[:3, :3], end[:3, :3]]))
     out = np.tile(np.eye(4), (len(alphas), 1, 1))
-    out[:, :3, :3] = Slerp([0.0, 1.0], rots)(np.clip(alphas, 0.0, 1.0)).as_matrix()
+    out[:, :3, :3] = slerp_matrices(start[:3, :3], end[:3, :3], np.clip(alphas, 0.0, 1.0))
     out[:, :3, 3] = (1 - alphas)[:, None] * start[:3, 3] + alphas[:, None] * end[:3, 3]
     # Slerp rounds; the end points must be the neighbouring skill poses bit for bit.
     out[alphas == 0.0] = start
     out[alphas == 1.0] = end
     return out
+
+
+def slerp_matrices(R0: NDArray[np.float64], R1: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotations ``(len(alphas), 3, 3)`` on the geodesic from ``R0`` to ``R1``.
+
+    Same result as scipy's ``Slerp`` (tested), computed as ``R0 · exp(alpha · log(R0^T R1))``
+    with one rotation-vector conversion: scipy's Slerp costs ~0.3 ms to build, which is the
+    whole per-trajectory budget of the generator.
+    """
+    rel = Rotation.from_matrix(R0.T @ R1).as_rotvec()
+    return R0 @ Rotation.from_rotvec(alphas[:, None] * rel).as_matrix()
 
 
 def path_clearance(positions: ArrayLike, obstacles: Obstacles) -> float:

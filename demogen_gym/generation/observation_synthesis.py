@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.generation.source import Segment, SourceDemo
-from demogen_gym.pose import GRIPPER, invert, matrix_to_pose, pose_to_matrix
+from demogen_gym.pose import GRIPPER, QUAT, canonical_quat, invert, pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = ["TODO", "DOING", "DONE", "SourceAnalysis", "analyse_source", "synthesize_observations"]
 
@@ -46,14 +46,16 @@ class SourceAnalysis:
             0 for robot and held-object points.
         freeze_frame: ``(K,)`` source frame from which each object is done (T if never).
         ee_source: ``(T, 4, 4)`` source EE targets ``A_t``.
-        obs_source: ``(T, 4, 4)`` observed source EE poses ``o_t``.
+        ee_inverse: ``(T, 4, 4)`` their inverses.
+        ee_quat_inverse: ``(T, 4)`` conjugates of their quaternions.
     """
 
     stage: NDArray[np.int8]
     group: NDArray[np.int8]
     freeze_frame: NDArray[np.int64]
     ee_source: NDArray[np.float64]
-    obs_source: NDArray[np.float64]
+    ee_inverse: NDArray[np.float64]
+    ee_quat_inverse: NDArray[np.float64]
 
 
 def _skill_of(segments: Sequence[Segment], k: int) -> Segment:
@@ -94,7 +96,7 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment]) -> SourceAna
         inside = np.all((local >= lo) & (local <= hi), axis=2)
         visible = (stage[:, k] != DOING)[:, None] & inside & (group == 0)
         group[visible] = k + 1
-    return SourceAnalysis(stage, group, freeze, A, O)
+    return SourceAnalysis(stage, group, freeze, A, invert(A), quat_conjugate(source.actions[:, QUAT]))
 
 
 def synthesize_observations(
@@ -103,6 +105,7 @@ def synthesize_observations(
     actions: NDArray[np.float64],
     source_frame: NDArray[np.int64],
     transforms: NDArray[np.float64],
+    action_matrices: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.int8]]:
     """Proprio, point clouds and object stages of a generated demo.
 
@@ -112,27 +115,34 @@ def synthesize_observations(
         actions: ``(T', 8)`` adapted actions.
         source_frame: ``(T',)`` source frame of each output frame.
         transforms: ``(K, 4, 4)`` per-object configuration changes.
+        action_matrices: ``(T', 4, 4)`` of ``actions`` if already computed.
 
     Returns:
         ``agent_pos`` ``(T', 8)``, ``point_cloud`` ``(T', N, D)`` and stages ``(T', K)``.
     """
     s = source_frame
-    change = pose_to_matrix(actions[:, :7]) @ invert(analysis.ee_source[s])  # C_t = Â_t A_t^-1
-    agent = np.concatenate([matrix_to_pose(change @ analysis.obs_source[s]), source.agent_pos[s, GRIPPER:]], 1)
-    clouds = source.point_clouds[s].copy()
-    xyz = clouds[..., :3].astype(np.float64)
+    mats = pose_to_matrix(actions[:, :7]) if action_matrices is None else action_matrices
+    change = mats @ analysis.ee_inverse[s]  # C_t = Â_t A_t^-1
+    # o' = C_t o_t: position by the matrix, orientation by quaternion products.
+    obs_pos = np.einsum("tij,tj->ti", change[:, :3, :3], source.agent_pos[s, :3]) + change[:, :3, 3]
+    q_change = quat_multiply(actions[:, QUAT], analysis.ee_quat_inverse[s])
+    obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
+    agent = np.concatenate([obs_pos, obs_quat, source.agent_pos[s, GRIPPER:]], 1).astype(np.float32)
+
+    clouds = source.point_clouds[s]  # a gathered copy
+    xyz = clouds[..., :3]
+    R = change[:, :3, :3].astype(np.float32)
+    out = np.matmul(xyz, np.swapaxes(R, 1, 2)) + change[:, None, :3, 3].astype(np.float32)
     group = analysis.group[s]
-    out = xyz @ np.swapaxes(change[:, :3, :3], 1, 2) + change[:, None, :3, 3]
-    k_len = transforms.shape[0]
-    for k in range(k_len):
-        sel = group == k + 1
-        if not sel.any():
+    for k in range(transforms.shape[0]):
+        f, n = np.nonzero(group == k + 1)
+        if len(f) == 0:
             continue
         # To-do points move with the object; done points stay as the hand left them.
         released = np.flatnonzero(s >= analysis.freeze_frame[k])
         frozen = change[released[0]] if len(released) else transforms[k]
-        per_frame = np.where((analysis.stage[s, k] == DONE)[:, None, None], frozen, transforms[k])
-        moved = xyz @ np.swapaxes(per_frame[:, :3, :3], 1, 2) + per_frame[:, None, :3, 3]
-        out[sel] = moved[sel]
+        done = analysis.stage[s[f], k] == DONE
+        T = np.where(done[:, None, None], frozen, transforms[k]).astype(np.float32)
+        out[f, n] = np.einsum("mij,mj->mi", T[:, :3, :3], xyz[f, n]) + T[:, :3, 3]
     clouds[..., :3] = out
-    return agent.astype(np.float32), clouds.astype(np.float32), analysis.stage[s]
+    return agent, clouds.astype(np.float32, copy=False), analysis.stage[s]

@@ -75,9 +75,18 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         raise GenerationError(f"target must be (K={len(source.object_names)}, 7), got {target.shape}")
     transforms = object_transforms(source.object_poses, target)
     adapted = adapt_actions(
-        source.actions, parsed.segments, transforms, config.motion_length, config.obstacles, config.planning_bounds, config.seed
+        source.actions,
+        parsed.segments,
+        transforms,
+        config.motion_length,
+        config.obstacles,
+        config.planning_bounds,
+        config.seed,
+        source_matrices=parsed.analysis.ee_source,
     )
-    agent, clouds, stages = synthesize_observations(source, parsed.analysis, adapted.actions, adapted.source_frame, transforms)
+    agent, clouds, stages = synthesize_observations(
+        source, parsed.analysis, adapted.actions, adapted.source_frame, transforms, adapted.matrices
+    )
     return GeneratedDemo(
         actions=adapted.actions.astype(np.float32),
         agent_pos=agent,
