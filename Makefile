@@ -10,10 +10,18 @@ export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.cache/mesa
 setup:
 	@scripts/setup.sh $(VENV)
 
-# Main job: collect a PickCube source demo and save a picture of it.
+# Main job: collect one PickCube source demo -> generate 100 -> validate in sim -> pictures.
+TASK ?= DemoGen/PickCube-v0
+NAME ?= pick_cube
+N ?= 100
 demo: setup
-	$(PY) scripts/collect.py --env DemoGen/PickCube-v0 --episodes 1 --seed 0 \
-		--out data/source/pick_cube.zarr --overwrite --png outputs/pick_cube_source.png
+	$(PY) scripts/collect.py --env $(TASK) --episodes 1 --seed 0 \
+		--out data/source/$(NAME).zarr --overwrite --png outputs/$(NAME)_source.png
+	$(PY) scripts/generate.py --source data/source/$(NAME).zarr --n $(N) --mode random --seed 0 \
+		--out data/generated/$(NAME).zarr --overwrite
+	$(PY) scripts/validate.py --dataset data/generated/$(NAME).zarr --report outputs/$(NAME)_validation.json
+	$(PY) scripts/visualize.py --dataset data/source/$(NAME).zarr --generated data/generated/$(NAME).zarr \
+		--report outputs/$(NAME)_validation.json --out outputs/$(NAME)_generated.png
 
 test: setup
 	$(PY) -m pytest -q -p no:cacheprovider --timeout 900

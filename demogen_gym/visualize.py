@@ -22,7 +22,7 @@ from demogen_gym.dataset import DemoDataset, Episode, load_dataset  # noqa: E402
 from demogen_gym.exceptions import DemoGenError  # noqa: E402
 from demogen_gym.pose import GRIPPER  # noqa: E402
 
-__all__ = ["plot_episode", "key_frames", "label_colours", "main"]
+__all__ = ["plot_episode", "plot_generation", "key_frames", "label_colours", "main"]
 
 _ROBOT_COLOUR = (0.55, 0.55, 0.55)
 _OBJECT_COLOURS = plt.get_cmap("tab10").colors
@@ -98,16 +98,100 @@ def plot_episode(dataset: str | Path | DemoDataset, episode: int = 0, out: str |
     return out
 
 
+_STAGE_COLOURS = ("tab:blue", "tab:orange", "tab:green")  # to-do, doing, done
+
+
+def plot_generation(
+    source: str | Path | DemoDataset,
+    generated: str | Path | DemoDataset,
+    out: str | Path,
+    episodes: tuple[int, ...] = (0, 1, 2),
+    report: dict | None = None,
+) -> Path:
+    """Save a PNG comparing the source demo with generated ones, seen from above.
+
+    The first panel is the source: its first cloud coloured by label and its EE path. Then
+    one panel per generated episode: its first (synthetic) cloud, its EE path coloured by
+    the stage of the first object (to-do / doing / done) and its target object positions
+    (crosses). The last panel shows every target position over the generation range,
+    green where the in-sim validation (``report``) succeeded and red where it failed.
+
+    Returns:
+        The path written.
+    """
+    from demogen_gym import keys
+
+    src = source if isinstance(source, DemoDataset) else load_dataset(source)
+    gen = generated if isinstance(generated, DemoDataset) else load_dataset(generated)
+    episodes = tuple(i for i in episodes if i < gen.num_episodes)
+    names = src.info.object_names
+    fig, axes = plt.subplots(1, len(episodes) + 2, figsize=(4.0 * (len(episodes) + 2), 4.2))
+
+    def draw(ax, ep, title, stages=None, target=None):
+        pts = ep.point_cloud[0]
+        ax.scatter(pts[:, 0], pts[:, 1], c=label_colours(ep.first_frame_labels), s=2)
+        ee = ep.agent_pos[:, :2]
+        if stages is None:
+            ax.plot(ee[:, 0], ee[:, 1], color="black", lw=1)
+        else:
+            ax.scatter(ee[:, 0], ee[:, 1], c=[_STAGE_COLOURS[int(s)] for s in stages[:, 0]], s=6)
+        if target is not None:
+            ax.scatter(target[:, 0], target[:, 1], marker="x", color="red", s=60)
+        ax.set_title(title, fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+
+    draw(axes[0], src.episode(0), "source (EE path black)")
+    for ax, i in zip(axes[1:], episodes, strict=False):
+        ep = gen.episode(i)
+        draw(
+            ax,
+            ep,
+            f"generated {i} (EE: to-do/doing/done)",
+            ep.step_extras.get(keys.DATA_OBJECT_STAGES.split("/", 1)[1]),
+            ep.extras.get(keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]),
+        )
+    ax = axes[-1]
+    targets = gen.meta[keys.META_TARGET_OBJECT_POSES]
+    ok = None
+    if report is not None:
+        ok = {e["episode"]: e["success"] for e in report["per_episode"]}
+    for k, name in enumerate(names):
+        colours = ["tab:gray" if ok is None else ("tab:green" if ok.get(i) else "tab:red") for i in range(len(targets))]
+        ax.scatter(targets[:, k, 0], targets[:, k, 1], c=colours, s=10, marker="os^"[k % 3], label=name)
+    ax.scatter(*src.episode(0).initial_object_poses[:, :2].T, marker="*", color="black", s=120, label="source")
+    ax.legend(fontsize=7)
+    title = "targets" if report is None else f"targets: {report['successes']}/{report['episodes']} succeed in sim"
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    fig.suptitle(f"{src.info.env_id}: source vs generated (top view)", fontsize=10)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``scripts/visualize.py --dataset PATH [--episode I] --out PNG``."""
     parser = argparse.ArgumentParser(description="Save a PNG of a demo's point clouds at key frames.")
-    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--dataset", required=True, help="a source dataset (or, with --generated, its source)")
     parser.add_argument("--episode", type=int, default=0)
     parser.add_argument("--frames", type=int, default=4)
+    parser.add_argument("--generated", default=None, help="a generated dataset: draw source vs generated instead")
+    parser.add_argument("--report", default=None, help="validation report JSON to colour the targets by success")
     parser.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     try:
-        path = plot_episode(args.dataset, args.episode, args.out, args.frames)
+        if args.generated:
+            import json
+
+            report = json.loads(Path(args.report).read_text()) if args.report else None
+            path = plot_generation(args.dataset, args.generated, args.out, report=report)
+        else:
+            path = plot_episode(args.dataset, args.episode, args.out, args.frames)
     except (DemoGenError, IndexError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
