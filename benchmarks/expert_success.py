@@ -23,15 +23,19 @@ from demogen_gym.policies import make_expert  # noqa: E402
 
 def success_rate(env_id: str, workspace: str, seeds: range) -> tuple[int, list[int], list[int]]:
     env = gym.make(env_id, workspace=workspace)
+    limit = env.spec.max_episode_steps
+    # Experts act on privileged state: skip rendering (the wrappers are not stepped).
+    env.unwrapped.render_observations = False
     expert = make_expert(env)
+    env = env.unwrapped
     wins, lengths, failed = 0, [], []
     for seed in seeds:
         obs, info = env.reset(seed=seed)
         expert.reset()
-        terminated = truncated = False
+        terminated = False
         steps = 0
-        while not (terminated or truncated):
-            obs, _, terminated, truncated, info = env.step(expert(obs))
+        while not terminated and steps < limit:
+            obs, _, terminated, _, info = env.step(expert(obs))
             steps += 1
         if info[keys.IS_SUCCESS]:
             wins += 1

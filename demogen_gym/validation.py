@@ -100,9 +100,13 @@ def validate_dataset(
             ep = ds.episode(i)
             target = ep.extras[keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]]
             stages = ep.step_extras.get(keys.DATA_OBJECT_STAGES.split("/", 1)[1])
+            base.render_observations = bool(chamfer_every)
             obs, info = env.reset(seed=i, options={keys.OPT_OBJECT_POSES: dict(zip(names, target.tolist(), strict=True))})
             success, chamfers = False, []
             for t in range(ep.length + extra_steps):
+                # Render only the frames that are compared (the next observation is the
+                # one read at the top of the following iteration).
+                base.render_observations = bool(chamfer_every) and (t + 1) % chamfer_every == 0
                 if chamfer_every and t < ep.length and t % chamfer_every == 0:
                     full = obs[keys.POINT_CLOUD][obs[keys.POINT_MASK].astype(bool)]
                     a = full[farthest_point_sample(full, num_points)]

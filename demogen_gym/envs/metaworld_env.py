@@ -94,6 +94,12 @@ class MetaWorldTaskEnv(gym.Env):
         labels: also render per-pixel object labels.
         terminate_on_success: end the episode at the first successful step.
         render_mode: ``"rgb_array"`` for :meth:`render` images from the camera.
+
+    Attributes:
+        render_observations: when False, observations carry no image (depth at its
+            maximum, i.e. no valid point) — for rollouts that only need the privileged
+            state (experts' success rates, open-loop replays), where rendering is ~90 % of
+            the cost of a step. Settable at any time.
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 80}
@@ -118,6 +124,7 @@ class MetaWorldTaskEnv(gym.Env):
         self._rgb = rgb
         self._labels = labels
         self.terminate_on_success = terminate_on_success
+        self.render_observations = True
 
         cls = _metaworld_subclass(task, self.camera)
         self._mw = cls(width=self.camera.width, height=self.camera.height)
@@ -265,7 +272,11 @@ class MetaWorldTaskEnv(gym.Env):
         if self._renderer is None:
             raise RuntimeError("env is closed")
         ee = self.ee_pose()
-        if self._labels:
+        h, w = self.camera.height, self.camera.width
+        if not self.render_observations:
+            depth = np.full((h, w), _MAX_DEPTH, np.float32)
+            labels = np.zeros((h, w), np.int32) if self._labels else None
+        elif self._labels:
             depth, labels = self._renderer.depth_and_labels(self.data)
         else:
             depth, labels = self._renderer.depth(self.data), None
@@ -274,7 +285,7 @@ class MetaWorldTaskEnv(gym.Env):
             keys.DEPTH: np.minimum(depth, _MAX_DEPTH),
         }
         if self._rgb:
-            obs[keys.RGB] = self._renderer.rgb(self.data)
+            obs[keys.RGB] = self._renderer.rgb(self.data) if self.render_observations else np.zeros((h, w, 3), np.uint8)
         if labels is not None:
             obs[keys.SEGMENTATION] = labels
         return obs
