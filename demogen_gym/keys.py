@@ -27,9 +27,17 @@ IS_SUCCESS = "is_success"
 OBJECT_POSES = "object_poses"
 ACTION_CLIPPED = "action_clipped"
 EE_TARGET = "ee_target"
+INFO_EPISODE = "episode"
+"""SyntheticDemoEnv: index of the episode being replayed."""
+INFO_EXPERT_ACTION = "expert_action"
+"""SyntheticDemoEnv: the recorded action at the current step (what a policy should output next)."""
+INFO_STEP_EXPERT_ACTION = "step_expert_action"
+"""SyntheticDemoEnv (step only): the recorded action the step's reward was computed against."""
 
 # --- reset option keys --------------------------------------------------------------
 OPT_OBJECT_POSES = "object_poses"
+OPT_EPISODE = "episode"
+"""SyntheticDemoEnv: index of the episode to replay."""
 
 # --- zarr dataset layout (diffusion_policy / DP3 ReplayBuffer compatible) -----------
 DATA_GROUP = "data"

@@ -33,6 +33,8 @@ __all__ = [
     "POSE",
     "ACTION_DIM",
     "AGENT_POS_DIM",
+    "AGENT_POS_LOW",
+    "AGENT_POS_HIGH",
     "POSE_DIM",
     "normalize_quat",
     "canonical_quat",
@@ -60,6 +62,10 @@ GRIPPER = 7
 POSE_DIM = 7
 ACTION_DIM = 8
 AGENT_POS_DIM = 8
+# ``agent_pos`` bounds shared by every backend: EE positions within 2 m of the world
+# origin, unit-quaternion entries in [-1, 1], gripper opening in [0, 1].
+AGENT_POS_LOW = np.array([-2.0, -2.0, -2.0, -1.0, -1.0, -1.0, -1.0, 0.0], dtype=np.float32)
+AGENT_POS_HIGH = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0], dtype=np.float32)
 
 
 def _as_quats(q: ArrayLike) -> NDArray[np.float64]:

@@ -24,16 +24,13 @@ from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import ACTION_DIM, GRIPPER, POS, QUAT, canonical_quat, quat_to_matrix
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat, quat_to_matrix
 
 __all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
 
 CAMERA_NAME = "demogen_camera"
 _MAX_DEPTH = 10.0
-# agent_pos bounds: the EE stays within 2 m of the world origin on these tables; unit
-# quaternion entries and the normalised gripper opening lie in [-1, 1] and [0, 1].
-_AGENT_LOW = np.array([-2.0, -2.0, -2.0, -1.0, -1.0, -1.0, -1.0, 0.0], dtype=np.float32)
-_AGENT_HIGH = np.array([2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0], dtype=np.float32)
+
 
 
 def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
@@ -147,7 +144,7 @@ class MetaWorldTaskEnv(gym.Env):
 
         h, w = self.camera.height, self.camera.width
         obs_spaces: dict[str, spaces.Space] = {
-            keys.AGENT_POS: spaces.Box(_AGENT_LOW, _AGENT_HIGH, dtype=np.float32),
+            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
             keys.DEPTH: spaces.Box(0.0, _MAX_DEPTH, (h, w), np.float32),
         }
         if rgb:
