@@ -130,10 +130,6 @@ def plan_rrt_connect(
     Raises:
         PlanningError: if an end point violates the clearance or no path is found.
     """
-    import ompl.base as ob
-    import ompl.geometric as og
-    import ompl.util as ou
-
     start, end = np.asarray(start, float), np.asarray(end, float)
     for name, pose in (("start", start), ("goal", end)):
         if obstacles.distance(pose[:3, 3])[0] < obstacles.clearance:
@@ -145,8 +141,44 @@ def plan_rrt_connect(
     if path_clearance(direct[:, :3, 3], obstacles) >= obstacles.clearance:
         return interpolate_poses(start, end, alphas)
 
-    ou.setLogLevel(ou.LOG_WARN)
+    alphas = np.asarray(alphas, float)
+    ends = np.stack([start[:3, 3], end[:3, 3]])
+    # The frames are straight lines apart: a path that is clear only at its vertices can
+    # cut a corner between two frames. Plan with a growing margin until the frames' own
+    # polyline keeps the clearance.
+    for margin in (1.0, 1.25, 1.5, 2.0):
+        way = _rrt_connect_positions(ends, obstacles, obstacles.clearance * margin, bounds, seed, timeout)
+        seg = np.linalg.norm(np.diff(way, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)]) / max(seg.sum(), 1e-12)
+        out = interpolate_poses(start, end, alphas)
+        out[:, :3, 3] = np.stack([np.interp(alphas, s, way[:, i]) for i in range(3)], axis=1)
+        frames = np.concatenate([start[None, :3, 3], out[:, :3, 3], end[None, :3, 3]])
+        if path_clearance(frames, obstacles) >= obstacles.clearance:
+            return out
+    raise PlanningError(
+        f"RRT-Connect found no path from {start[:3, 3].round(3).tolist()} to {end[:3, 3].round(3).tolist()} "
+        f"whose {len(alphas)} frames keep {obstacles.clearance} m from the obstacles"
+    )
+
+
+def _rrt_connect_positions(
+    ends: NDArray[np.float64],
+    obstacles: Obstacles,
+    clearance: float,
+    bounds: tuple[Sequence[float], Sequence[float]],
+    seed: int,
+    timeout: float,
+) -> NDArray[np.float64]:
+    """Waypoints ``(W, 3)`` of a shortened RRT-Connect path between two positions."""
+    import ompl.base as ob
+    import ompl.geometric as og
+    import ompl.util as ou
+
+    # OMPL reports re-seeding as an error once sampling has started; the seed still
+    # applies to planners created afterwards, which is what determinism needs.
+    ou.setLogLevel(ou.LOG_NONE)
     ou.RNG.setSeed(int(seed) + 1)  # OMPL rejects seed 0
+    ou.setLogLevel(ou.LOG_WARN)
     space = ob.RealVectorStateSpace(3)
     rv = ob.RealVectorBounds(3)
     for i in range(3):
@@ -154,23 +186,15 @@ def plan_rrt_connect(
         rv.setHigh(i, float(bounds[1][i]))
     space.setBounds(rv)
     setup = og.SimpleSetup(space)
-    clearance = obstacles.clearance
-    setup.setStateValidityChecker(lambda s: bool(obstacles.distance(np.array([[s[0], s[1], s[2]]]))[0] >= clearance))
+    setup.setStateValidityChecker(lambda st: bool(obstacles.distance(np.array([[st[0], st[1], st[2]]]))[0] >= clearance))
     setup.getSpaceInformation().setStateValidityCheckingResolution(0.002)
     a, b = space.allocState(), space.allocState()
     for i in range(3):
-        a[i], b[i] = float(start[i, 3]), float(end[i, 3])
+        a[i], b[i] = float(ends[0, i]), float(ends[1, i])
     setup.setStartAndGoalStates(a, b)
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
     if not setup.solve(timeout) or not setup.haveExactSolutionPath():
-        raise PlanningError(f"RRT-Connect found no path from {start[:3, 3].round(3).tolist()} to {end[:3, 3].round(3).tolist()}")
+        raise PlanningError(f"RRT-Connect found no path from {ends[0].round(3).tolist()} to {ends[1].round(3).tolist()}")
     setup.simplifySolution(timeout)
     path = setup.getSolutionPath()
-    way = np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])
-    # Resample by arc length; orientation follows the same fraction of the path.
-    seg = np.linalg.norm(np.diff(way, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)]) / max(seg.sum(), 1e-12)
-    alphas = np.asarray(alphas, float)
-    out = interpolate_poses(start, end, alphas)
-    out[:, :3, 3] = np.stack([np.interp(alphas, s, way[:, i]) for i in range(3)], axis=1)
-    return out
+    return np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])

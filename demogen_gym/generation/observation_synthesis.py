@@ -34,6 +34,7 @@ __all__ = ["TODO", "DOING", "DONE", "SourceAnalysis", "analyse_source", "synthes
 
 TODO, DOING, DONE = 0, 1, 2
 _BOX_MARGIN = 0.01
+_SAME = 1e-9  # a change this close to the identity is the identity
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class SourceAnalysis:
     ee_source: NDArray[np.float64]
     ee_inverse: NDArray[np.float64]
     ee_quat_inverse: NDArray[np.float64]
+
+
+def _is_identity(T: NDArray[np.float64]) -> NDArray[np.bool_]:
+    return np.all(np.abs(T - np.eye(4)) <= _SAME, axis=(-2, -1))
 
 
 def _skill_of(segments: Sequence[Segment], k: int) -> Segment:
@@ -123,11 +128,17 @@ def synthesize_observations(
     s = source_frame
     mats = pose_to_matrix(actions[:, :7]) if action_matrices is None else action_matrices
     change = mats @ analysis.ee_inverse[s]  # C_t = Â_t A_t^-1
+    # Where nothing moved use the identity itself, so that a zero change gives the source back
+    # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
+    still = _is_identity(change)
+    change[still] = np.eye(4)
+    transforms = np.where(_is_identity(transforms)[:, None, None], np.eye(4), transforms)
     # o' = C_t o_t: position by the matrix, orientation by quaternion products.
     obs_pos = np.einsum("tij,tj->ti", change[:, :3, :3], source.agent_pos[s, :3]) + change[:, :3, 3]
     q_change = quat_multiply(actions[:, QUAT], analysis.ee_quat_inverse[s])
     obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
     agent = np.concatenate([obs_pos, obs_quat, source.agent_pos[s, GRIPPER:]], 1).astype(np.float32)
+    agent[still] = source.agent_pos[s[still]]
 
     clouds = source.point_clouds[s]  # a gathered copy
     xyz = clouds[..., :3]

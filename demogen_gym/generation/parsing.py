@@ -65,7 +65,11 @@ def parse_segments(
         runs = [(int(s), int(e)) for s, e in manual]
         for (s, e), name in zip(runs, source.object_names, strict=True):
             if not 0 <= s < e <= t_len:
-                raise GenerationError(f"manual skill range ({s}, {e}) of {name!r} is not inside [0, {t_len}]")
+                raise GenerationError(f"manual skill range ({s}, {e}) of {name!r} is not inside [0, {t_len}] or is empty")
+        ordered = sorted(zip(runs, source.object_names, strict=True))
+        for ((_, e1), n1), ((s2, _), n2) in zip(ordered[:-1], ordered[1:], strict=True):
+            if s2 < e1:
+                raise GenerationError(f"manual skill ranges overlap: {n1!r} ends at {e1} after {n2!r} starts at {s2}")
     else:
         thr = np.broadcast_to(np.asarray(threshold, float), (k_len,))
         if np.any(thr <= 0):
@@ -85,10 +89,10 @@ def parse_segments(
     cursor = 0
     for j, k in enumerate(order):
         start, end = runs[k]
-        if start < cursor:
-            raise GenerationError(
-                f"skills overlap: {source.object_names[k]!r} starts at frame {start} before the previous skill ends ({cursor})"
-            )
+        if start < cursor:  # two objects' contacts start together: the later one's skill starts after
+            start = cursor
+        if start >= t_len:
+            raise GenerationError(f"no frames left for the skill of {source.object_names[k]!r}")
         if j + 1 < len(order):
             end = min(end, runs[order[j + 1]][0])
         else:
