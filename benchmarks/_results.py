@@ -20,7 +20,8 @@ def machine() -> str:
     import os
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, commit {commit or '?'}, {time.strftime('%Y-%m-%d')}"
+    when = time.strftime("%Y-%m-%d")
+    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, commit {commit or '?'}, {when}"
 
 
 def write_section(name: str, command: str, body: str) -> None:

@@ -14,8 +14,9 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-import demogen_gym  # noqa: E402,F401
 from _results import write_section  # noqa: E402
+
+import demogen_gym  # noqa: E402,F401
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.camera import backproject  # noqa: E402
 from demogen_gym.envs.tasks import TASKS  # noqa: E402
@@ -61,7 +62,9 @@ def stage_costs(env_id: str, repeats: int) -> dict[str, float]:
         "rgb render": median_ms(lambda: renderer.rgb(data), repeats),
         "back-projection": median_ms(lambda: backproject(depth, K, T), repeats),
         "crop": median_ms(lambda: crop_mask(pts, base.task.crop), repeats),
-        f"DBSCAN ({len(valid)} pts, 5 mm voxels)": median_ms(lambda: dbscan_inlier_mask(valid, 0.03, 6, 0.005), repeats),
+        f"DBSCAN ({len(valid)} pts, 5 mm voxels)": median_ms(
+            lambda: dbscan_inlier_mask(valid, 0.03, 6, 0.005), repeats
+        ),
         f"FPS {len(valid)} -> 512": median_ms(lambda: farthest_point_sample(valid, 512), repeats),
     }
     env.close()

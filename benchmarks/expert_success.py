@@ -14,8 +14,9 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-import demogen_gym  # noqa: E402,F401
 from _results import write_section  # noqa: E402
+
+import demogen_gym  # noqa: E402,F401
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.envs.tasks import TASKS  # noqa: E402
 from demogen_gym.policies import make_expert  # noqa: E402

@@ -20,8 +20,9 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-import demogen_gym  # noqa: E402,F401
 from _results import write_section  # noqa: E402
+
+import demogen_gym  # noqa: E402,F401
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
@@ -60,7 +61,8 @@ def measure(num_points: int, n: int, rollouts: int, repeats: int, tmp: Path) -> 
     env = gym.make(ENV_ID, workspace="generation", num_points=num_points, terminate_on_success=False)
     sim_pairs, t0 = 0, time.perf_counter()
     for demo in demos[:rollouts]:
-        env.reset(seed=0, options={keys.OPT_OBJECT_POSES: dict(zip(ds.info.object_names, demo.target_poses.tolist()))})
+        poses = dict(zip(ds.info.object_names, demo.target_poses.tolist(), strict=True))
+        env.reset(seed=0, options={keys.OPT_OBJECT_POSES: poses})
         for a in demo.actions:
             env.step(a)
         sim_pairs += demo.length
@@ -82,7 +84,8 @@ def main() -> None:
             r = measure(points, args.n, args.rollouts, args.repeats, Path(tmp))
             rows.append(
                 f"| {points} | {1e6 * r['mem']:.1f} | {1e3 * r['mem'] * r['T']:.2f} | {1e6 * r['disk']:.1f} | "
-                f"{1e3 * r['disk'] * r['T']:.2f} | {1e3 * r['sim']:.2f} | {r['sim'] / r['mem']:.0f}x | {r['sim'] / r['disk']:.0f}x |"
+                f"{1e3 * r['disk'] * r['T']:.2f} | {1e3 * r['sim']:.2f} | {r['sim'] / r['mem']:.0f}x | "
+                f"{r['sim'] / r['disk']:.0f}x |"
             )
             print(rows[-1], flush=True)
     body = [

@@ -17,8 +17,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-import demogen_gym  # noqa: E402,F401
 from _results import write_section  # noqa: E402
+
+import demogen_gym  # noqa: E402,F401
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.envs.tasks import TASKS, task_class  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
@@ -45,7 +46,9 @@ def main() -> None:
             reports[env_id] = report
             stages = report["chamfer_m"]
             per_stage = "; ".join(
-                f"{s}: {1e3 * v['synthetic']:.1f} / {1e3 * v['noise_floor']:.1f}" for s, v in stages.items() if s != "all"
+                f"{s}: {1e3 * v['synthetic']:.1f} / {1e3 * v['noise_floor']:.1f}"
+                for s, v in stages.items()
+                if s != "all"
             )
             rows.append(
                 f"| {env_id} | {n} | {report['successes']}/{n} ({100 * report['success_rate']:.1f} %) | "
@@ -61,7 +64,8 @@ def main() -> None:
         f"re-rendered one every {args.chamfer_every} frames, next to the noise floor (two FPS draws of the same "
         "render). Goal: ≥ 98 % open-loop success.",
         "",
-        "| env | demos | open-loop success | Chamfer all (mm) | noise floor (mm) | by stage: synthetic / floor (mm) | s |",
+        "| env | demos | open-loop success | Chamfer all (mm) | noise floor (mm) "
+        "| by stage: synthetic / floor (mm) | s |",
         "|---|---|---|---|---|---|---|",
         *rows,
     ]

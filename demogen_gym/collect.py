@@ -150,7 +150,9 @@ def collect(
         env.close()
     stats = CollectStats(len(kept_seeds), tried, tuple(kept_seeds), tuple(lengths))
     if stats.kept < episodes:
-        raise DemoGenError(f"{env_id}: only {stats.kept} of {episodes} episodes succeeded in {tried} tries (kept in {out})")
+        raise DemoGenError(
+            f"{env_id}: only {stats.kept} of {episodes} episodes succeeded in {tried} tries (kept in {out})"
+        )
     return stats
 
 
@@ -162,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1 per try)")
     parser.add_argument("--out", required=True, help="output .zarr path")
     parser.add_argument("--max-tries", type=int, default=None, help="give up after this many episodes (3x --episodes)")
-    parser.add_argument("--env-kwargs", default="{}", help='JSON dict for gym.make, e.g. \'{"workspace": "generation"}\'')
+    parser.add_argument(
+        "--env-kwargs", default="{}", help='JSON dict for gym.make, e.g. \'{"workspace": "generation"}\''
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.add_argument("--png", default=None, help="also save a picture of the first episode here")
     args = parser.parse_args(argv)
@@ -173,15 +177,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(f"--env-kwargs must be a JSON object: {err}")
     if args.env not in gym.registry:
-        parser.error(f"unknown env id {args.env!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}")
+        parser.error(
+            f"unknown env id {args.env!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}"
+        )
     try:
         stats = collect(args.env, args.episodes, args.seed, args.out, env_kwargs, args.max_tries, args.overwrite)
     except DemoGenError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     print(
-        f"{args.env}: kept {stats.kept} of {stats.tried} episodes tried "
-        f"(lengths {list(stats.lengths)}) -> {args.out}"
+        f"{args.env}: kept {stats.kept} of {stats.tried} episodes tried (lengths {list(stats.lengths)}) -> {args.out}"
     )
     if args.png:
         from demogen_gym.visualize import plot_episode

@@ -370,18 +370,23 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
             raise MissingKeyError(f"{path}: missing root attribute {name!r}")
     ends = _read(group, keys.META_EPISODE_ENDS, path)
     if ends.ndim != 1 or not np.issubdtype(ends.dtype, np.integer):
-        raise MalformedDatasetError(f"{path}: key {keys.META_EPISODE_ENDS!r} must be a 1-D integer array, got {ends.dtype} {ends.shape}")
+        raise MalformedDatasetError(
+            f"{path}: key {keys.META_EPISODE_ENDS!r} must be a 1-D integer array, got {ends.dtype} {ends.shape}"
+        )
     if len(ends) and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
         raise MalformedDatasetError(f"{path}: key {keys.META_EPISODE_ENDS!r} must be positive and strictly increasing")
     t, e = (int(ends[-1]) if len(ends) else 0), len(ends)
 
     data: dict[str, NDArray[Any]] = {}
-    optional = [f"{keys.DATA_GROUP}/{name}" for name, _ in group[keys.DATA_GROUP].arrays()] if keys.DATA_GROUP in group else []
+    optional = (
+        [f"{keys.DATA_GROUP}/{name}" for name, _ in group[keys.DATA_GROUP].arrays()] if keys.DATA_GROUP in group else []
+    )
     for key in dict.fromkeys((*_STEP_KEYS, *optional)):
         arr = _read(group, key, path)
         if len(arr) < t or (len(arr) > t and not repair):
             raise MalformedDatasetError(
-                f"{path}: key {key!r} has {len(arr)} rows but {keys.META_EPISODE_ENDS!r} says {t} (truncated or unfinished write)"
+                f"{path}: key {key!r} has {len(arr)} rows but {keys.META_EPISODE_ENDS!r} says {t} "
+                "(truncated or unfinished write)"
             )
         data[key] = arr[:t]
     pc = data[keys.DATA_POINT_CLOUD]
@@ -396,7 +401,7 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
 
     k = len(attrs[keys.ATTR_OBJECT_NAMES])
     meta: dict[str, NDArray[Any]] = {}
-    for name, arr in group[keys.META_GROUP].arrays():
+    for name, _ in group[keys.META_GROUP].arrays():
         key = f"{keys.META_GROUP}/{name}"
         if key in (keys.META_EPISODE_ENDS, keys.META_CAMERA_INTRINSICS, keys.META_CAMERA_EXTRINSICS):
             continue
@@ -411,11 +416,13 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
             raise MissingKeyError(f"{path}: missing key {key!r}")
     if e and meta[keys.META_INITIAL_OBJECT_POSES].shape[1:] != (k, POSE_DIM):
         raise MalformedDatasetError(
-            f"{path}: key {keys.META_INITIAL_OBJECT_POSES!r} must be (E, K={k}, 7), got {meta[keys.META_INITIAL_OBJECT_POSES].shape}"
+            f"{path}: key {keys.META_INITIAL_OBJECT_POSES!r} must be (E, K={k}, 7), "
+            f"got {meta[keys.META_INITIAL_OBJECT_POSES].shape}"
         )
     if e and meta[keys.META_FIRST_FRAME_LABELS].shape[1:] != pc.shape[1:2]:
         raise MalformedDatasetError(
-            f"{path}: key {keys.META_FIRST_FRAME_LABELS!r} must be (E, N={pc.shape[1]}), got {meta[keys.META_FIRST_FRAME_LABELS].shape}"
+            f"{path}: key {keys.META_FIRST_FRAME_LABELS!r} must be (E, N={pc.shape[1]}), "
+            f"got {meta[keys.META_FIRST_FRAME_LABELS].shape}"
         )
     info = DatasetInfo(
         env_id=str(attrs[keys.ATTR_ENV_ID]),

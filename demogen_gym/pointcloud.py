@@ -74,7 +74,9 @@ def dbscan_inlier_mask(
     return labels[inverse.reshape(-1)] >= 0
 
 
-def farthest_point_sample(points: ArrayLike, n: int, start_idx: int = 0, rng: np.random.Generator | None = None) -> NDArray[np.int64]:
+def farthest_point_sample(
+    points: ArrayLike, n: int, start_idx: int = 0, rng: np.random.Generator | None = None
+) -> NDArray[np.int64]:
     """Indices of ``n`` points chosen by farthest point sampling (fpsample's bucket FPS).
 
     With fewer than ``n`` points all are kept and the rest is filled by repeating points,

@@ -162,9 +162,9 @@ def quat_angle(q1: ArrayLike, q2: ArrayLike) -> NDArray[np.float64]:
 
 def make_action(pos: ArrayLike, quat: ArrayLike, gripper: float) -> NDArray[np.float32]:
     """Pack an absolute EE-pose action ``(8,)`` float32 from its parts."""
-    return np.concatenate(
-        [np.asarray(pos, dtype=np.float64), normalize_quat(quat), [float(gripper)]]
-    ).astype(np.float32)
+    return np.concatenate([np.asarray(pos, dtype=np.float64), normalize_quat(quat), [float(gripper)]]).astype(
+        np.float32
+    )
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:

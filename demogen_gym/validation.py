@@ -20,7 +20,6 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -101,7 +100,9 @@ def validate_dataset(
             target = ep.extras[keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]]
             stages = ep.step_extras.get(keys.DATA_OBJECT_STAGES.split("/", 1)[1])
             base.render_observations = bool(chamfer_every)
-            obs, info = env.reset(seed=i, options={keys.OPT_OBJECT_POSES: dict(zip(names, target.tolist(), strict=True))})
+            obs, info = env.reset(
+                seed=i, options={keys.OPT_OBJECT_POSES: dict(zip(names, target.tolist(), strict=True))}
+            )
             success, chamfers = False, []
             for t in range(ep.length + extra_steps):
                 # Render only the frames that are compared (the next observation is the
@@ -118,7 +119,12 @@ def validate_dataset(
                 obs, _, _, _, info = env.step(ep.action[min(t, ep.length - 1)])
                 success = success or bool(info[keys.IS_SUCCESS])
             per_episode.append(
-                {"episode": i, "success": success, "steps": ep.length, "chamfer_mean": float(np.mean(chamfers)) if chamfers else None}
+                {
+                    "episode": i,
+                    "success": success,
+                    "steps": ep.length,
+                    "chamfer_mean": float(np.mean(chamfers)) if chamfers else None,
+                }
             )
             if success and writer is not None:
                 writer.append(ep)
@@ -126,7 +132,11 @@ def validate_dataset(
         env.close()
     wins = sum(e["success"] for e in per_episode)
     stage_table = {
-        k: {"synthetic": float(np.mean([s for s, _ in v])), "noise_floor": float(np.mean([f for _, f in v])), "frames": len(v)}
+        k: {
+            "synthetic": float(np.mean([s for s, _ in v])),
+            "noise_floor": float(np.mean([f for _, f in v])),
+            "frames": len(v),
+        }
         for k, v in sorted(by_stage.items())
     }
     return {

@@ -49,7 +49,9 @@ def key_frames(episode: Episode, count: int = 4) -> list[int]:
     return frames
 
 
-def plot_episode(dataset: str | Path | DemoDataset, episode: int = 0, out: str | Path = "demo.png", frames: int = 4) -> Path:
+def plot_episode(
+    dataset: str | Path | DemoDataset, episode: int = 0, out: str | Path = "demo.png", frames: int = 4
+) -> Path:
     """Save a PNG of one episode: one 3-D panel per key frame.
 
     Points are coloured by their label (per-frame labels when the dataset has them, the
@@ -89,7 +91,9 @@ def plot_episode(dataset: str | Path | DemoDataset, episode: int = 0, out: str |
         ax.set_ylabel("y")
         ax.set_zlabel("z")
     names = ", ".join(f"{n} ({k + 1})" for k, n in enumerate(ds.info.object_names))
-    fig.suptitle(f"{ds.info.env_id} — episode {episode} (seed {ep.seed}); objects: {names}; EE path in black", fontsize=10)
+    fig.suptitle(
+        f"{ds.info.env_id} — episode {episode} (seed {ep.seed}); objects: {names}; EE path in black", fontsize=10
+    )
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -101,7 +101,8 @@ class ObjectRange:
         p = np.asarray(pose, dtype=np.float64).reshape(-1)
         if p.shape != (POSE_DIM,) or not np.all(np.isfinite(p)):
             raise InvalidPoseError(
-                f"object {self.name!r}: pose must be 7 finite numbers [x, y, z, qw, qx, qy, qz], got {np.asarray(pose).tolist()}"
+                f"object {self.name!r}: pose must be 7 finite numbers [x, y, z, qw, qx, qy, qz], "
+                f"got {np.asarray(pose).tolist()}"
             )
         for axis, value, lo, hi in (("x", p[0], self.low[0], self.high[0]), ("y", p[1], self.low[1], self.high[1])):
             if not lo - _EPS <= value <= hi + _EPS:
@@ -116,7 +117,8 @@ class ObjectRange:
         yaw = self.yaw_of(p[3:])
         if not self.yaw[0] - _EPS <= yaw <= self.yaw[1] + _EPS:
             raise WorkspaceError(
-                f"object {self.name!r}: yaw = {yaw:.4f} rad is outside the allowed range [{self.yaw[0]:.4f}, {self.yaw[1]:.4f}]"
+                f"object {self.name!r}: yaw = {yaw:.4f} rad is outside the allowed range "
+                f"[{self.yaw[0]:.4f}, {self.yaw[1]:.4f}]"
             )
         return p
 
@@ -151,7 +153,9 @@ class Workspace:
             WorkspaceError: if an entry does not describe an :class:`ObjectRange`.
         """
         try:
-            return cls(tuple(ObjectRange(**{k: tuple(v) if isinstance(v, list) else v for k, v in o.items()}) for o in items))
+            return cls(
+                tuple(ObjectRange(**{k: tuple(v) if isinstance(v, list) else v for k, v in o.items()}) for o in items)
+            )
         except (TypeError, ValueError) as err:
             raise WorkspaceError(f"bad workspace description {items!r}: {err}") from None
 
@@ -199,9 +203,13 @@ class Workspace:
             WorkspaceError: for a pose out of range, or two objects that overlap.
         """
         if not isinstance(poses, Mapping):
-            raise WorkspaceError(f"object_poses must be a mapping {{name: [x, y, z, qw, qx, qy, qz]}}, got {type(poses).__name__}")
+            raise WorkspaceError(
+                f"object_poses must be a mapping {{name: [x, y, z, qw, qx, qy, qz]}}, got {type(poses).__name__}"
+            )
         out = {name: self.range_of(name).validate(pose) for name, pose in poses.items()}
         pair = self.overlapping(out)
         if pair is not None:
-            raise WorkspaceError(f"objects {pair[0]!r} and {pair[1]!r} overlap at {[out[n][:2].round(4).tolist() for n in pair]}")
+            raise WorkspaceError(
+                f"objects {pair[0]!r} and {pair[1]!r} overlap at {[out[n][:2].round(4).tolist() for n in pair]}"
+            )
         return out

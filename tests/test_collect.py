@@ -65,13 +65,27 @@ def test_picture_is_written(source, tmp_path):
 
 def test_cli_errors_are_clear(tmp_path):
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "collect.py"), "--env", "DemoGen/Nope-v0", "--out", str(tmp_path / "x.zarr")],
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "collect.py"),
+            "--env",
+            "DemoGen/Nope-v0",
+            "--out",
+            str(tmp_path / "x.zarr"),
+        ],
         capture_output=True,
         text=True,
     )
     assert proc.returncode == 2 and "unknown env id 'DemoGen/Nope-v0'" in proc.stderr
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "visualize.py"), "--dataset", str(tmp_path / "x.zarr"), "--out", str(tmp_path / "x.png")],
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "visualize.py"),
+            "--dataset",
+            str(tmp_path / "x.zarr"),
+            "--out",
+            str(tmp_path / "x.png"),
+        ],
         capture_output=True,
         text=True,
     )

@@ -51,7 +51,14 @@ def test_round_trip(tmp_path):
     np.testing.assert_array_equal(ds.episode_ends, [5, 305, 312])
     for i, ep in enumerate(eps):
         got = ds.episode(i)
-        for field in ("point_cloud", "agent_pos", "action", "initial_object_poses", "first_frame_labels", "point_labels"):
+        for field in (
+            "point_cloud",
+            "agent_pos",
+            "action",
+            "initial_object_poses",
+            "first_frame_labels",
+            "point_labels",
+        ):
             np.testing.assert_array_equal(getattr(got, field), getattr(ep, field))
         assert got.seed == ep.seed
         np.testing.assert_array_equal(got.extras["target"], ep.extras["target"])

@@ -22,14 +22,16 @@ def test_expert_success_rate(env_id, make_env):
     for seed in SEEDS:
         obs, info = env.reset(seed=seed)
         expert.reset()
-        for t in range(env.spec.max_episode_steps):
+        steps = 0
+        for _ in range(env.spec.max_episode_steps):
+            steps += 1
             action = expert(obs)
             assert action.shape == (8,) and action.dtype == np.float32 and np.all(np.isfinite(action))
             obs, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break
         wins += info[keys.IS_SUCCESS]
-        lengths.append(t + 1)
+        lengths.append(steps)
     assert wins >= 0.9 * len(SEEDS), f"{env_id}: {wins}/{len(SEEDS)} (lengths {lengths})"
 
 

@@ -233,7 +233,9 @@ def test_manual_segments_override_the_parse(src):
     with pytest.raises(GenerationError, match=r"manual parse needs one \(start, end\) per object \['cube', 'plate'\]"):
         parse_segments(source, manual=[(10, 30)])
     # Manual ranges are taken as given: overlapping or empty ones are refused, not trimmed.
-    with pytest.raises(GenerationError, match=r"manual skill ranges overlap: 'cube' ends at 30 after 'plate' starts at 20"):
+    with pytest.raises(
+        GenerationError, match=r"manual skill ranges overlap: 'cube' ends at 30 after 'plate' starts at 20"
+    ):
         parse_segments(source, manual=[(10, 30), (20, 35)])
     with pytest.raises(GenerationError, match=r"\(10, 10\) of 'cube' is not inside \[0, \d+\] or is empty"):
         parse_segments(source, manual=[(10, 10), (20, 35)])

@@ -11,8 +11,6 @@ from gymnasium.utils.env_checker import check_env
 
 from demogen_gym import keys
 from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
-from demogen_gym.pose import AGENT_POS_HIGH as _AGENT_HIGH
-from demogen_gym.pose import AGENT_POS_LOW as _AGENT_LOW
 from demogen_gym.envs.synthetic_env import (
     INFO_EPISODE,
     INFO_EXPERT_ACTION,
@@ -23,6 +21,8 @@ from demogen_gym.envs.synthetic_env import (
     register_synthetic_env,
 )
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MalformedDatasetError, MissingKeyError
+from demogen_gym.pose import AGENT_POS_HIGH as _AGENT_HIGH
+from demogen_gym.pose import AGENT_POS_LOW as _AGENT_LOW
 from demogen_gym.pose import GRIPPER, QUAT
 
 ABSENT_ID = "DemoGen/NotInstalledTask-v0"  # never registered: its spaces must come from the data

@@ -60,7 +60,16 @@ def test_validation_replays_and_measures(generated, tmp_path):
 def test_cli_writes_report_and_rejects_source_datasets(generated, tmp_path):
     src, gen, _ = generated
     report = tmp_path / "r.json"
-    cmd = [sys.executable, str(ROOT / "scripts" / "validate.py"), "--dataset", str(gen), "--report", str(report), "--chamfer-every", "5"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "scripts" / "validate.py"),
+        "--dataset",
+        str(gen),
+        "--report",
+        str(report),
+        "--chamfer-every",
+        "5",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert "2/2 generated demos succeed open-loop" in proc.stdout

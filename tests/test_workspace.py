@@ -29,7 +29,9 @@ def test_fixed_objects_keep_their_pose():
 
 
 def test_out_of_range_names_object_value_and_range():
-    with pytest.raises(WorkspaceError, match=r"object 'a': x = 0\.3000 is outside the allowed range \[-0\.1000, 0\.1000\]"):
+    with pytest.raises(
+        WorkspaceError, match=r"object 'a': x = 0\.3000 is outside the allowed range \[-0\.1000, 0\.1000\]"
+    ):
         WS.validate({"a": [0.3, 0.6, 0.02, 1, 0, 0, 0]})
     with pytest.raises(WorkspaceError, match="resting height"):
         WS.validate({"a": [0.0, 0.6, 0.2, 1, 0, 0, 0]})

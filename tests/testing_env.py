@@ -23,7 +23,9 @@ class DepthSceneEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, points, labels=None, camera=None, rgb=False):
-        self.camera = camera or CameraSpec(position=(0.0, 0.0, 1.0), lookat=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=64, height=48)
+        self.camera = camera or CameraSpec(
+            position=(0.0, 0.0, 1.0), lookat=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=64, height=48
+        )
         self.points = np.asarray(points, float)
         self.labels = np.zeros(len(points), int) if labels is None else np.asarray(labels)
         self.camera_intrinsics = self.camera.intrinsics

@@ -14,7 +14,12 @@ import gymnasium as gym
 
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.tasks import task_class
-from demogen_gym.wrappers.point_cloud import BackprojectDepth, CropPointCloud, FilterPointCloudOutliers, SamplePointCloud
+from demogen_gym.wrappers.point_cloud import (
+    BackprojectDepth,
+    CropPointCloud,
+    FilterPointCloudOutliers,
+    SamplePointCloud,
+)
 
 __all__ = ["make_metaworld_env", "make_task_env", "point_cloud_stack"]
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from typing import Any
 
-
 import gymnasium as gym
 import mujoco
 import numpy as np
@@ -24,13 +23,21 @@ from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat, quat_to_matrix
+from demogen_gym.pose import (
+    ACTION_DIM,
+    AGENT_POS_HIGH,
+    AGENT_POS_LOW,
+    GRIPPER,
+    POS,
+    QUAT,
+    canonical_quat,
+    quat_to_matrix,
+)
 
 __all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
 
 CAMERA_NAME = "demogen_camera"
 _MAX_DEPTH = 10.0
-
 
 
 def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
@@ -231,7 +238,10 @@ class MetaWorldTaskEnv(gym.Env):
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], got shape {np.shape(action)}")
+            raise InvalidPoseError(
+                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
+                f"got shape {np.shape(action)}"
+            )
         if not np.all(np.isfinite(a)):
             raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
         pos = np.clip(a[POS], self._reach_low, self._reach_high)

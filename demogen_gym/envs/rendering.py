@@ -92,7 +92,9 @@ class SceneRenderer:
         if self._closed:
             raise RuntimeError("renderer is closed")
         self._gl.make_current()
-        mujoco.mjv_updateScene(self._model, data, self._option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjv_updateScene(
+            self._model, data, self._option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
         for flag in _OFF:
             self._scene.flags[flag] = False
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segment

@@ -1,4 +1,4 @@
-"""``scripts/generate.py``: one source dataset in, a generated (resumable) dataset out.
+r"""``scripts/generate.py``: one source dataset in, a generated (resumable) dataset out.
 
 Example:
     python scripts/generate.py --source data/source/pick_cube.zarr --n 100 --mode random \\
@@ -140,7 +140,9 @@ def run_generation(args: GenerateArgs, out: str | Path, overwrite: bool = False,
         writer = DemoWriter.open(out)
         previous = load_dataset(out, repair=True).attrs.get(keys.ATTR_GENERATION)
         if previous != identity:
-            raise DatasetError(f"{out}: exists and was made by a different run ({previous}); use --overwrite or another --out")
+            raise DatasetError(
+                f"{out}: exists and was made by a different run ({previous}); use --overwrite or another --out"
+            )
     else:
         info = DatasetInfo(
             env_id=ds.info.env_id,
@@ -158,7 +160,9 @@ def run_generation(args: GenerateArgs, out: str | Path, overwrite: bool = False,
     done = writer.num_episodes
     poses = [s.object_poses for s in sources]
     written = 0
-    for i in tqdm(range(done, len(targets)), desc="generate", unit="demo", disable=not progress, initial=done, total=len(targets)):
+    for i in tqdm(
+        range(done, len(targets)), desc="generate", unit="demo", disable=not progress, initial=done, total=len(targets)
+    ):
         p = parsed[nearest_source(targets[i], poses)]
         config_i = GenerationConfig(**{**cfg.__dict__, "seed": args.seed * 100_003 + i})
         demo = generate_one(p, targets[i], config_i)
@@ -175,7 +179,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mode", choices=("grid", "random"), default="random", help="target layout")
     parser.add_argument("--perturb", action="store_true", help="each target x a 3x3 grid of +-1.5 cm (paper)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--config", default=None, help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset")
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset",
+    )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")
     a = parser.parse_args(argv)

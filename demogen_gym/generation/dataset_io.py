@@ -61,7 +61,10 @@ def workspace_from_dataset(ds: DemoDataset, which: str = "generation") -> Worksp
     """
     spaces = ds.attrs.get(keys.ATTR_WORKSPACES)
     if not spaces or which not in spaces:
-        raise MissingKeyError(f"{ds.path}: missing root attribute {keys.ATTR_WORKSPACES!r}[{which!r}] (collect it with scripts/collect.py)")
+        raise MissingKeyError(
+            f"{ds.path}: missing root attribute {keys.ATTR_WORKSPACES!r}[{which!r}] "
+            "(collect it with scripts/collect.py)"
+        )
     return Workspace.from_list(spaces[which])
 
 

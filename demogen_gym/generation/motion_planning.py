@@ -86,7 +86,9 @@ def interpolate_poses(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> ND
     return out
 
 
-def slerp_matrices(R0: NDArray[np.float64], R1: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
+def slerp_matrices(
+    R0: NDArray[np.float64], R1: NDArray[np.float64], alphas: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Rotations ``(len(alphas), 3, 3)`` on the geodesic from ``R0`` to ``R1``.
 
     Same result as scipy's ``Slerp`` (tested), computed as ``R0 · exp(alpha · log(R0^T R1))``
@@ -186,7 +188,9 @@ def _rrt_connect_positions(
         rv.setHigh(i, float(bounds[1][i]))
     space.setBounds(rv)
     setup = og.SimpleSetup(space)
-    setup.setStateValidityChecker(lambda st: bool(obstacles.distance(np.array([[st[0], st[1], st[2]]]))[0] >= clearance))
+    setup.setStateValidityChecker(
+        lambda st: bool(obstacles.distance(np.array([[st[0], st[1], st[2]]]))[0] >= clearance)
+    )
     setup.getSpaceInformation().setStateValidityCheckingResolution(0.002)
     a, b = space.allocState(), space.allocState()
     for i in range(3):
@@ -194,7 +198,9 @@ def _rrt_connect_positions(
     setup.setStartAndGoalStates(a, b)
     setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
     if not setup.solve(timeout) or not setup.haveExactSolutionPath():
-        raise PlanningError(f"RRT-Connect found no path from {ends[0].round(3).tolist()} to {ends[1].round(3).tolist()}")
+        raise PlanningError(
+            f"RRT-Connect found no path from {ends[0].round(3).tolist()} to {ends[1].round(3).tolist()}"
+        )
     setup.simplifySolution(timeout)
     path = setup.getSolutionPath()
     return np.array([[path.getState(i)[j] for j in range(3)] for i in range(path.getStateCount())])

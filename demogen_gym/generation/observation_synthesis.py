@@ -72,7 +72,7 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment]) -> SourceAna
     t_len, k_len = source.length, len(source.object_names)
     grip = source.actions[:, GRIPPER] > 0
     A = pose_to_matrix(source.actions[:, :7])
-    O = pose_to_matrix(source.agent_pos[:, :7])
+    obs_poses = pose_to_matrix(source.agent_pos[:, :7])
     first = source.point_clouds[0][:, :3]
     stage = np.zeros((t_len, k_len), np.int8)
     group = np.zeros((t_len, source.point_clouds.shape[1]), np.int8)
@@ -93,7 +93,7 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment]) -> SourceAna
         # Where object k is in the source at each frame: still, or carried by the hand.
         carry = np.tile(np.eye(4), (t_len, 1, 1))
         if g is not None:
-            held = O[np.clip(np.arange(t_len), g, max(freeze[k] - 1, g))] @ invert(O[g])
+            held = obs_poses[np.clip(np.arange(t_len), g, max(freeze[k] - 1, g))] @ invert(obs_poses[g])
             carry[g:] = held[g:]
         mine = first[source.first_frame_labels == k + 1]
         lo, hi = mine.min(0) - _BOX_MARGIN, mine.max(0) + _BOX_MARGIN

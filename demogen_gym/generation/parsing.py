@@ -61,11 +61,15 @@ def parse_segments(
     t_len, k_len = source.length, len(source.object_names)
     if manual is not None:
         if len(manual) != k_len:
-            raise GenerationError(f"manual parse needs one (start, end) per object {list(source.object_names)}, got {list(manual)}")
+            raise GenerationError(
+                f"manual parse needs one (start, end) per object {list(source.object_names)}, got {list(manual)}"
+            )
         runs = [(int(s), int(e)) for s, e in manual]
         for (s, e), name in zip(runs, source.object_names, strict=True):
             if not 0 <= s < e <= t_len:
-                raise GenerationError(f"manual skill range ({s}, {e}) of {name!r} is not inside [0, {t_len}] or is empty")
+                raise GenerationError(
+                    f"manual skill range ({s}, {e}) of {name!r} is not inside [0, {t_len}] or is empty"
+                )
         ordered = sorted(zip(runs, source.object_names, strict=True))
         for ((_, e1), n1), ((s2, _), n2) in zip(ordered[:-1], ordered[1:], strict=True):
             if s2 < e1:

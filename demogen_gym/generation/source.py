@@ -50,7 +50,8 @@ class SourceDemo:
             raise GenerationError(f"source point clouds must be (T={t}, N, D), got {np.shape(self.point_clouds)}")
         if np.shape(self.first_frame_labels) != (np.shape(self.point_clouds)[1],):
             raise GenerationError(
-                f"first-frame labels must be (N={np.shape(self.point_clouds)[1]},), got {np.shape(self.first_frame_labels)}"
+                f"first-frame labels must be (N={np.shape(self.point_clouds)[1]},), "
+                f"got {np.shape(self.first_frame_labels)}"
             )
         if np.shape(self.object_poses) != (len(self.object_names), POSE_DIM):
             raise GenerationError(

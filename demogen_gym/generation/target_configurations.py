@@ -1,5 +1,6 @@
-"""Target object configurations: grid or random over a workspace, the paper's perturbation,
-and the choice of the nearest source demo.
+"""Target object configurations: grid or random over a workspace, perturbation, nearest source.
+
+The paper's perturbation scheme multiplies each target by a 3 x 3 grid of small shifts.
 
 A configuration is a ``(K, 7)`` array of object poses in the task's object order; a batch
 of them is ``(M, K, 7)``.
@@ -43,7 +44,8 @@ def grid_targets(workspace: Workspace, n: int) -> NDArray[np.float64]:
             ys = np.linspace(o.low[1], o.high[1], g) if g > 1 else np.array([o.center[1]])
             per_object.append([o.pose(x, y) for x in xs for y in ys])
         configs = [
-            np.stack(c) for c in itertools.product(*per_object)
+            np.stack(c)
+            for c in itertools.product(*per_object)
             if workspace.overlapping(dict(zip(workspace.names, c, strict=True))) is None
         ]
         if len(configs) >= n or g > 50:
