@@ -2,11 +2,12 @@
 
 The scene is MetaWorld's ``box-close-v3``: a 20 x 20 cm open wooden box fixed to the
 table and a 23 x 23 cm lid (a free body) with a bar handle on top. The robot grasps the
-handle from above, lifts the lid clear of the box walls, carries it over the box and
-lowers it on. The two objects slide along y side by side — lid on the left (x < 0), box
-on the right — far enough apart in x that they can never overlap. Success is MetaWorld's
-test: the lid's ``top_link`` frame within 8 cm of a point 13.3 cm above the box origin,
-which already holds while the lid is lowered the last few centimetres onto the box.
+handle from above, lifts the lid clear of the 6 cm box walls, carries it over the box and
+lowers it onto it. The two objects slide along y side by side — lid at x < 0, box at
+x > 0 — far enough apart in x that they can never overlap. Success is
+MetaWorld's test (the lid's ``top_link`` frame within 8 cm of a point 13.3 cm above the box
+origin) and, since that test alone already holds while the lid is still carried beside or
+above the box, the lid lying on the box.
 """
 
 from __future__ import annotations
@@ -31,11 +32,19 @@ LID_TOP_OFFSET = 0.075
 HANDLE_HEIGHT = 0.082
 """Height of the handle bar's axis above ``top_link``."""
 BOX_WALL_HEIGHT = 0.06
-"""Height of the box walls' top edge above the box origin (where the lid plate comes to rest)."""
+"""Height of the box walls' top edge above the box origin."""
+LID_ON_BOX_Z = BOX_WALL_HEIGHT + LID_REST_Z
+"""Height of ``top_link`` above the box origin once the lid lies on the box.
+
+The lid's visual mesh collides as its convex hull, a slab as deep as the rims, so the lid
+rests on top of the walls rather than with its rims around them, as it does in MetaWorld.
+"""
 BOX_REST_Z = 0.0
 """The box origin lies on the table top."""
 TARGET_HEIGHT = 0.133
 """MetaWorld's success target: this far above the box origin."""
+PLACED_TOLERANCE = 0.005
+"""The lid counts as placed once it is within this of lying on the box."""
 LID_HALF, BOX_HALF = 0.115, 0.10
 """Half widths of the lid and the box (both square in x-y)."""
 
@@ -44,11 +53,11 @@ class BoxLidEnvV3(SawyerBoxCloseEnvV3):
     """MetaWorld's box-close env with a reset that places the box and lid exactly.
 
     MetaWorld's ``reset_model`` resamples its reset vector while lid and box are closer
-    than 25 cm (an endless loop with a frozen vector), copies the box height from the
-    previous state, and drops the lid from 8 cm above the table. This reset reads the
-    reset vector ``[lid top_link x, y, z, box x, y, target z]`` once and puts both objects
-    at rest where it says, before the hand is moved, so that a reset is a pure function
-    of the vector.
+    than 25 cm (an endless loop with a frozen vector, and the generation range has closer
+    pairs), reads the box height back from the previous state, and drops the lid from 8 cm
+    above the table. This reset reads the reset vector ``[lid top_link x, y, z, box x, y,
+    target z]`` once and puts both objects at rest where it says, before the hand is
+    moved, so that a reset is a pure function of the vector.
     """
 
     def reset_model(self) -> NDArray[np.float64]:
@@ -84,9 +93,17 @@ class BoxLid(SawyerTask):
     """Put the lid onto the box. Objects: ``box``, ``lid``.
 
     Ranges per object (x by y): 2.5 x 30 cm (evaluation), 7.5 x 40 cm (generation), lid
-    centred at x = -0.15 and box at x = +0.15, both at y = 0.70. Even in the generation
-    range the two are at least 22.5 cm apart in x, more than the 21.5 cm their half
-    widths need, so they never overlap; the radii (the half widths) never reject a sample.
+    centred at x = -0.15 and box at x = +0.15, both at y = 0.60 (the Sawyer's top-down reach
+    ends near y = 0.8). Even in the generation range the two are at least 22.5 cm apart in
+    x, more than the 21.5 cm their half widths need, so they never overlap; the radii (the
+    half widths) never reject a sample.
+
+    The hand starts 10 cm higher than MetaWorld's, so that the EE starts farther than
+    :attr:`parse_distance` from both objects. With the expert's motion, the EE is within
+    :attr:`parse_distance` of the lid's first-frame cloud centre (which lies near the lid's
+    plate, 8 cm below the handle bar) only from the last 9 cm of the descent onto the handle
+    to the first 9 cm of the lift, and within it of the box's only while the lid is lowered
+    the last 3.5 cm onto the box (and let go, when episodes do not end at success).
     """
 
     env_id = "DemoGen/BoxLid-v0"
@@ -97,18 +114,19 @@ class BoxLid(SawyerTask):
     }
     evaluation = Workspace(
         (
-            ObjectRange("box", (0.15, 0.70), (0.025, 0.30), BOX_REST_Z, radius=BOX_HALF),
-            ObjectRange("lid", (-0.15, 0.70), (0.025, 0.30), LID_REST_Z, nominal_quat=LID_QUAT, radius=LID_HALF),
+            ObjectRange("box", (0.15, 0.60), (0.025, 0.30), BOX_REST_Z, radius=BOX_HALF),
+            ObjectRange("lid", (-0.15, 0.60), (0.025, 0.30), LID_REST_Z, nominal_quat=LID_QUAT, radius=LID_HALF),
         )
     )
     generation = Workspace(
         (
-            ObjectRange("box", (0.15, 0.70), (0.075, 0.40), BOX_REST_Z, radius=BOX_HALF),
-            ObjectRange("lid", (-0.15, 0.70), (0.075, 0.40), LID_REST_Z, nominal_quat=LID_QUAT, radius=LID_HALF),
+            ObjectRange("box", (0.15, 0.60), (0.075, 0.40), BOX_REST_Z, radius=BOX_HALF),
+            ObjectRange("lid", (-0.15, 0.60), (0.075, 0.40), LID_REST_Z, nominal_quat=LID_QUAT, radius=LID_HALF),
         )
     )
+    hand_init = (0.0, 0.6, 0.3)
     max_episode_steps = 200
-    parse_distance = 0.05
+    parse_distance = 0.15
 
     def rand_vec(self, poses: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
         return np.concatenate([poses["lid"][:3], poses["box"][:2], [TARGET_HEIGHT]])
@@ -121,5 +139,9 @@ class BoxLid(SawyerTask):
         qvel[9:15] = 0.0
         mw.set_state(qpos, qvel)
 
-    def privileged_state(self, mw: Any) -> dict[str, Any]:
-        return {"lid_handle": mw.data.geom("BoxHandleGeom").xpos.copy()}
+    def is_success(self, mw: Any, gripper_command: float) -> bool:
+        # MetaWorld's test alone already holds while the lid is carried 5 cm beside the box
+        # or 11 cm above it; also require the lid to be down on the box.
+        lid_z = mw.data.body("top_link").xpos[2]
+        down = lid_z <= mw.model.body("boxbody").pos[2] + LID_ON_BOX_Z + PLACED_TOLERANCE
+        return bool(down and super().is_success(mw, gripper_command))
