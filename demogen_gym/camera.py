@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from demogen_gym.pose import matrix_to_quat
 
 __all__ = [
+    "MAX_DEPTH",
     "CameraSpec",
     "look_at_matrix",
     "intrinsics_from_fovy",
@@ -25,6 +26,9 @@ __all__ = [
 ]
 
 _MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+
+MAX_DEPTH = 10.0
+"""Depth (m) that means "no surface" in every backend's depth image (far plane, holes)."""
 
 
 @dataclass(frozen=True)

@@ -22,11 +22,17 @@ RGB = "rgb"
 SEGMENTATION = "segmentation"
 """``(H, W)`` int32 per-pixel object label (same code as ``point_labels``)."""
 
+# --- env ids that other modules must recognise -------------------------------------
+REAL_ROBOT_ENV_ID = "DemoGen/RealRobot-v0"
+SYNTHETIC_ENV_ID = "DemoGen/Synthetic-v0"
+
 # --- info keys ----------------------------------------------------------------------
 IS_SUCCESS = "is_success"
 OBJECT_POSES = "object_poses"
 ACTION_CLIPPED = "action_clipped"
 EE_TARGET = "ee_target"
+INFO_DRIVER_ERROR = "driver_error"
+"""RealRobotEnv, only when a driver error ended the episode: its message."""
 INFO_EPISODE = "episode"
 """SyntheticDemoEnv: index of the episode being replayed."""
 INFO_EXPERT_ACTION = "expert_action"
@@ -36,6 +42,10 @@ INFO_STEP_EXPERT_ACTION = "step_expert_action"
 
 # --- reset option keys --------------------------------------------------------------
 OPT_OBJECT_POSES = "object_poses"
+OPT_MASKS = "masks"
+"""RealRobotEnv: ``{name: (H, W) bool}`` first-frame masks, one per object."""
+OPT_BOXES = "boxes"
+"""RealRobotEnv: ``{name: (low, high)}`` world-frame boxes, one per object."""
 OPT_EPISODE = "episode"
 """SyntheticDemoEnv: index of the episode to replay."""
 

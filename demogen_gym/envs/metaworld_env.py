@@ -19,7 +19,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from demogen_gym import keys
-from demogen_gym.camera import CameraSpec
+from demogen_gym.camera import MAX_DEPTH, CameraSpec
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
 from demogen_gym.exceptions import InvalidPoseError
@@ -37,7 +37,6 @@ from demogen_gym.pose import (
 __all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
 
 CAMERA_NAME = "demogen_camera"
-_MAX_DEPTH = 10.0
 
 
 def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
@@ -152,7 +151,7 @@ class MetaWorldTaskEnv(gym.Env):
         h, w = self.camera.height, self.camera.width
         obs_spaces: dict[str, spaces.Space] = {
             keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
-            keys.DEPTH: spaces.Box(0.0, _MAX_DEPTH, (h, w), np.float32),
+            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
         }
         if rgb:
             obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
@@ -281,7 +280,7 @@ class MetaWorldTaskEnv(gym.Env):
         ee = self.ee_pose()
         h, w = self.camera.height, self.camera.width
         if not self.render_observations:
-            depth = np.full((h, w), _MAX_DEPTH, np.float32)
+            depth = np.full((h, w), MAX_DEPTH, np.float32)
             labels = np.zeros((h, w), np.int32) if self._labels else None
         elif self._labels:
             depth, labels = self._renderer.depth_and_labels(self.data)
@@ -289,7 +288,7 @@ class MetaWorldTaskEnv(gym.Env):
             depth, labels = self._renderer.depth(self.data), None
         obs: dict[str, NDArray] = {
             keys.AGENT_POS: np.concatenate([ee, [self.gripper_opening()]]).astype(np.float32),
-            keys.DEPTH: np.minimum(depth, _MAX_DEPTH),
+            keys.DEPTH: np.minimum(depth, MAX_DEPTH),
         }
         if self._rgb:
             obs[keys.RGB] = self._renderer.rgb(self.data) if self.render_observations else np.zeros((h, w, 3), np.uint8)

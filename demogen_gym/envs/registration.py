@@ -8,6 +8,8 @@ from demogen_gym.envs.tasks import TASKS
 
 __all__ = ["register_envs"]
 
+_BACKENDS = ("metaworld", "mujoco")
+
 
 def register_envs() -> None:
     """Register every DemoGen id once (idempotent).
@@ -22,11 +24,18 @@ def register_envs() -> None:
             continue
         try:
             steps = task_class(env_id).max_episode_steps
-        except ImportError:  # a backend that is not installed: its ids stay unregistered
-            continue
+        except ModuleNotFoundError as err:
+            if err.name in _BACKENDS:  # that backend is not installed: its ids stay unregistered
+                continue
+            raise
         gym.register(
             id=env_id,
             entry_point="demogen_gym.envs.factory:make_metaworld_env",
             kwargs={"task": env_id},
             max_episode_steps=steps,
         )
+    from demogen_gym.envs.real_robot import register_real_robot_env
+    from demogen_gym.envs.synthetic_env import register_synthetic_env
+
+    register_synthetic_env()
+    register_real_robot_env()

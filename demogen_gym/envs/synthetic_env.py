@@ -56,7 +56,7 @@ __all__ = [
     "INFO_STEP_EXPERT_ACTION",
 ]
 
-SYNTHETIC_ENV_ID = "DemoGen/Synthetic-v0"
+SYNTHETIC_ENV_ID = keys.SYNTHETIC_ENV_ID
 
 # Option and info keys of this env (defined with all other keys in demogen_gym.keys).
 OPT_EPISODE = keys.OPT_EPISODE
@@ -99,6 +99,8 @@ def _task_spaces(ds: DemoDataset) -> tuple[spaces.Dict, spaces.Space] | None:
     cache_key = (info.env_id, json.dumps(kwargs, sort_keys=True))
     if cache_key not in _SPACES_CACHE:
         if info.env_id not in gym.registry:  # its backend is not installed, so it was never registered
+            return None
+        if info.env_id == keys.REAL_ROBOT_ENV_ID:  # building it would connect to the robot
             return None
         try:
             # disable_env_checker: the env is only inspected, its checks belong to its own tests.

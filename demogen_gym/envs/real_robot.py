@@ -1,0 +1,745 @@
+"""A real arm with a fixed RGB-D camera as a Gymnasium env with the sim envs' spaces.
+
+:class:`RealRobotEnv` talks to the hardware through a :class:`RobotDriver` (five methods,
+written once per arm; see ``docs/real_robot.md``) and serves the same raw observation as
+the sim task env (:class:`~demogen_gym.envs.metaworld_env.MetaWorldTaskEnv`): ``agent_pos``
+and the depth image (plus ``rgb`` and the first frame's ``segmentation``), so the same
+point-cloud wrappers, policies and recording code run on both. :func:`make_real_robot_env`
+adds the paper's real-world observation pipeline (crop to the workspace, DBSCAN outlier
+removal, FPS to 1024 points).
+
+What differs from the sim, on purpose:
+
+* Safety: a target outside the configured workspace box (or farther than
+  ``max_translation`` from the measured EE) is refused with :class:`SafetyError` and
+  nothing is sent, where the sim clips. Any failure while the robot moves stops it.
+* A :class:`DriverError` during :meth:`RealRobotEnv.step` stops the robot and ends the
+  episode: ``truncated=True`` and ``info["driver_error"]`` holds the message; the
+  observation is the last one read. Stepping again needs a :meth:`RealRobotEnv.reset`.
+* Object labels exist only for the first frame (DemoGen's real-world setting: the objects
+  are segmented once, by hand or by a segmenter, in the first image); later frames'
+  ``segmentation`` is all zeros. They come from 2-D masks or 3-D boxes, see
+  :meth:`RealRobotEnv.reset`.
+* ``info["is_success"]`` comes from an optional ``success_fn`` (default False: the
+  operator judges) and ``info["object_poses"]`` from an optional ``pose_fn``.
+
+Example:
+    >>> from demogen_gym.envs.replay_driver import ReplayDriver, load_recording
+    >>> recording = load_recording("pick_cube.npz")  # doctest: +SKIP
+    >>> env = make_real_robot_env(ReplayDriver(recording.path), **recording.env_kwargs())  # doctest: +SKIP
+    >>> obs, info = env.reset(seed=0, options={"masks": {"cube": cube_mask}})  # doctest: +SKIP
+    >>> obs["point_cloud"].shape  # doctest: +SKIP
+    (1024, 3)
+"""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+from numpy.typing import ArrayLike, NDArray
+
+from demogen_gym import keys
+from demogen_gym.camera import MAX_DEPTH, backproject
+from demogen_gym.envs.factory import point_cloud_stack
+from demogen_gym.exceptions import DemoGenError, InvalidPoseError, UnknownObjectError
+from demogen_gym.pointcloud import Bounds
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, POSE_DIM, QUAT, canonical_quat
+
+__all__ = [
+    "REAL_ROBOT_ENV_ID",
+    "DriverError",
+    "SafetyError",
+    "RGBDFrame",
+    "RobotState",
+    "RobotDriver",
+    "RealRobotEnv",
+    "make_real_robot_env",
+    "register_real_robot_env",
+    "OPT_MASKS",
+    "OPT_BOXES",
+    "INFO_DRIVER_ERROR",
+    "MAX_DEPTH",
+]
+
+REAL_ROBOT_ENV_ID = keys.REAL_ROBOT_ENV_ID
+
+# Option and info keys of this env (defined with all other keys in demogen_gym.keys).
+OPT_MASKS = keys.OPT_MASKS
+OPT_BOXES = keys.OPT_BOXES
+INFO_DRIVER_ERROR = keys.INFO_DRIVER_ERROR
+
+# A reported quaternion this far from unit norm is a driver bug (wrong layout, x,y,z,w
+# order, Euler angles), not rounding; within it the value is passed through untouched.
+_QUAT_NORM_TOL = 1e-3
+# Frames must carry the camera the env was built with; calibration files round-trip
+# through text, so allow that much.
+_CAMERA_TOL = 1e-6
+# Targets within this of the workspace box count as inside: float32 actions cannot hit a
+# float64 bound exactly, and 1 um is far below any arm's repeatability.
+_BOUNDS_SLACK = 1e-6
+
+
+class DriverError(DemoGenError, RuntimeError):
+    """The robot or camera driver failed (lost connection, fault, bad data, replay ended)."""
+
+
+class SafetyError(DemoGenError, ValueError):
+    """A commanded target was refused because it is outside the configured safe region."""
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One camera frame, as a driver reports it.
+
+    Attributes:
+        rgb: ``(H, W, 3)`` uint8 colour image, registered to the depth image.
+        depth: ``(H, W)`` float32 depth along the optical axis in metres; 0, NaN or inf
+            where the sensor has no reading.
+        intrinsics: 3x3 pinhole K of the depth image (pixels).
+        extrinsics: 4x4 world-from-camera transform, OpenCV axes (x right, y down, z forward).
+        timestamp: capture time (s, any fixed origin).
+    """
+
+    rgb: NDArray[np.uint8]
+    depth: NDArray[np.float32]
+    intrinsics: NDArray[np.float64]
+    extrinsics: NDArray[np.float64]
+    timestamp: float
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """The arm's measured state, as a driver reports it.
+
+    Attributes:
+        ee_pose: EE pose 7-vector ``(x, y, z, qw, qx, qy, qz)`` in the world frame, metres,
+            unit quaternion scalar first (see :mod:`demogen_gym.pose`).
+        gripper_opening: 0 closed .. 1 fully open.
+    """
+
+    ee_pose: NDArray[np.float64]
+    gripper_opening: float
+
+
+@runtime_checkable
+class RobotDriver(Protocol):
+    """What :class:`RealRobotEnv` needs from an arm + camera (see ``docs/real_robot.md``).
+
+    Every method may raise :class:`DriverError`; any other exception is treated as a bug and
+    re-raised (after stopping the robot).
+    """
+
+    def read_frame(self) -> RGBDFrame:
+        """The latest camera frame (taken after the last :meth:`send_target` settled)."""
+        ...
+
+    def read_state(self) -> RobotState:
+        """The arm's current measured EE pose and gripper opening."""
+        ...
+
+    def send_target(self, ee_pose: NDArray[np.float64], gripper: float) -> None:
+        """Command an absolute EE target (7-vector, world frame) and gripper (-1 open .. +1 close).
+
+        Returns after one control period, so that the next reads see its effect.
+        """
+        ...
+
+    def stop(self) -> None:
+        """Halt all motion now (hold position). Must be safe to call at any time, repeatedly."""
+        ...
+
+    def reset(self) -> None:
+        """Bring the robot to its start configuration (move home, wait for the operator)."""
+        ...
+
+
+ObjectMasks = Mapping[str, ArrayLike]
+ObjectBoxes = Mapping[str, Bounds | tuple[Sequence[float], Sequence[float]]]
+
+
+def _bounds(value: Any, what: str) -> Bounds:
+    if isinstance(value, Bounds):
+        return value
+    try:
+        low, high = value
+        return Bounds(tuple(float(x) for x in low), tuple(float(x) for x in high))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{what} must be a Bounds or a (low xyz, high xyz) pair, got {value!r} ({err})") from None
+
+
+class RealRobotEnv(gym.Env):
+    """A real arm and a fixed RGB-D camera, with the sim task env's observation and action.
+
+    Observation (``Dict``): ``agent_pos`` ``(8,)`` float32 (EE position, quaternion w,x,y,z,
+    gripper opening in [0, 1]), ``depth`` ``(H, W)`` float32 metres in ``[0, MAX_DEPTH]``
+    (sensor holes become ``MAX_DEPTH``, i.e. no point); with ``rgb=True`` also ``rgb``
+    ``(H, W, 3)`` uint8; with labels also ``segmentation`` ``(H, W)`` int32 (k for
+    ``object_names[k - 1]``, first frame only, zeros afterwards).
+
+    Action: ``Box(8,)`` float32 — absolute EE target position (bounds = the workspace
+    box), quaternion (normalised; all zeros keeps the previous orientation target), gripper
+    command in [-1, 1] (+1 closes; clipped).
+
+    Info: ``is_success`` (``success_fn(frame, state)``, False without one),
+    ``object_poses`` (see :meth:`reset`), ``action_clipped`` (always False: targets are
+    refused, not clipped); on steps also ``ee_target`` (the target sent) and, when the
+    driver failed, ``driver_error``.
+
+    Args:
+        driver: the hardware (or a :class:`~demogen_gym.envs.replay_driver.ReplayDriver`).
+        object_names: the task's objects, in label order.
+        workspace_low: lowest x, y, z an EE target may have (m, world frame).
+        workspace_high: highest x, y, z an EE target may have.
+        image_size: ``(width, height)`` of the camera images (as ``camera_resolution`` in
+            datasets).
+        masks_fn: ``frame -> {name: (H, W) bool}``, called on each episode's first frame
+            (e.g. a segmenter, or a GUI where the operator clicks the objects).
+        boxes: ``{name: (low, high)}`` world boxes; the first frame's points inside get the
+            object's label. Use either ``masks_fn`` or ``boxes``.
+        labels: add ``segmentation``; by default when ``masks_fn`` or ``boxes`` is given.
+            With neither, each reset must pass ``masks`` or ``boxes`` in its options.
+        rgb: add ``rgb`` to the observation.
+        intrinsics: 3x3 K of the camera; read from the driver's first frame if None.
+        extrinsics: 4x4 world-from-camera (OpenCV axes); read from the driver if None.
+        success_fn: ``(frame, state) -> bool`` success test of each step's state.
+        pose_fn: ``(frame, state) -> {name: 7-vector}`` object pose estimator.
+        max_translation: refuse targets farther than this (m) from the measured EE
+            position; None allows any target inside the workspace box.
+        terminate_on_success: end the episode at the first successful step.
+        render_mode: ``"rgb_array"`` or ``"depth_array"``: :meth:`render` returns the last frame.
+
+    Raises:
+        TypeError: ``driver`` lacks a method of the protocol.
+        ValueError: on inconsistent arguments (named in the message).
+        DriverError: if the camera parameters are read from the driver and it fails.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        driver: RobotDriver,
+        object_names: Sequence[str],
+        workspace_low: Sequence[float],
+        workspace_high: Sequence[float],
+        image_size: tuple[int, int],
+        masks_fn: Callable[[RGBDFrame], ObjectMasks] | None = None,
+        boxes: ObjectBoxes | None = None,
+        labels: bool | None = None,
+        rgb: bool = False,
+        intrinsics: ArrayLike | None = None,
+        extrinsics: ArrayLike | None = None,
+        success_fn: Callable[[RGBDFrame, RobotState], bool] | None = None,
+        pose_fn: Callable[[RGBDFrame, RobotState], Mapping[str, ArrayLike]] | None = None,
+        max_translation: float | None = None,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        if not isinstance(driver, RobotDriver):
+            missing = [
+                m for m in ("read_frame", "read_state", "send_target", "stop", "reset") if not hasattr(driver, m)
+            ]
+            raise TypeError(f"driver {type(driver).__name__} is not a RobotDriver: it lacks {missing}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        names = tuple(object_names)
+        if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
+            raise ValueError(f"object_names must be distinct non-empty strings, got {names}")
+        if masks_fn is not None and boxes is not None:
+            raise ValueError("give either masks_fn or boxes, not both")
+        width, height = (int(v) for v in image_size)
+        if width <= 0 or height <= 0:
+            raise ValueError(f"image_size must be a positive (width, height), got {image_size}")
+        self.workspace = Bounds(tuple(map(float, workspace_low)), tuple(map(float, workspace_high)))
+        if max_translation is not None and max_translation <= 0:
+            raise ValueError(f"max_translation must be positive or None, got {max_translation}")
+
+        self.driver = driver
+        self._object_names = names
+        self.image_size = (width, height)
+        self.masks_fn = masks_fn
+        self.boxes = self._check_boxes(boxes) if boxes is not None else None
+        self._labels = (masks_fn is not None or boxes is not None) if labels is None else bool(labels)
+        if not self._labels and (masks_fn is not None or boxes is not None):
+            raise ValueError("labels=False, but masks_fn or boxes was given")
+        self._rgb = rgb
+        self.success_fn = success_fn
+        self.pose_fn = pose_fn
+        self.max_translation = max_translation
+        self.terminate_on_success = terminate_on_success
+        self.render_mode = render_mode
+
+        if intrinsics is None or extrinsics is None:
+            frame = driver.read_frame()
+            intrinsics = frame.intrinsics if intrinsics is None else intrinsics
+            extrinsics = frame.extrinsics if extrinsics is None else extrinsics
+        self._K = np.array(intrinsics, dtype=np.float64)
+        self._T = np.array(extrinsics, dtype=np.float64)
+        if self._K.shape != (3, 3) or self._T.shape != (4, 4):
+            raise ValueError(f"intrinsics must be 3x3 and extrinsics 4x4, got {self._K.shape} and {self._T.shape}")
+        R = self._T[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+            raise ValueError(f"extrinsics rotation is not a proper rotation matrix: {R.tolist()}")
+
+        k = len(names)
+        obs_spaces: dict[str, spaces.Space] = {
+            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
+            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (height, width), np.float32),
+        }
+        if rgb:
+            obs_spaces[keys.RGB] = spaces.Box(0, 255, (height, width, 3), np.uint8)
+        if self._labels:
+            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, k, (height, width), np.int32)
+        self.observation_space = spaces.Dict(obs_spaces)
+        low = np.concatenate([self.workspace.low, -np.ones(5)]).astype(np.float32)
+        high = np.concatenate([self.workspace.high, np.ones(5)]).astype(np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+
+        self._frame: RGBDFrame | None = None
+        self._obs: dict[str, NDArray] | None = None
+        self._object_poses: dict[str, NDArray[np.float64]] = {}
+        self._target_quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._needs_reset = True
+        self._closed = False
+
+    # --- public properties ---------------------------------------------------------
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """The task's objects; point label k is ``object_names[k - 1]``."""
+        return self._object_names
+
+    @property
+    def camera_intrinsics(self) -> NDArray[np.float64]:
+        """3x3 pinhole K of the depth camera."""
+        return self._K.copy()
+
+    @property
+    def camera_extrinsics(self) -> NDArray[np.float64]:
+        """4x4 world-from-camera transform (OpenCV axes)."""
+        return self._T.copy()
+
+    # --- gym API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        """Bring the robot home and read the first frame, labelling the objects in it.
+
+        Options (all optional):
+
+        * ``"masks"``: ``{name: (H, W) bool}`` — the objects' pixels in this episode's first
+          RGB frame; they become ``segmentation`` label k for ``object_names[k - 1]``.
+        * ``"boxes"``: ``{name: (low, high)}`` — world boxes; the first frame's points
+          inside get the label. Overrides the constructor's ``masks_fn`` / ``boxes``.
+        * ``"object_poses"``: ``{name: 7-vector}`` — where the operator placed the objects;
+          reported as ``info["object_poses"]`` at reset (a ``pose_fn`` estimate otherwise,
+          or ``{}``). Step infos report ``pose_fn`` estimates, or ``{}`` without one: the
+          env cannot see the objects move.
+
+        Every object must get a mask (or box); where masks overlap the later object in
+        ``object_names`` wins.
+
+        Raises:
+            ValueError: on unknown options, object names or malformed masks/boxes/poses.
+            DriverError: the driver failed (the robot has been stopped).
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        masks = options.pop(OPT_MASKS, None)
+        boxes = options.pop(OPT_BOXES, None)
+        poses = options.pop(keys.OPT_OBJECT_POSES, None)
+        if options:
+            supported = [OPT_MASKS, OPT_BOXES, keys.OPT_OBJECT_POSES]
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: {supported}")
+        if masks is not None and boxes is not None:
+            raise ValueError(f"give either {OPT_MASKS!r} or {OPT_BOXES!r} in the reset options, not both")
+        if not self._labels and (masks is not None or boxes is not None):
+            raise ValueError(f"this env was built without labels; {OPT_MASKS!r}/{OPT_BOXES!r} need labels=True")
+        # Everything the caller gave is checked before the robot moves.
+        given_poses = self._check_poses(poses) if poses is not None else None
+        given_labels = self._labels_from_masks(masks) if masks is not None else None
+        boxes = self._check_boxes(boxes) if boxes is not None else self.boxes
+        if self._labels and given_labels is None and boxes is None and self.masks_fn is None:
+            raise ValueError(
+                f"this env labels the first frame but has no masks_fn or boxes: pass options={{{OPT_MASKS!r}: ...}} "
+                f"or {{{OPT_BOXES!r}: ...}} to reset"
+            )
+
+        self._needs_reset = True
+        try:
+            self.driver.reset()
+            frame, state = self.driver.read_frame(), self.driver.read_state()
+            obs = self._observe(frame, state, first=True)
+            if self._labels:
+                if given_labels is None and boxes is None:
+                    given_labels = self._labels_from_masks(self.masks_fn(frame))
+                obs[keys.SEGMENTATION] = (
+                    given_labels if given_labels is not None else self._labels_from_boxes(obs, boxes)
+                )
+            self._object_poses = given_poses if given_poses is not None else self._estimate_poses(frame, state)
+            info = self._info(frame, state)
+        except BaseException:
+            # Whatever went wrong (driver fault, a bad mask from masks_fn, Ctrl-C), the arm must not keep moving.
+            self._stop_quietly()
+            raise
+        self._frame, self._obs = frame, obs
+        self._target_quat = obs[keys.AGENT_POS][QUAT].astype(np.float64)
+        self._needs_reset = False
+        return self._copy(obs), info
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        """Send one absolute EE target, then read the resulting frame and state.
+
+        Raises:
+            InvalidPoseError: the action is malformed (nothing is sent).
+            SafetyError: the target is outside the workspace box or too far (nothing is sent).
+            ResetNeeded: no episode is running (never reset, or ended by a driver error).
+        """
+        if self._needs_reset or self._obs is None:
+            raise ResetNeeded("call reset() before step(): no episode is running (or a driver error ended it)")
+        target, gripper = self._check_action(action)
+        try:
+            self.driver.send_target(target, gripper)
+            frame, state = self.driver.read_frame(), self.driver.read_state()
+            obs = self._observe(frame, state, first=False)
+            if self.pose_fn is not None:
+                self._object_poses = self._estimate_poses(frame, state)
+            else:
+                self._object_poses = {}
+            info = self._info(frame, state)
+        except DriverError as err:
+            stop_error = self._stop_quietly()
+            self._needs_reset = True
+            message = f"{type(err).__name__}: {err}" + (f" (and stop() failed: {stop_error})" if stop_error else "")
+            info = {
+                keys.IS_SUCCESS: False,
+                keys.OBJECT_POSES: dict(self._object_poses),
+                keys.ACTION_CLIPPED: False,
+                keys.EE_TARGET: target,
+                INFO_DRIVER_ERROR: message,
+            }
+            return self._copy(self._obs), 0.0, False, True, info
+        except BaseException:
+            self._stop_quietly()
+            self._needs_reset = True
+            raise
+        self._frame, self._obs = frame, obs
+        info[keys.EE_TARGET] = target
+        success = info[keys.IS_SUCCESS]
+        return self._copy(obs), float(success), bool(success and self.terminate_on_success), False, info
+
+    def render(self) -> NDArray | None:
+        """The last frame's colour (``"rgb_array"``) or depth (``"depth_array"``) image."""
+        if self.render_mode is None or self._frame is None:
+            return None
+        if self.render_mode == "depth_array":
+            return self._sanitise_depth(self._frame.depth)
+        return np.array(self._frame.rgb, dtype=np.uint8)
+
+    def close(self) -> None:
+        """Stop the robot (once). The driver's own connection is the driver owner's to close."""
+        if self._closed:
+            return
+        self._closed = True
+        error = self._stop_quietly()
+        if error:
+            warnings.warn(f"driver.stop() failed while closing the env: {error}", RuntimeWarning, stacklevel=2)
+
+    # --- helpers ------------------------------------------------------------------
+    def _stop_quietly(self) -> str | None:
+        """Call ``driver.stop()``; return its error message instead of raising over another error."""
+        try:
+            self.driver.stop()
+        except Exception as err:  # reported by the caller: a failing stop must not hide the error that led to it
+            return f"{type(err).__name__}: {err}"
+        return None
+
+    def _check_action(self, action: Any) -> tuple[NDArray[np.float64], float]:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (ACTION_DIM,):
+            raise InvalidPoseError(
+                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
+                f"got shape {np.shape(action)}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        pos = a[POS]
+        low = self.action_space.low[POS].astype(np.float64) - _BOUNDS_SLACK
+        high = self.action_space.high[POS].astype(np.float64) + _BOUNDS_SLACK
+        if np.any(pos < low) or np.any(pos > high):
+            axes = [f"{'xyz'[i]} = {pos[i]:.4f}" for i in range(3) if not low[i] <= pos[i] <= high[i]]
+            raise SafetyError(
+                f"target position {pos.round(4).tolist()} refused: {', '.join(axes)} outside the workspace box "
+                f"low {list(self.workspace.low)}, high {list(self.workspace.high)}; nothing was sent to the robot"
+            )
+        if self.max_translation is not None:
+            current = self._obs[keys.AGENT_POS][POS].astype(np.float64)
+            distance = float(np.linalg.norm(pos - current))
+            if distance > self.max_translation:
+                raise SafetyError(
+                    f"target position {pos.round(4).tolist()} refused: {distance:.4f} m from the measured EE "
+                    f"{current.round(4).tolist()}, more than max_translation = {self.max_translation} m; "
+                    "nothing was sent to the robot"
+                )
+        q = a[QUAT]
+        norm = np.linalg.norm(q)
+        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target, as in the sim
+            self._target_quat = q / norm
+        return np.concatenate([pos, self._target_quat]), float(np.clip(a[GRIPPER], -1.0, 1.0))
+
+    def _observe(self, frame: RGBDFrame, state: RobotState, first: bool) -> dict[str, NDArray]:
+        """The observation of one frame and state; raises DriverError on malformed driver data."""
+        if not isinstance(frame, RGBDFrame) or not isinstance(state, RobotState):
+            raise DriverError(
+                f"read_frame()/read_state() must return RGBDFrame/RobotState, got "
+                f"{type(frame).__name__}/{type(state).__name__}"
+            )
+        width, height = self.image_size
+        depth = np.asarray(frame.depth)
+        if depth.shape != (height, width):
+            raise DriverError(
+                f"depth image is {depth.shape} (H, W), but image_size (width, height) = {self.image_size} "
+                f"expects {(height, width)}"
+            )
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise DriverError(
+                f"depth must be float metres, got dtype {depth.dtype} (raw sensor units? multiply by the depth scale)"
+            )
+        if not np.allclose(frame.intrinsics, self._K, rtol=0, atol=_CAMERA_TOL) or not np.allclose(
+            frame.extrinsics, self._T, rtol=0, atol=_CAMERA_TOL
+        ):
+            raise DriverError("the frame's intrinsics/extrinsics differ from the env's: the camera must stay fixed")
+        depth = self._sanitise_depth(depth)
+        if first:
+            if not np.any(depth < MAX_DEPTH):
+                raise DriverError(
+                    f"the first depth image has no pixel closer than {MAX_DEPTH} m: is the camera streaming, "
+                    "and is depth in metres (not millimetres)?"
+                )
+        obs: dict[str, NDArray] = {keys.AGENT_POS: self._agent_pos(state), keys.DEPTH: depth}
+        if self._rgb:
+            rgb = np.asarray(frame.rgb)
+            if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
+                raise DriverError(f"rgb must be ({height}, {width}, 3) uint8, got {rgb.shape} {rgb.dtype}")
+            obs[keys.RGB] = np.array(rgb)
+        if self._labels:
+            obs[keys.SEGMENTATION] = np.zeros((height, width), np.int32)
+        return obs
+
+    @staticmethod
+    def _sanitise_depth(depth: ArrayLike) -> NDArray[np.float32]:
+        # Sensors mark holes with 0 (RealSense, Azure Kinect) or NaN; back-projected they would
+        # become points at the camera centre, so they take the sim's "no surface" value.
+        d = np.array(depth, dtype=np.float32)
+        d[~np.isfinite(d) | (d <= 0.0)] = MAX_DEPTH
+        return np.minimum(d, MAX_DEPTH)
+
+    def _agent_pos(self, state: RobotState) -> NDArray[np.float32]:
+        pose = np.asarray(state.ee_pose, dtype=np.float64).reshape(-1)
+        if pose.shape != (POSE_DIM,) or not np.all(np.isfinite(pose)):
+            raise DriverError(f"ee_pose must be a finite 7-vector (x, y, z, qw, qx, qy, qz), got {pose.tolist()}")
+        norm = np.linalg.norm(pose[QUAT])
+        if abs(norm - 1.0) > _QUAT_NORM_TOL:
+            raise DriverError(
+                f"ee_pose quaternion {pose[QUAT].tolist()} has norm {norm:.4f}, not 1 (expected w, x, y, z)"
+            )
+        if np.any(np.abs(pose[POS]) > AGENT_POS_HIGH[POS]):
+            raise DriverError(
+                f"ee_pose position {pose[POS].tolist()} is more than {AGENT_POS_HIGH[0]} m from the world origin: "
+                "is the driver reporting millimetres, or in another frame?"
+            )
+        if pose[3] < 0:  # the canonical sign (w >= 0) of the project's convention; same rotation
+            pose[QUAT] = -pose[QUAT]
+        opening = float(state.gripper_opening)
+        if not np.isfinite(opening):
+            raise DriverError(f"gripper_opening must be finite, got {opening}")
+        # Encoders over- and undershoot their calibrated range slightly; the space is [0, 1].
+        return np.concatenate([pose, [np.clip(opening, 0.0, 1.0)]]).astype(np.float32)
+
+    def _check_boxes(self, boxes: Any) -> dict[str, Bounds]:
+        if not isinstance(boxes, Mapping):
+            raise ValueError(f"boxes must map object names to (low, high) boxes, got {type(boxes).__name__}")
+        self._check_names(boxes, "boxes")
+        return {name: _bounds(boxes[name], f"box of {name!r}") for name in self._object_names}
+
+    def _check_names(self, given: Mapping[str, Any], what: str) -> None:
+        unknown = sorted(set(given) - set(self._object_names))
+        if unknown:
+            raise UnknownObjectError(
+                f"{what}: unknown object {unknown[0]!r}; object_names are {list(self._object_names)}"
+            )
+        missing = [n for n in self._object_names if n not in given]
+        if missing:
+            raise ValueError(f"{what}: missing for objects {missing}; every object needs one")
+
+    def _labels_from_masks(self, masks: Any) -> NDArray[np.int32]:
+        if not isinstance(masks, Mapping):
+            raise ValueError(f"masks must map object names to (H, W) bool arrays, got {type(masks).__name__}")
+        self._check_names(masks, "masks")
+        width, height = self.image_size
+        labels = np.zeros((height, width), np.int32)
+        for k, name in enumerate(self._object_names, start=1):
+            mask = np.asarray(masks[name])
+            if mask.shape != (height, width):
+                raise ValueError(f"mask of {name!r} is {mask.shape}, expected the image's (H, W) = {(height, width)}")
+            labels[mask.astype(bool)] = k
+        return labels
+
+    def _labels_from_boxes(self, obs: dict[str, NDArray], boxes: dict[str, Bounds]) -> NDArray[np.int32]:
+        # Pixels without a surface back-project MAX_DEPTH away, outside any table-top box, and
+        # BackprojectDepth masks them anyway: no validity test is needed here.
+        depth = obs[keys.DEPTH]
+        points = backproject(depth, self._K, self._T)
+        labels = np.zeros(depth.size, np.int32)
+        for k, name in enumerate(self._object_names, start=1):
+            labels[boxes[name].contains(points)] = k
+        return labels.reshape(depth.shape)
+
+    def _check_poses(self, poses: Any) -> dict[str, NDArray[np.float64]]:
+        if not isinstance(poses, Mapping):
+            raise ValueError(f"{keys.OPT_OBJECT_POSES} must map object names to 7-vectors, got {type(poses).__name__}")
+        unknown = sorted(set(poses) - set(self._object_names))
+        if unknown:
+            raise UnknownObjectError(
+                f"{keys.OPT_OBJECT_POSES}: unknown object {unknown[0]!r}; object_names are {list(self._object_names)}"
+            )
+        out = {}
+        for name, pose in poses.items():
+            p = np.asarray(pose, dtype=np.float64).reshape(-1)
+            if p.shape != (POSE_DIM,) or not np.all(np.isfinite(p)):
+                raise InvalidPoseError(
+                    f"object {name!r}: pose must be a finite 7-vector, got {np.asarray(pose).tolist()}"
+                )
+            out[name] = np.concatenate([p[POS], canonical_quat(p[QUAT])])
+        return out
+
+    def _estimate_poses(self, frame: RGBDFrame, state: RobotState) -> dict[str, NDArray[np.float64]]:
+        if self.pose_fn is None:
+            return {}
+        return self._check_poses(self.pose_fn(frame, state))
+
+    def _info(self, frame: RGBDFrame, state: RobotState) -> dict[str, Any]:
+        success = bool(self.success_fn(frame, state)) if self.success_fn is not None else False
+        return {
+            keys.IS_SUCCESS: success,
+            keys.OBJECT_POSES: dict(self._object_poses),
+            keys.ACTION_CLIPPED: False,
+        }
+
+    @staticmethod
+    def _copy(obs: dict[str, NDArray]) -> dict[str, NDArray]:
+        # A returned observation must not alias the env's copy (the error path returns it again).
+        return {k: v.copy() for k, v in obs.items()}
+
+
+def _resolve_driver(driver: RobotDriver | str, driver_kwargs: Mapping[str, Any] | None) -> RobotDriver:
+    """A driver instance, or one built by calling the ``"module:factory"`` it names."""
+    if not isinstance(driver, str):
+        if driver_kwargs:
+            raise ValueError("driver_kwargs are only used with a 'module:factory' driver string")
+        return driver
+    module, sep, attr = driver.partition(":")
+    if not sep or not module or not attr:
+        raise ValueError(f"driver string must be 'module:factory', got {driver!r}")
+    try:
+        factory = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"cannot load driver factory {driver!r}: {err}") from err
+    return factory(**dict(driver_kwargs or {}))
+
+
+def make_real_robot_env(
+    driver: RobotDriver | str,
+    object_names: Sequence[str],
+    workspace_low: Sequence[float],
+    workspace_high: Sequence[float],
+    image_size: tuple[int, int],
+    driver_kwargs: Mapping[str, Any] | None = None,
+    num_points: int = 1024,
+    crop: tuple[Sequence[float], Sequence[float]] | None = None,
+    dbscan: bool = True,
+    rgb: bool = False,
+    masks_fn: Callable[[RGBDFrame], ObjectMasks] | None = None,
+    boxes: ObjectBoxes | None = None,
+    labels: bool | None = None,
+    intrinsics: ArrayLike | None = None,
+    extrinsics: ArrayLike | None = None,
+    success_fn: Callable[[RGBDFrame, RobotState], bool] | None = None,
+    pose_fn: Callable[[RGBDFrame, RobotState], Mapping[str, ArrayLike]] | None = None,
+    max_translation: float | None = None,
+    terminate_on_success: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """A :class:`RealRobotEnv` with the paper's real-world point-cloud pipeline.
+
+    Depth → world-frame cloud → crop → DBSCAN outlier removal → FPS to ``num_points``
+    (the paper's real-world setting: 1024 points, DBSCAN on). The entry point of
+    ``DemoGen/RealRobot-v0``; the other arguments are :class:`RealRobotEnv`'s.
+
+    Args:
+        driver: a :class:`RobotDriver`, or ``"module:factory"`` naming a callable that
+            returns one (called with ``driver_kwargs``) — a string keeps ``env.spec.kwargs``
+            JSON-serialisable, so datasets can record how the env was built.
+        object_names: see :class:`RealRobotEnv`.
+        workspace_low: see :class:`RealRobotEnv`.
+        workspace_high: see :class:`RealRobotEnv`.
+        image_size: ``(width, height)``.
+        driver_kwargs: keyword arguments of the driver factory.
+        num_points: points per observation after FPS.
+        crop: ``(low, high)`` point-cloud crop (m); the workspace box by default. Set its low
+            z just above the table so that the table is removed.
+        dbscan: remove outliers (flying pixels, sensor noise) with DBSCAN.
+        rgb: see :class:`RealRobotEnv`.
+        masks_fn: see :class:`RealRobotEnv`.
+        boxes: see :class:`RealRobotEnv`.
+        labels: see :class:`RealRobotEnv`.
+        intrinsics: see :class:`RealRobotEnv`.
+        extrinsics: see :class:`RealRobotEnv`.
+        success_fn: see :class:`RealRobotEnv`.
+        pose_fn: see :class:`RealRobotEnv`.
+        max_translation: see :class:`RealRobotEnv`.
+        terminate_on_success: see :class:`RealRobotEnv`.
+        render_mode: see :class:`RealRobotEnv`.
+
+    Returns:
+        The wrapped env; ``env.unwrapped`` is the :class:`RealRobotEnv`.
+    """
+    env = RealRobotEnv(
+        _resolve_driver(driver, driver_kwargs),
+        object_names,
+        workspace_low,
+        workspace_high,
+        image_size,
+        masks_fn=masks_fn,
+        boxes=boxes,
+        labels=labels,
+        rgb=rgb,
+        intrinsics=intrinsics,
+        extrinsics=extrinsics,
+        success_fn=success_fn,
+        pose_fn=pose_fn,
+        max_translation=max_translation,
+        terminate_on_success=terminate_on_success,
+        render_mode=render_mode,
+    )
+    # Passed explicitly: point_cloud_stack's default is the sim task's crop, which a real env has not.
+    if crop is None:
+        crop = (env.workspace.low, env.workspace.high)
+    return point_cloud_stack(env, num_points=num_points, crop=crop, dbscan=dbscan)
+
+
+def register_real_robot_env() -> None:
+    """Register ``DemoGen/RealRobot-v0`` with Gymnasium (a no-op if it already is).
+
+    ``gym.make("DemoGen/RealRobot-v0", driver=..., object_names=..., workspace_low=...,
+    workspace_high=..., image_size=...)`` then calls :func:`make_real_robot_env`. The id
+    has no step limit; pass ``max_episode_steps`` to ``gym.make``.
+    """
+    if REAL_ROBOT_ENV_ID in gym.registry:
+        return
+    gym.register(id=REAL_ROBOT_ENV_ID, entry_point="demogen_gym.envs.real_robot:make_real_robot_env")
