@@ -32,7 +32,7 @@ episodes are never lost or altered.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,7 +49,7 @@ __all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "load_dataset"
 
 _STEP_KEYS = (keys.DATA_POINT_CLOUD, keys.DATA_AGENT_POS, keys.DATA_ACTION)
 _DATA_POINT_LABELS = f"{keys.DATA_GROUP}/{keys.POINT_LABELS}"
-_CHUNK_STEPS = 256
+_CHUNK_STEPS = 64  # an append rewrites the last partial chunk: keep chunks small
 
 
 @dataclass(frozen=True)
@@ -159,6 +159,12 @@ class DemoWriter:
     def __init__(self, path: str | Path, group: zarr.Group) -> None:
         self.path = Path(path)
         self._group = group
+        # Array handles and the committed ends are kept here: every zarr metadata lookup
+        # is a round trip through zarr's event loop (~1 ms), the bulk of a small append.
+        self._arrays: dict[str, zarr.Array] = {}
+        ends = group[keys.META_EPISODE_ENDS]
+        self._arrays[keys.META_EPISODE_ENDS] = ends
+        self._ends = [int(v) for v in ends[:]] if ends.shape[0] else []
 
     @classmethod
     def create(cls, path: str | Path, info: DatasetInfo, overwrite: bool = False) -> DemoWriter:
@@ -201,7 +207,7 @@ class DemoWriter:
     @property
     def num_episodes(self) -> int:
         """Committed episodes."""
-        return int(self._group[keys.META_EPISODE_ENDS].shape[0])
+        return len(self._ends)
 
     def set_attr(self, name: str, value: Any) -> None:
         """Set a root attribute (e.g. ``episodes_tried`` at the end of a collection)."""
@@ -209,35 +215,55 @@ class DemoWriter:
 
     def append(self, episode: Episode) -> None:
         """Write one episode; it is committed (visible to readers) only when this returns."""
-        g = self._group
+        self.append_many([episode])
+
+    def append_many(self, episodes: Sequence[Episode]) -> None:
+        """Write several episodes as one commit (all or none become visible).
+
+        One zarr append per array for the whole batch: zarr's fixed cost per operation
+        (~1 ms) dominates small appends, so batching makes writing several times faster.
+        """
+        if not episodes:
+            return
         n_eps = self.num_episodes
-        ends = g[keys.META_EPISODE_ENDS]
-        start = int(ends[-1]) if n_eps else 0
-        steps: dict[str, NDArray[Any]] = {
-            keys.DATA_POINT_CLOUD: np.asarray(episode.point_cloud, np.float32),
-            keys.DATA_AGENT_POS: np.asarray(episode.agent_pos, np.float32),
-            keys.DATA_ACTION: np.asarray(episode.action, np.float32),
-        }
-        if episode.point_labels is not None:
-            steps[_DATA_POINT_LABELS] = np.asarray(episode.point_labels, np.int16)
-        for name, value in episode.step_extras.items():
-            steps[f"{keys.DATA_GROUP}/{name}"] = np.asarray(value)
-        per_episode: dict[str, NDArray[Any]] = {
-            keys.META_INITIAL_OBJECT_POSES: np.asarray(episode.initial_object_poses, np.float64)[None],
-            keys.META_FIRST_FRAME_LABELS: np.asarray(episode.first_frame_labels, np.int16)[None],
-            keys.META_EPISODE_SEEDS: np.array([episode.seed], np.int64),
-        }
-        for name, value in episode.extras.items():
-            per_episode[f"{keys.META_GROUP}/{name}"] = np.asarray(value)[None]
-        for key, value in steps.items():
-            self._append_rows(key, value, start)
-        for key, value in per_episode.items():
-            self._append_rows(key, value, n_eps)
-        ends.append(np.array([start + episode.length], np.int64))  # the commit point
+        start = self._ends[-1] if n_eps else 0
+        steps: dict[str, list[NDArray[Any]]] = {}
+        per_episode: dict[str, list[NDArray[Any]]] = {}
+        for episode in episodes:
+            rows: dict[str, NDArray[Any]] = {
+                keys.DATA_POINT_CLOUD: np.asarray(episode.point_cloud, np.float32),
+                keys.DATA_AGENT_POS: np.asarray(episode.agent_pos, np.float32),
+                keys.DATA_ACTION: np.asarray(episode.action, np.float32),
+            }
+            if episode.point_labels is not None:
+                rows[_DATA_POINT_LABELS] = np.asarray(episode.point_labels, np.int16)
+            for name, value in episode.step_extras.items():
+                rows[f"{keys.DATA_GROUP}/{name}"] = np.asarray(value)
+            meta: dict[str, NDArray[Any]] = {
+                keys.META_INITIAL_OBJECT_POSES: np.asarray(episode.initial_object_poses, np.float64)[None],
+                keys.META_FIRST_FRAME_LABELS: np.asarray(episode.first_frame_labels, np.int16)[None],
+                keys.META_EPISODE_SEEDS: np.array([episode.seed], np.int64),
+            }
+            for name, value in episode.extras.items():
+                meta[f"{keys.META_GROUP}/{name}"] = np.asarray(value)[None]
+            for target, new in ((steps, rows), (per_episode, meta)):
+                if target and set(target) != set(new):
+                    raise DatasetError(f"{self.path}: episodes of one batch must have the same keys")
+                for key, value in new.items():
+                    target.setdefault(key, []).append(value)
+        for key, values in steps.items():
+            self._append_rows(key, np.concatenate(values), start)
+        for key, values in per_episode.items():
+            self._append_rows(key, np.concatenate(values), n_eps)
+        ends = start + np.cumsum([e.length for e in episodes])
+        self._arrays[keys.META_EPISODE_ENDS].append(ends.astype(np.int64))  # the commit point
+        self._ends.extend(int(v) for v in ends)
 
     def _append_rows(self, key: str, value: NDArray[Any], expected_len: int) -> None:
         g = self._group
-        if key not in g:
+        if key not in self._arrays and key in g:
+            self._arrays[key] = g[key]
+        if key not in self._arrays:
             if expected_len != 0:
                 raise DatasetError(f"{self.path}: key {key!r} appears only from episode {self.num_episodes} on")
             chunk0 = _CHUNK_STEPS if key.startswith(keys.DATA_GROUP + "/") else 1024
@@ -248,7 +274,8 @@ class DemoWriter:
                 dtype=value.dtype,
                 fill_value=_fill_value(value.dtype),
             )
-        arr = g[key]
+            self._arrays[key] = g[key]
+        arr = self._arrays[key]
         if arr.shape[1:] != value.shape[1:]:
             raise DatasetError(f"{self.path}: key {key!r} holds rows of shape {arr.shape[1:]}, got {value.shape[1:]}")
         if arr.shape[0] != expected_len:  # leftovers of a killed write
@@ -258,7 +285,7 @@ class DemoWriter:
     def _truncate_uncommitted(self) -> None:
         g = self._group
         n_eps = self.num_episodes
-        t = int(g[keys.META_EPISODE_ENDS][-1]) if n_eps else 0
+        t = self._ends[-1] if n_eps else 0
         for group_name, length in ((keys.DATA_GROUP, t), (keys.META_GROUP, n_eps)):
             if group_name not in g:
                 continue

@@ -90,12 +90,15 @@ def test_truncated_file_is_rejected(tmp_path):
     write(path, [make_episode(300, 0), make_episode(300, 1)])
     chunks = sorted((path / "data" / "point_cloud").glob("[0-9]*"))
     chunks[-1].unlink()  # a chunk lost
-    with pytest.raises(MalformedDatasetError, match=r"'data/point_cloud' is truncated: 2 of 3 chunks"):
+    n = len(chunks)
+    with pytest.raises(MalformedDatasetError, match=rf"'data/point_cloud' is truncated: {n - 1} of {n} chunks"):
         load_dataset(path)
     write(path, [make_episode(300, 0)])
     chunk = sorted((path / "data" / "action").glob("[0-9]*"))[0]
     chunk.write_bytes(chunk.read_bytes()[:20])  # a chunk cut short
-    with pytest.raises(MalformedDatasetError, match=r"'data/action' cannot be read"):
+    # Depending on where it is cut, the codec fails or zarr falls back to the fill value
+    # (NaN, never valid): either way the key is named.
+    with pytest.raises(MalformedDatasetError, match=r"'data/action' (cannot be read|has non-finite values)"):
         load_dataset(path)
 
 

@@ -31,18 +31,19 @@ from demogen_gym.dataset import DemoWriter
 from demogen_gym.generation.cli import main
 
 k = int(sys.argv[1])
-append = DemoWriter.append
+append_many = DemoWriter.append_many
 written = []
 
-def dying_append(self, episode):
-    if len(written) == k:
-        start = int(self._group[{keys.META_EPISODE_ENDS!r}][-1]) if self.num_episodes else 0
-        self._append_rows({keys.DATA_POINT_CLOUD!r}, episode.point_cloud, start)
-        os._exit(17)
-    append(self, episode)
-    written.append(1)
+def dying_append_many(self, episodes):
+    for episode in episodes:
+        if len(written) == k:
+            start = int(self._group[{keys.META_EPISODE_ENDS!r}][-1]) if self.num_episodes else 0
+            self._append_rows({keys.DATA_POINT_CLOUD!r}, episode.point_cloud, start)
+            os._exit(17)
+        append_many(self, [episode])
+        written.append(1)
 
-DemoWriter.append = dying_append
+DemoWriter.append_many = dying_append_many
 sys.exit(main(sys.argv[2:]))
 """
 

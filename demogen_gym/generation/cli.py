@@ -115,8 +115,15 @@ def make_targets(args: GenerateArgs, workspace: Any) -> np.ndarray:
     return validate_targets(targets[: args.n], workspace)
 
 
-def run_generation(args: GenerateArgs, out: str | Path, overwrite: bool = False, progress: bool = True) -> int:
+def run_generation(
+    args: GenerateArgs, out: str | Path, overwrite: bool = False, progress: bool = True, commit_every: int = 1
+) -> int:
     """Generate ``args.n`` episodes into ``out``, resuming a partial ``out`` of the same run.
+
+    Episodes are committed ``commit_every`` at a time: 1 (the default) loses nothing
+    but the episode being written when killed; larger batches write several times faster
+    (zarr's cost per operation) and a kill loses at most the uncommitted batch, which a
+    rerun regenerates identically.
 
     Returns:
         The number of episodes written by this call.
@@ -159,15 +166,21 @@ def run_generation(args: GenerateArgs, out: str | Path, overwrite: bool = False,
         writer.set_attr(keys.ATTR_GENERATION, identity)
     done = writer.num_episodes
     poses = [s.object_poses for s in sources]
-    written = 0
-    for i in tqdm(
-        range(done, len(targets)), desc="generate", unit="demo", disable=not progress, initial=done, total=len(targets)
-    ):
+    if commit_every <= 0:
+        raise GenerationError(f"commit_every must be positive, got {commit_every}")
+    written, batch = 0, []
+    bar = tqdm(total=len(targets), initial=done, desc="generate", unit="demo", disable=not progress)
+    for i in range(done, len(targets)):
         p = parsed[nearest_source(targets[i], poses)]
         config_i = GenerationConfig(**{**cfg.__dict__, "seed": args.seed * 100_003 + i})
         demo = generate_one(p, targets[i], config_i)
-        writer.append(episode_from_generated(demo, p.source.first_frame_labels, seed=i))
-        written += 1
+        batch.append(episode_from_generated(demo, p.source.first_frame_labels, seed=i))
+        if len(batch) >= commit_every or i == len(targets) - 1:
+            writer.append_many(batch)
+            written += len(batch)
+            bar.update(len(batch))
+            batch = []
+    bar.close()
     return written
 
 
@@ -186,13 +199,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")
+    parser.add_argument(
+        "--commit-every",
+        type=int,
+        default=1,
+        help="episodes per commit (1: a kill loses nothing committed; more: faster)",
+    )
     a = parser.parse_args(argv)
     if a.n <= 0:
         parser.error(f"--n must be positive, got {a.n}")
     try:
         config = load_config(a.config) if a.config else None
         args = GenerateArgs(a.source, a.n, a.mode, a.perturb, a.seed, config)
-        written = run_generation(args, a.out, a.overwrite)
+        written = run_generation(args, a.out, a.overwrite, commit_every=a.commit_every)
     except DemoGenError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
