@@ -170,3 +170,22 @@ def test_episode_validates_shapes():
         Episode(ep.point_cloud, ep.agent_pos[:, :7], ep.action, ep.initial_object_poses, ep.first_frame_labels)
     assert ep.length == 3
     assert keys.DATA_ACTION == "data/action"
+
+
+def test_append_many_is_one_commit_with_the_same_content(tmp_path):
+    eps = [make_episode(5, 0), make_episode(9, 1), make_episode(3, 2)]
+    one = write(tmp_path / "one.zarr", eps)
+    many = DemoWriter.create(tmp_path / "many.zarr", INFO)
+    many.append_many(eps[:2])
+    many.append_many(eps[2:])
+    assert one.num_episodes == many.num_episodes == 3
+    a, b = load_dataset(tmp_path / "one.zarr"), load_dataset(tmp_path / "many.zarr")
+    for key in a.data:
+        np.testing.assert_array_equal(a.data[key], b.data[key])
+    for key in a.meta:
+        np.testing.assert_array_equal(a.meta[key], b.meta[key])
+    odd = make_episode(4, 3)
+    odd = Episode(odd.point_cloud, odd.agent_pos, odd.action, odd.initial_object_poses, odd.first_frame_labels)
+    with pytest.raises(DatasetError, match="same keys"):
+        many.append_many([make_episode(4, 4), odd])
+    assert load_dataset(tmp_path / "many.zarr").num_episodes == 3
