@@ -23,6 +23,6 @@ class ButtonSmallExpert(WaypointExpert):
     def plan(self, state: dict[str, Any]) -> list[Waypoint]:
         top = state[keys.OBJECT_POSES]["button"][:3] + np.array([0.0, 0.0, BUTTON_TOP])
         return [
-            Waypoint(top + np.array([0.0, 0.0, CLEARANCE]), CLOSE, tolerance=0.01),
+            Waypoint(top + np.array([0.0, 0.0, CLEARANCE]), CLOSE, tolerance=0.015),
             Waypoint(top - np.array([0.0, 0.0, PRESS]), CLOSE, speed=0.008, tolerance=0.01),
         ]

@@ -5,6 +5,10 @@ footprint area is a quarter of MetaWorld's (its radius halved in x and y), while
 height and travel are kept. The rod and the housing's metal ring around it shrink with
 it so that the button still looks like one part. The task's one object, ``button``, is
 the whole box (the body MetaWorld moves); it is placed anywhere in its x-y range.
+Success is MetaWorld's: the button's top comes within 2.4 cm of the box's ``hole`` site,
+i.e. the button is pressed by about 7 cm, its whole 6 cm travel plus the give of its soft
+stop. The shrink moves neither those sites nor the travel, so the test still means "fully
+pressed".
 """
 
 from __future__ import annotations
@@ -22,10 +26,10 @@ BOX_Z = 0.115
 """Resting height of the box body frame (MetaWorld's)."""
 BUTTON_TOP = 0.193
 """Height of the button's top face above the box frame when released (MetaWorld's offset)."""
-PRESS_DEPTH = 0.04
-"""Button travel (of 0.06) that counts as pressed."""
 
-_CENTER = (0.0, 0.75)
+# The housing is 24 cm square: at y >= 0.34 it clears the table's near retaining wall
+# (y = 0.22), and at y <= 0.82 the arm still reaches over the button's top (z = 0.31).
+_CENTER = (0.0, 0.58)
 
 
 class ButtonSmall(SawyerTask):
@@ -36,8 +40,14 @@ class ButtonSmall(SawyerTask):
     objects = {"button": ObjectBodies("box", ("box",))}
     evaluation = Workspace((ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, radius=0.12),))
     generation = Workspace((ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, radius=0.12),))
+    # Start above the button's top (z = 0.31), wherever the box is.
     hand_init = (0.0, 0.5, 0.4)
-    max_episode_steps = 150
+    # The box comes as close as y = 0.34 to the robot.
+    reach_low = (-0.5, 0.30, 0.0)
+    max_episode_steps = 120
+    # The box's cloud centre lies 15-18 cm from the button's top: the EE, coming straight
+    # down, is within this distance from at most 5 steps before its first touch on.
+    parse_distance = 0.18
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
         # The button's meshes and cylinders are modelled with their axis along the box's

@@ -1,0 +1,54 @@
+"""Faucet-Open: turn a faucet's handle a quarter turn open (MetaWorld's faucet-open-v3).
+
+MetaWorld's faucet: a base with a horizontal handle that points at the robot and turns
+about the vertical axis; opening swings it anticlockwise (seen from above) until it
+points along +x. The one object, ``faucet``, is the whole faucet; its pose is the base's
+body frame on the table, placed anywhere in its x-y range. Success is MetaWorld's: a point
+near the handle's end is within 7 cm of its open position, i.e. the handle is turned by
+about 80 degrees or more (its stop is at 90).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from metaworld.envs.sawyer_faucet_open_v3 import SawyerFaucetOpenEnvV3
+
+from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.workspace import ObjectRange, Workspace
+
+HANDLE_RADIUS = 0.017
+"""Radius of the handle's capsule (m)."""
+
+# The closed handle reaches 19 cm towards the robot: at y >= 0.44 it clears the table's
+# near retaining wall (y = 0.22), and at y <= 0.84 the arm still tracks the push well.
+_CENTER = (0.0, 0.64)
+
+
+class FaucetOpen(SawyerTask):
+    """Open the faucet. One object: ``faucet``; ranges 30 x 30 cm (eval), 40 x 40 cm (gen)."""
+
+    env_id = "DemoGen/FaucetOpen-v0"
+    metaworld_env = SawyerFaucetOpenEnvV3
+    objects = {"faucet": ObjectBodies("faucetBase", ("faucetBase",))}
+    evaluation = Workspace((ObjectRange("faucet", _CENTER, (0.30, 0.30), 0.0, radius=0.05),))
+    generation = Workspace((ObjectRange("faucet", _CENTER, (0.40, 0.40), 0.0, radius=0.05),))
+    # Start well above the faucet (its top is at z = 0.145) and in front of it.
+    hand_init = (0.0, 0.45, 0.3)
+    # With the faucet at y = 0.44 the EE starts the push at y = 0.36.
+    reach_low = (-0.5, 0.30, 0.0)
+    max_episode_steps = 160
+    # The faucet's cloud is centred near its pivot, 6.5-8 cm from where the fingers push the
+    # handle; the EE is within this distance from at most 3 steps before its first touch on.
+    parse_distance = 0.08
+
+    def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
+        return np.asarray(poses["faucet"][:3], dtype=np.float64)
+
+    def privileged_state(self, mw: Any) -> dict[str, Any]:
+        """The handle's pivot (``handle_pivot``) and its angle (``handle_angle``, rad, 0 = closed)."""
+        return {
+            "handle_pivot": mw.data.body("faucet_link2").xpos.copy(),
+            "handle_angle": float(mw.data.joint("knob_Joint_1").qpos[0]),
+        }
