@@ -30,6 +30,8 @@ BUTTON_TOP = 0.193
 # The housing is 24 cm square: at y >= 0.34 it clears the table's near retaining wall
 # (y = 0.22), and at y <= 0.82 the arm still reaches over the button's top (z = 0.31).
 _CENTER = (0.0, 0.58)
+BOX_QUAT = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
+"""Orientation of the box body in MetaWorld's scene (-90 degrees about x): its pose's nominal."""
 
 
 class ButtonSmall(SawyerTask):
@@ -38,8 +40,8 @@ class ButtonSmall(SawyerTask):
     env_id = "DemoGen/ButtonSmall-v0"
     metaworld_env = SawyerButtonPressTopdownEnvV3
     objects = {"button": ObjectBodies("box", ("box",))}
-    evaluation = Workspace((ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, radius=0.12),))
-    generation = Workspace((ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, radius=0.12),))
+    evaluation = Workspace((ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, BOX_QUAT, radius=0.12),))
+    generation = Workspace((ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, BOX_QUAT, radius=0.12),))
     # Start above the button's top (z = 0.31), wherever the box is.
     hand_init = (0.0, 0.5, 0.4)
     # The box comes as close as y = 0.34 to the robot.
