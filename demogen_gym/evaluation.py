@@ -1,0 +1,567 @@
+"""Evaluation of any policy in the plain Gym loop, on one fixed set of object configurations.
+
+Every policy — a DP3 checkpoint, a scripted expert, a random baseline, a stable-baselines3
+model or any ``obs -> action`` callable — runs through the same ``reset`` / ``step`` loop
+on the same configurations: ``episodes`` object configurations drawn from the task's
+*evaluation* range with ``numpy.random.default_rng(seed)`` (so the first ``k`` of a larger
+set are the ``k`` of a smaller one), each placed through ``reset(options={"object_poses": ...})``.
+An episode succeeds when ``info["is_success"]`` is true at any step.
+
+What a learned policy needs beyond the bare loop is expressed in Gymnasium terms: its
+observation history is gymnasium's :class:`~gymnasium.wrappers.FrameStackObservation`
+around the env, and its action chunking is :class:`ActionChunking`, an adapter that turns a
+chunk predictor into an ``obs -> action`` callable (DP3 predicts 4 actions and executes 3).
+
+``--policy`` forms:
+
+* ``path/to/ckpt.pt`` — a DP3 checkpoint from :mod:`demogen_gym.training`;
+* ``module:factory`` — ``factory(env)`` returns an ``obs -> action`` callable;
+* ``sb3:ALGO:path.zip`` — a stable-baselines3 model (``ALGO.load``, ``predict``, deterministic);
+* ``expert`` — the task's scripted expert; ``random`` — uniform random actions.
+
+Example:
+    >>> from demogen_gym.evaluation import evaluate
+    >>> report = evaluate("DemoGen/PickCube-v0", "expert", episodes=5, seed=0)  # doctest: +SKIP
+    >>> report.success_rate  # doctest: +SKIP
+    1.0
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import json
+import sys
+import time
+import warnings
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import FlattenObservation, FrameStackObservation
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+import demogen_gym  # noqa: F401  (registers the ids)
+from demogen_gym import keys
+from demogen_gym.exceptions import DemoGenError
+from demogen_gym.policies import make_expert
+
+__all__ = [
+    "PolicySpecError",
+    "ActionChunking",
+    "DP3ChunkPredictor",
+    "RandomPolicy",
+    "random_policy",
+    "LoadedPolicy",
+    "load_policy",
+    "evaluation_configurations",
+    "EpisodeResult",
+    "EvalReport",
+    "evaluate",
+    "plot_success_map",
+    "main",
+]
+
+Policy = Callable[[Any], Any]
+"""``obs -> action``, optionally with a ``reset()`` called at each episode start."""
+
+_POLICY_FORMS = (
+    "a DP3 checkpoint path ending in '.pt', 'module:factory' (factory(env) -> obs->action callable), "
+    "'sb3:ALGO:path.zip' (a stable-baselines3 model), 'expert' or 'random'"
+)
+# gym.make keywords that change what a policy observes: a checkpoint trained with other
+# values sees other observations.
+_OBS_KWARGS = ("num_points", "rgb", "dbscan", "crop", "camera")
+
+
+class PolicySpecError(DemoGenError, ValueError):
+    """A ``--policy`` string cannot be turned into a policy for the env."""
+
+
+# --- adapters -------------------------------------------------------------------------
+class ActionChunking:
+    """Turns a chunk predictor into an ``obs -> action`` callable (receding-horizon execution).
+
+    When its queue is empty it calls ``predict(obs)`` for a chunk of ``H`` actions and
+    queues ``chunk[start : start + n_action_steps]``; each call returns the next queued
+    action, so the predictor runs once per ``n_action_steps`` env steps. For DP3
+    (``H = 4``, ``To = 2``) ``start = To - 1 = 1`` drops the action aligned with the
+    previous frame and executes the 3 after it.
+
+    Args:
+        predict: ``obs -> (H, Da)`` array; may have a ``reset()``.
+        n_action_steps: actions executed per chunk.
+        start: index of the first executed action in a chunk.
+    """
+
+    def __init__(self, predict: Callable[[Any], Any], n_action_steps: int, start: int = 0) -> None:
+        if n_action_steps <= 0 or start < 0:
+            raise ValueError(f"need n_action_steps > 0 and start >= 0, got {n_action_steps}, {start}")
+        self.predict = predict
+        self.n_action_steps = n_action_steps
+        self.start = start
+        self._queue: deque[NDArray[np.float32]] = deque()
+
+    def reset(self) -> None:
+        """Drop queued actions (and reset the predictor)."""
+        self._queue.clear()
+        if hasattr(self.predict, "reset"):
+            self.predict.reset()
+
+    def __call__(self, obs: Any) -> NDArray[np.float32]:
+        if not self._queue:
+            chunk = np.asarray(self.predict(obs), dtype=np.float32)
+            executed = chunk[self.start : self.start + self.n_action_steps]
+            if chunk.ndim != 2 or len(executed) != self.n_action_steps:
+                raise ValueError(
+                    f"predictor returned a chunk of shape {chunk.shape}; need (H, Da) with "
+                    f"H >= start + n_action_steps = {self.start + self.n_action_steps}"
+                )
+            self._queue.extend(executed)
+        return self._queue.popleft()
+
+
+class DP3ChunkPredictor:
+    """``stacked obs -> (H, Da)`` with a DP3 policy: batches the ``(To, ...)`` history to ``B = 1``.
+
+    Args:
+        policy: a :class:`~demogen_gym.policies.dp3.DP3Policy` in eval mode.
+        seed: seeds the diffusion noise (one generator for the whole evaluation, so a
+            rerun with the same seed takes the same actions).
+    """
+
+    def __init__(self, policy: Any, seed: int = 0) -> None:
+        import torch
+
+        self.policy = policy
+        self._torch = torch
+        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+
+    def __call__(self, obs: Mapping[str, NDArray[Any]]) -> NDArray[np.float32]:
+        torch = self._torch
+        batch = {k: torch.from_numpy(np.asarray(obs[k], np.float32))[None] for k in (keys.POINT_CLOUD, keys.AGENT_POS)}
+        out = self.policy.predict_action(batch, generator=self.generator)
+        return out["action_pred"][0].cpu().numpy()
+
+
+class RandomPolicy:
+    """Uniform random actions from the env's action space (a lower-bound baseline).
+
+    Args:
+        action_space: the env's action space.
+        seed: seeds the space's sampler.
+    """
+
+    def __init__(self, action_space: gym.Space, seed: int | None = None) -> None:
+        self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def __call__(self, obs: Any) -> Any:
+        return self.action_space.sample()
+
+
+def random_policy(env: gym.Env, seed: int | None = 0) -> RandomPolicy:
+    """``module:factory`` form of the random baseline (``demogen_gym.evaluation:random_policy``)."""
+    return RandomPolicy(env.action_space, seed)
+
+
+# --- policy loading ----------------------------------------------------------------
+@dataclass
+class LoadedPolicy:
+    """A policy and the env it acts in (the evaluation env, wrapped as the policy needs).
+
+    Attributes:
+        env: the env to run the loop on.
+        policy: ``obs -> action`` callable.
+        kind: ``dp3``, ``factory``, ``sb3``, ``expert`` or ``random``.
+        spec: the ``--policy`` string.
+    """
+
+    env: gym.Env
+    policy: Policy
+    kind: str
+    spec: str
+
+
+def _env_id(env: gym.Env) -> str | None:
+    return env.spec.id if env.spec is not None else None
+
+
+def _obs_settings(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """The observation-defining ``gym.make`` arguments, defaults filled in (JSON-normalised, as stored in datasets)."""
+    from demogen_gym.envs.factory import make_metaworld_env
+
+    defaults = inspect.signature(make_metaworld_env).parameters
+    return {k: json.loads(json.dumps(kwargs.get(k, defaults[k].default), default=str)) for k in _OBS_KWARGS}
+
+
+def _load_dp3(path: str, env: gym.Env, seed: int, device: str | None) -> LoadedPolicy:
+    from demogen_gym.training import load_checkpoint
+
+    ckpt = load_checkpoint(path, device=device, env_id=_env_id(env))
+    cfg = ckpt.config
+    space = env.observation_space
+    if (
+        not isinstance(space, gym.spaces.Dict)
+        or keys.POINT_CLOUD not in space.spaces
+        or keys.AGENT_POS not in space.spaces
+    ):
+        raise PolicySpecError(
+            f"{path}: DP3 needs '{keys.POINT_CLOUD}' and '{keys.AGENT_POS}' observations, env has {space}"
+        )
+    pc_shape = space[keys.POINT_CLOUD].shape
+    if pc_shape[-1] != cfg.point_dim or space[keys.AGENT_POS].shape != (cfg.agent_pos_dim,):
+        raise PolicySpecError(
+            f"{path}: checkpoint expects point_cloud (N, {cfg.point_dim}) and agent_pos ({cfg.agent_pos_dim},), "
+            f"the env gives {pc_shape} and {space[keys.AGENT_POS].shape} (see the checkpoint's env_kwargs "
+            f"{dict(ckpt.env_kwargs)})"
+        )
+    trained, evaluated = _obs_settings(ckpt.env_kwargs), _obs_settings(env.spec.kwargs if env.spec is not None else {})
+    differ = {k: (trained[k], evaluated[k]) for k in _OBS_KWARGS if trained[k] != evaluated[k]}
+    if differ:
+        warnings.warn(f"{path}: trained with other observation settings (trained, evaluated): {differ}", stacklevel=3)
+    stacked = FrameStackObservation(env, cfg.n_obs_steps, padding_type="reset")
+    predictor = ActionChunking(DP3ChunkPredictor(ckpt.policy, seed), cfg.n_action_steps, start=cfg.n_obs_steps - 1)
+    return LoadedPolicy(stacked, predictor, "dp3", path)
+
+
+def _load_sb3(spec: str, env: gym.Env) -> LoadedPolicy:
+    parts = spec.split(":", 2)
+    if len(parts) != 3 or not parts[1] or not parts[2]:
+        raise PolicySpecError(
+            f"--policy {spec!r}: a stable-baselines3 model is 'sb3:ALGO:path.zip', e.g. 'sb3:PPO:runs/ppo.zip'"
+        )
+    _, algo, path = parts
+    try:
+        import stable_baselines3 as sb3
+    except ModuleNotFoundError:
+        raise PolicySpecError(
+            f"--policy {spec!r}: stable-baselines3 is not installed (pip install demogen-gym[policy])"
+        ) from None
+    known = sorted(n for n in ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3") if hasattr(sb3, n))
+    if algo not in known:
+        raise PolicySpecError(
+            f"--policy {spec!r}: unknown stable-baselines3 algorithm {algo!r}; expected one of {known}"
+        )
+    if not Path(path).is_file():
+        raise PolicySpecError(f"--policy {spec!r}: no such model file {path!r}")
+    try:
+        model = getattr(sb3, algo).load(path, device="cpu")
+    except Exception as err:
+        raise PolicySpecError(f"--policy {spec!r}: {algo}.load failed ({type(err).__name__}: {err})") from None
+    if model.observation_space != env.observation_space:
+        flat = FlattenObservation(env)
+        # A model trained on the flattened observation runs behind a flattening wrapper.
+        if (
+            isinstance(model.observation_space, gym.spaces.Box)
+            and model.observation_space.shape == flat.observation_space.shape
+        ):
+            env = flat
+        else:
+            raise PolicySpecError(
+                f"--policy {spec!r}: the model was trained on observations {model.observation_space}, "
+                f"but {_env_id(env)!r} gives {env.observation_space} (a model of another task?)"
+            )
+    if model.action_space.shape != env.action_space.shape:
+        raise PolicySpecError(
+            f"--policy {spec!r}: the model's actions are {model.action_space}, "
+            f"{_env_id(env)!r} expects {env.action_space}"
+        )
+
+    def act(obs: Any) -> Any:
+        return model.predict(obs, deterministic=True)[0]
+
+    return LoadedPolicy(env, act, "sb3", spec)
+
+
+def _load_factory(spec: str, env: gym.Env) -> LoadedPolicy:
+    module_name, _, name = spec.partition(":")
+    if not module_name or not name:
+        raise PolicySpecError(f"--policy {spec!r}: expected {_POLICY_FORMS}")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise PolicySpecError(f"--policy {spec!r}: cannot import module {module_name!r} ({err})") from None
+    factory = getattr(module, name, None)
+    if not callable(factory):
+        raise PolicySpecError(
+            f"--policy {spec!r}: module {module_name!r} has no callable {name!r} (factory(env) -> policy)"
+        )
+    policy = factory(env)
+    if not callable(policy):
+        raise PolicySpecError(
+            f"--policy {spec!r}: {name}(env) returned {type(policy).__name__}, not an obs->action callable"
+        )
+    return LoadedPolicy(env, policy, "factory", spec)
+
+
+def load_policy(spec: str, env: gym.Env, seed: int = 0, device: str | None = None) -> LoadedPolicy:
+    """Build the policy named by ``spec`` for ``env`` (see the module docstring for the forms).
+
+    Args:
+        spec: the ``--policy`` string.
+        env: the evaluation env (unwrapped by the stack of ``gym.make`` only).
+        seed: seeds stochastic policies (DP3's noise, the random baseline).
+        device: torch device for a DP3 checkpoint.
+
+    Raises:
+        PolicySpecError: for a string of no known form, a missing file or module, or a
+            model whose observations or actions do not fit the env.
+        CheckpointError: for a checkpoint that is unreadable or of another task.
+    """
+    if spec == "expert":
+        try:
+            return LoadedPolicy(env, make_expert(env), "expert", spec)
+        except ValueError as err:
+            raise PolicySpecError(f"--policy 'expert': {err}") from None
+    if spec == "random":
+        return LoadedPolicy(env, random_policy(env, seed), "random", spec)
+    if spec.startswith("sb3:"):
+        return _load_sb3(spec, env)
+    if spec.endswith(".pt"):
+        return _load_dp3(spec, env, seed, device)
+    if spec.endswith(".zip"):
+        raise PolicySpecError(f"--policy {spec!r}: for a stable-baselines3 model write 'sb3:ALGO:{spec}'")
+    if ":" in spec:
+        return _load_factory(spec, env)
+    raise PolicySpecError(f"--policy {spec!r}: expected {_POLICY_FORMS}")
+
+
+# --- evaluation ---------------------------------------------------------------------
+def evaluation_configurations(env: gym.Env, episodes: int, seed: int) -> list[dict[str, NDArray[np.float64]]]:
+    """The fixed object configurations: ``episodes`` draws from the env's workspace with ``default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    workspace = env.unwrapped.workspace
+    return [workspace.sample(rng) for _ in range(episodes)]
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """One evaluation episode.
+
+    Attributes:
+        object_poses: the configuration, ``{name: [x, y, z, qw, qx, qy, qz]}``.
+        success: ``is_success`` at some step.
+        steps: steps run.
+        first_success_step: 1-based step of the first success (None if none).
+    """
+
+    object_poses: dict[str, list[float]]
+    success: bool
+    steps: int
+    first_success_step: int | None
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """The result of :func:`evaluate` (also the JSON report).
+
+    Attributes:
+        env_id: the task.
+        policy: the ``--policy`` string.
+        policy_kind: ``dp3``, ``factory``, ``sb3``, ``expert`` or ``random``.
+        episodes: episodes run.
+        seed: the configuration seed.
+        max_episode_steps: the episode limit.
+        success_rate: fraction of successful episodes.
+        seconds: wall-clock time.
+        results: per-episode results.
+        workspace: the evaluation range (``Workspace.to_list()``), for the picture.
+    """
+
+    env_id: str
+    policy: str
+    policy_kind: str
+    episodes: int
+    seed: int
+    max_episode_steps: int | None
+    success_rate: float
+    seconds: float
+    results: tuple[EpisodeResult, ...]
+    workspace: list[dict[str, Any]]
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        out = asdict(self)
+        out["results"] = [asdict(r) for r in self.results]
+        return out
+
+
+def evaluate(
+    env_id: str,
+    policy: str | Policy,
+    episodes: int = 50,
+    seed: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    max_episode_steps: int | None = None,
+    device: str | None = None,
+    report: str | Path | None = None,
+    heatmap: str | Path | None = None,
+    progress: bool = True,
+) -> EvalReport:
+    """Run ``policy`` for ``episodes`` episodes on the fixed configurations of ``env_id``.
+
+    Args:
+        env_id: a registered DemoGen id.
+        policy: a ``--policy`` string (see :func:`load_policy`) or an ``obs -> action`` callable.
+        episodes: number of configurations.
+        seed: seeds the configurations (episode ``i`` resets with ``seed + i``) and the policy.
+        env_kwargs: extra ``gym.make`` arguments (the workspace is always ``evaluation``).
+        max_episode_steps: episode limit (the task's own by default).
+        device: torch device for DP3 checkpoints.
+        report: write the JSON report here.
+        heatmap: write the success-per-position picture here.
+        progress: show a progress bar.
+
+    Raises:
+        PolicySpecError: for an unusable policy string.
+        CheckpointError: for an unusable or other-task checkpoint.
+        ValueError: for ``episodes <= 0`` or a non-evaluation workspace.
+    """
+    if episodes <= 0:
+        raise ValueError(f"episodes must be positive, got {episodes}")
+    kwargs = dict(env_kwargs or {})
+    if kwargs.get("workspace", "evaluation") != "evaluation":
+        raise ValueError(f"evaluation runs on the 'evaluation' workspace, got workspace={kwargs['workspace']!r}")
+    kwargs["workspace"] = "evaluation"
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    base = gym.make(env_id, **kwargs)
+    env = base
+    try:
+        configs = evaluation_configurations(base, episodes, seed)
+        if isinstance(policy, str):
+            loaded = load_policy(policy, base, seed, device)
+        else:
+            loaded = LoadedPolicy(base, policy, "callable", getattr(policy, "__name__", type(policy).__name__))
+        env, act = loaded.env, loaded.policy
+        results = []
+        bar = tqdm(configs, desc=f"evaluate {loaded.spec} on {env_id}", disable=not progress, unit="ep")
+        t0 = time.perf_counter()
+        for i, poses in enumerate(bar):
+            obs, _ = env.reset(seed=seed + i, options={keys.OPT_OBJECT_POSES: poses})
+            if hasattr(act, "reset"):
+                act.reset()
+            first, steps = None, 0
+            while True:
+                obs, _, terminated, truncated, info = env.step(act(obs))
+                steps += 1
+                if first is None and info[keys.IS_SUCCESS]:
+                    first = steps
+                if terminated or truncated:
+                    break
+            results.append(
+                EpisodeResult({k: np.asarray(v).tolist() for k, v in poses.items()}, first is not None, steps, first)
+            )
+            bar.set_postfix(success=f"{np.mean([r.success for r in results]):.2f}")
+        bar.close()
+        out = EvalReport(
+            env_id=env_id,
+            policy=loaded.spec,
+            policy_kind=loaded.kind,
+            episodes=episodes,
+            seed=seed,
+            max_episode_steps=base.spec.max_episode_steps if base.spec is not None else None,
+            success_rate=float(np.mean([r.success for r in results])),
+            seconds=time.perf_counter() - t0,
+            results=tuple(results),
+            workspace=base.unwrapped.workspace.to_list(),
+        )
+    finally:
+        env.close()
+    if report is not None:
+        Path(report).parent.mkdir(parents=True, exist_ok=True)
+        Path(report).write_text(json.dumps(out.to_json(), indent=1))
+    if heatmap is not None:
+        plot_success_map(out, heatmap)
+    return out
+
+
+def plot_success_map(report: EvalReport, out: str | Path) -> Path:
+    """Scatter of the first object's x-y per episode, green for success, red for failure, over the evaluation range."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    first = report.workspace[0]
+    name = first["name"]
+    xy = np.array([r.object_poses[name][:2] for r in report.results])
+    ok = np.array([r.success for r in report.results])
+    fig, ax = plt.subplots(figsize=(5, 5))
+    cx, cy = first["center"]
+    sx, sy = first["size"]
+    ax.add_patch(
+        Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, fill=False, ls="--", color="grey", label="evaluation range")
+    )
+    ax.scatter(xy[~ok, 0], xy[~ok, 1], c="tab:red", marker="x", s=40, label=f"failure ({(~ok).sum()})")
+    ax.scatter(xy[ok, 0], xy[ok, 1], c="tab:green", marker="o", s=40, label=f"success ({ok.sum()})")
+    ax.set_xlabel(f"{name} x (m)")
+    ax.set_ylabel(f"{name} y (m)")
+    ax.set_aspect("equal")
+    margin = 0.05
+    ax.set_xlim(cx - sx / 2 - margin, cx + sx / 2 + margin)
+    ax.set_ylim(cy - sy / 2 - margin, cy + sy / 2 + margin)
+    ax.set_title(
+        f"{report.env_id}\n{report.policy}: success {report.success_rate:.0%} of {report.episodes}", fontsize=9
+    )
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=3, fontsize=7)  # below: never over a point
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``evaluate.py --env ID --policy SPEC --episodes N --seed S --report R.json --heatmap H.png``."""
+    parser = argparse.ArgumentParser(
+        description="Evaluate a policy in the Gym loop on fixed evaluation configurations."
+    )
+    parser.add_argument("--env", required=True, help="env id, e.g. DemoGen/PickCube-v0")
+    parser.add_argument("--policy", required=True, help=f"one of: {_POLICY_FORMS}")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the configurations (the same for every policy)")
+    parser.add_argument("--report", default=None, help="JSON report path")
+    parser.add_argument("--heatmap", default=None, help="PNG of success per object position")
+    parser.add_argument("--env-kwargs", default="{}", help="JSON dict of extra gym.make arguments")
+    parser.add_argument("--max-episode-steps", type=int, default=None, help="episode limit (the task's by default)")
+    parser.add_argument("--device", default=None, help="torch device for DP3 (CUDA when available)")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        env_kwargs = json.loads(args.env_kwargs)
+        if not isinstance(env_kwargs, dict):
+            raise ValueError("not a JSON object")
+    except ValueError as err:
+        parser.error(f"--env-kwargs must be a JSON object: {err}")
+    if args.env not in gym.registry:
+        parser.error(
+            f"unknown env id {args.env!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}"
+        )
+    try:
+        rep = evaluate(
+            args.env,
+            args.policy,
+            args.episodes,
+            args.seed,
+            env_kwargs,
+            args.max_episode_steps,
+            args.device,
+            args.report,
+            args.heatmap,
+            not args.no_progress,
+        )
+    except (DemoGenError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"{rep.env_id} {rep.policy}: success {rep.success_rate:.1%} of {rep.episodes} episodes ({rep.seconds:.0f} s)")
+    return 0

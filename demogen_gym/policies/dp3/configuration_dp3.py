@@ -1,0 +1,229 @@
+"""Every hyperparameter of 3D Diffusion Policy (DP3) in one frozen dataclass, and named presets.
+
+The ``paper`` preset is DP3's simulation setting as DemoGen (Xue et al., 2025) uses it:
+observation horizon 2, prediction horizon 4, 3 executed actions; a FiLM-conditioned 1-D
+temporal U-Net of widths 512/1024/2048; DDIM with 100 training and 10 inference steps,
+``sample`` prediction and the ``squaredcos_cap_v2`` schedule; the DP3 point encoder
+(3 -> 64 -> 128 -> 256 with LayerNorm + ReLU, max-pool, projection to 64); AdamW at
+1e-4 with 500 warm-up steps and cosine decay; EMA weights for evaluation. The values
+follow DP3's ``dp3.yaml``. The ``cpu`` preset narrows the U-Net, the point MLP and the
+batch so that it trains on two CPU cores in minutes.
+
+Example:
+    >>> cfg = get_config("cpu", batch_size=16)
+    >>> cfg.down_dims, cfg.batch_size, cfg.n_action_steps
+    ((64, 128, 256), 16, 3)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM
+
+__all__ = ["DP3Config", "CONFIGS", "get_config"]
+
+_PREDICTION_TYPES = ("sample", "epsilon")
+_BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
+_LR_SCHEDULES = ("cosine", "constant")
+
+
+@dataclass(frozen=True)
+class DP3Config:
+    """DP3's architecture, diffusion and optimisation settings.
+
+    Attributes:
+        n_obs_steps: observation horizon ``To`` (frames the policy conditions on).
+        horizon: prediction horizon ``H`` (actions the U-Net denoises per sample).
+        n_action_steps: execution horizon ``Ta`` (actions run before re-planning); the
+            executed actions are ``H[To - 1 : To - 1 + Ta]``, those aligned with the
+            current and future frames.
+        action_dim: ``Da``.
+        agent_pos_dim: proprio size.
+        point_dim: channels per point stored in the data (3 xyz, 6 xyz + rgb).
+        use_pc_color: feed rgb to the encoder too (DP3 default: xyz only).
+        encoder_channels: widths of the per-point MLP.
+        encoder_use_layernorm: LayerNorm after each per-point layer.
+        encoder_output_dim: size of the projected cloud feature.
+        state_mlp_dims: hidden and output widths of the proprio MLP.
+        down_dims: U-Net level widths.
+        kernel_size: temporal convolution kernel.
+        n_groups: GroupNorm groups.
+        diffusion_step_embed_dim: size of the diffusion-timestep embedding.
+        num_train_timesteps: diffusion steps in training.
+        num_inference_steps: DDIM steps at inference.
+        beta_schedule: ``squaredcos_cap_v2`` or ``linear``.
+        beta_start: first beta of the ``linear`` schedule.
+        beta_end: last beta of the ``linear`` schedule.
+        prediction_type: what the U-Net outputs: ``sample`` (clean actions) or ``epsilon``.
+        clip_sample: clamp the predicted clean sample to ``[-clip_sample_range, clip_sample_range]``.
+        clip_sample_range: the clamp bound (normalised actions lie in [-1, 1]).
+        set_alpha_to_one: use alpha_bar = 1 past the last DDIM step (a noise-free output).
+        batch_size: training batch.
+        lr: AdamW learning rate.
+        betas: AdamW betas.
+        adam_eps: AdamW epsilon.
+        weight_decay: AdamW weight decay.
+        lr_scheduler: ``cosine`` (linear warm-up, then half-cosine to 0) or ``constant``.
+        lr_warmup_steps: warm-up length in optimiser steps.
+        grad_clip_norm: clip gradients to this norm; ``None`` does not (as DP3).
+        use_ema: keep EMA weights (used for evaluation and saved).
+        ema_power: EMA warm-up power: decay = 1 - (1 + step / inv_gamma) ** -power.
+        ema_inv_gamma: EMA warm-up scale.
+        ema_min_decay: lower clamp of the decay.
+        ema_max_decay: upper clamp of the decay.
+        ema_update_after_step: steps before the EMA starts averaging.
+        normalizer_range_eps: a data range below this counts as constant (maps to 0).
+    """
+
+    # --- horizons -----------------------------------------------------------------
+    n_obs_steps: int = 2
+    horizon: int = 4
+    n_action_steps: int = 3
+    # --- data shapes --------------------------------------------------------------
+    action_dim: int = ACTION_DIM
+    agent_pos_dim: int = AGENT_POS_DIM
+    point_dim: int = 3
+    use_pc_color: bool = False
+    # --- observation encoder ------------------------------------------------------
+    encoder_channels: tuple[int, ...] = (64, 128, 256)
+    encoder_use_layernorm: bool = True
+    encoder_output_dim: int = 64
+    state_mlp_dims: tuple[int, ...] = (64, 64)
+    # --- U-Net --------------------------------------------------------------------
+    down_dims: tuple[int, ...] = (512, 1024, 2048)
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 128
+    # --- diffusion ----------------------------------------------------------------
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+    prediction_type: str = "sample"
+    clip_sample: bool = True
+    clip_sample_range: float = 1.0
+    set_alpha_to_one: bool = True
+    # --- optimisation -------------------------------------------------------------
+    batch_size: int = 128
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    adam_eps: float = 1e-8
+    weight_decay: float = 1e-6
+    lr_scheduler: str = "cosine"
+    lr_warmup_steps: int = 500
+    grad_clip_norm: float | None = None
+    # --- EMA ----------------------------------------------------------------------
+    use_ema: bool = True
+    ema_power: float = 0.75
+    ema_inv_gamma: float = 1.0
+    ema_min_decay: float = 0.0
+    ema_max_decay: float = 0.9999
+    ema_update_after_step: int = 0
+    # --- normaliser ---------------------------------------------------------------
+    normalizer_range_eps: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("n_obs_steps", "horizon", "n_action_steps", "action_dim", "agent_pos_dim", "batch_size"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"DP3Config.{name} must be positive, got {getattr(self, name)}")
+        if self.n_obs_steps - 1 + self.n_action_steps > self.horizon:
+            raise ValueError(
+                f"DP3Config: the executed actions [n_obs_steps - 1, n_obs_steps - 1 + n_action_steps) = "
+                f"[{self.n_obs_steps - 1}, {self.n_obs_steps - 1 + self.n_action_steps}) "
+                f"must fit in horizon={self.horizon}"
+            )
+        # Each U-Net level but the last halves the temporal length.
+        factor = 2 ** (len(self.down_dims) - 1)
+        if not self.down_dims or self.horizon % factor:
+            raise ValueError(
+                f"DP3Config: horizon={self.horizon} must be divisible by 2 ** (len(down_dims) - 1) = {factor} "
+                f"(down_dims={self.down_dims})"
+            )
+        bad = [d for d in (*self.down_dims, self.kernel_size) if d <= 0]
+        if bad or any(d % self.n_groups for d in self.down_dims):
+            raise ValueError(
+                f"DP3Config: every down_dims entry must be a positive multiple of n_groups={self.n_groups}, "
+                f"got {self.down_dims}"
+            )
+        if self.point_dim not in (3, 6):
+            raise ValueError(f"DP3Config.point_dim must be 3 (xyz) or 6 (xyz + rgb), got {self.point_dim}")
+        if self.use_pc_color and self.point_dim != 6:
+            raise ValueError("DP3Config.use_pc_color needs point_dim=6 (xyz + rgb clouds)")
+        if not self.encoder_channels or not self.state_mlp_dims:
+            raise ValueError("DP3Config: encoder_channels and state_mlp_dims need at least one width each")
+        if self.prediction_type not in _PREDICTION_TYPES:
+            raise ValueError(
+                f"DP3Config.prediction_type must be one of {_PREDICTION_TYPES}, got {self.prediction_type!r}"
+            )
+        if self.beta_schedule not in _BETA_SCHEDULES:
+            raise ValueError(f"DP3Config.beta_schedule must be one of {_BETA_SCHEDULES}, got {self.beta_schedule!r}")
+        if self.lr_scheduler not in _LR_SCHEDULES:
+            raise ValueError(f"DP3Config.lr_scheduler must be one of {_LR_SCHEDULES}, got {self.lr_scheduler!r}")
+        if not 0 < self.num_inference_steps <= self.num_train_timesteps:
+            raise ValueError(
+                f"DP3Config: num_inference_steps={self.num_inference_steps} must be in "
+                f"[1, num_train_timesteps={self.num_train_timesteps}]"
+            )
+
+    @property
+    def encoder_in_channels(self) -> int:
+        """Point channels the encoder reads."""
+        return 6 if self.use_pc_color else 3
+
+    @property
+    def obs_feature_dim(self) -> int:
+        """Per-frame observation feature: cloud feature + proprio feature."""
+        return self.encoder_output_dim + self.state_mlp_dims[-1]
+
+    def replace(self, **overrides: Any) -> DP3Config:
+        """A copy with some fields changed (validated again).
+
+        Raises:
+            ValueError: for a name that is not a field.
+        """
+        unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(self)})
+        if unknown:
+            raise ValueError(
+                f"unknown DP3Config fields {unknown}; fields: {[f.name for f in dataclasses.fields(self)]}"
+            )
+        return dataclasses.replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-ready values (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> DP3Config:
+        """Inverse of :meth:`to_dict` (lists become tuples); unknown keys are an error."""
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - fields)
+        if unknown:
+            raise ValueError(f"unknown DP3Config fields {unknown}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+CONFIGS: dict[str, DP3Config] = {
+    "paper": DP3Config(),
+    # A narrow U-Net (5 M instead of 255 M weights), a narrower point MLP and a smaller batch:
+    # the point MLP over B x To x 512 points dominates a CPU step, so it is halved too.
+    "cpu": DP3Config(
+        down_dims=(64, 128, 256), diffusion_step_embed_dim=64, encoder_channels=(32, 64, 128), batch_size=32
+    ),
+}
+"""Named presets: ``paper`` (DP3's simulation setting) and ``cpu`` (small, for two cores)."""
+
+
+def get_config(name: str, **overrides: Any) -> DP3Config:
+    """The preset ``name`` with ``overrides`` applied.
+
+    Raises:
+        ValueError: for an unknown preset or field.
+    """
+    if name not in CONFIGS:
+        raise ValueError(f"unknown DP3 config {name!r}; presets: {sorted(CONFIGS)}")
+    return CONFIGS[name].replace(**overrides) if overrides else CONFIGS[name]
