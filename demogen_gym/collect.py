@@ -100,7 +100,7 @@ def collect(
     max_tries: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
-    extra_steps: int = 10,
+    extra_steps: int = 20,
 ) -> CollectStats:
     """Collect ``episodes`` successful expert demonstrations of ``env_id`` into ``out``.
 
@@ -130,6 +130,7 @@ def collect(
         writer = DemoWriter.create(out, info, overwrite=overwrite)
         # What generation needs from the task, so that it runs without the simulator.
         writer.set_attr(keys.ATTR_PARSE_DISTANCE, base.task.parse_distance)
+        writer.set_attr(keys.ATTR_PARSE_METRIC, base.task.parse_metric)
         writer.set_attr(
             keys.ATTR_WORKSPACES, {w: base.task.workspace(w).to_list() for w in ("evaluation", "generation")}
         )

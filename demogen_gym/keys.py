@@ -77,6 +77,8 @@ ATTR_WORKSPACES = "workspaces"
 """``{"evaluation": [...], "generation": [...]}``: each a list of ObjectRange fields."""
 ATTR_PARSE_DISTANCE = "parse_distance"
 """The task's EE-to-object distance (m) under which the demo is in a skill segment."""
+ATTR_PARSE_METRIC = "parse_metric"
+"""``"centre"`` or ``"nearest"``: what the parse distance is measured to."""
 ATTR_GENERATION = "generation"
 """How a generated dataset was made (arguments, source path), for resuming safely."""
 

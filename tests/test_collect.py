@@ -49,9 +49,9 @@ def test_replaying_the_recorded_actions_reproduces_the_demo(source, make_env):
         np.testing.assert_allclose(obs[keys.POINT_CLOUD], ep.point_cloud[t], atol=1e-5)
         obs, _, _, _, info = env.step(ep.action[t])
         successes.append(info[keys.IS_SUCCESS])
-    # Recording goes on 10 steps past the first success, and the task stays solved.
+    # Recording goes on 20 steps past the first success, and the task stays solved.
     first = successes.index(True)
-    assert ep.length - 1 - first == 10 and all(successes[first:])
+    assert ep.length - 1 - first == 20 and all(successes[first:])
 
 
 def test_picture_is_written(source, tmp_path):

@@ -607,3 +607,16 @@ def test_nearest_source_is_chosen():
     assert np.array_equal(demos[1].point_clouds, s0.point_clouds)
     with pytest.raises(GenerationError, match="no source demo given"):
         generate([], s0.object_poses[None])
+
+
+def test_nearest_point_metric_measures_to_the_object_surface(src):
+    from demogen_gym.generation.parsing import ee_object_distances
+
+    source, _, _ = src
+    centre, nearest = ee_object_distances(source, "centre"), ee_object_distances(source, "nearest")
+    assert nearest.shape == centre.shape == (source.length, 2)
+    assert np.all(nearest <= centre + 1e-9)  # the centre is never nearer than the nearest point
+    segs = parse_segments(source, 0.06, metric="nearest")
+    assert [s.kind for s in segs if s.kind == "skill"] == ["skill", "skill"]
+    with pytest.raises(GenerationError, match="parse metric must be 'centre' or 'nearest'"):
+        parse_segments(source, 0.03, metric="edge")

@@ -63,6 +63,8 @@ class SawyerTask:
     max_episode_steps: ClassVar[int] = 200
     parse_distance: ClassVar[float] = 0.05
     """EE-to-object distance (m) under which the source demo is in a skill segment."""
+    parse_metric: ClassVar[str] = "centre"
+    """What ``parse_distance`` is measured to: the object's first-frame ``"centre"`` or ``"nearest"`` point."""
 
     @property
     def object_names(self) -> tuple[str, ...]:

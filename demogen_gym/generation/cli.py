@@ -37,7 +37,7 @@ from demogen_gym.generation.target_configurations import (
 
 __all__ = ["GenerateArgs", "run_generation", "main"]
 
-_CONFIG_KEYS = {"parse_threshold", "manual_segments", "motion_length", "obstacles", "perturb_offset"}
+_CONFIG_KEYS = {"parse_threshold", "parse_metric", "manual_segments", "motion_length", "obstacles", "perturb_offset"}
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,9 @@ def load_config(path: str | Path) -> dict[str, Any]:
     return cfg
 
 
-def _generation_config(cfg: dict[str, Any], default_threshold: float, seed: int) -> GenerationConfig:
+def _generation_config(
+    cfg: dict[str, Any], default_threshold: float, seed: int, default_metric: str = "centre"
+) -> GenerationConfig:
     obstacles = None
     if cfg.get("obstacles"):
         o = cfg["obstacles"]
@@ -96,6 +98,7 @@ def _generation_config(cfg: dict[str, Any], default_threshold: float, seed: int)
         parse_threshold=tuple(threshold) if isinstance(threshold, list) else float(threshold),
         manual_segments=tuple(tuple(r) for r in manual) if manual else None,
         motion_length=cfg.get("motion_length", "source"),
+        parse_metric=cfg.get("parse_metric", default_metric),
         obstacles=obstacles,
         seed=seed,
     )
@@ -135,7 +138,12 @@ def run_generation(
     ds = load_dataset(args.source)
     sources = sources_from_dataset(ds)
     workspace = workspace_from_dataset(ds, "generation")
-    cfg = _generation_config(args.config or {}, float(ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)), args.seed)
+    cfg = _generation_config(
+        args.config or {},
+        float(ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)),
+        args.seed,
+        str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
+    )
     parsed = [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")

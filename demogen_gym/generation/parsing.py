@@ -2,7 +2,8 @@
 
 A frame belongs to the skill segment of object k while the EE is within a threshold of
 the centre of object k's first-frame points (the only object information a real robot
-has). Frames before the first skill are a motion from the start pose; frames between two
+has) — or, with ``metric="nearest"``, of the nearest of those points, which suits objects
+touched far from their centre (a faucet handle, a drawer front). Frames before the first skill are a motion from the start pose; frames between two
 skills are a motion; frames after the last skill (a lift or retreat that carries on from
 it) are kept with the last skill. A manual list of frame ranges overrides the automatic
 parse.
@@ -17,7 +18,7 @@ from numpy.typing import NDArray
 
 from demogen_gym.generation.source import GenerationError, Segment, SourceDemo
 
-__all__ = ["object_centres", "parse_segments", "describe_segments"]
+__all__ = ["object_centres", "ee_object_distances", "parse_segments", "describe_segments"]
 
 
 def object_centres(source: SourceDemo) -> NDArray[np.float64]:
@@ -35,11 +36,28 @@ def _first_run(mask: NDArray[np.bool_], max_gap: int) -> tuple[int, int] | None:
     return int(idx[0]), int(end) + 1
 
 
+def ee_object_distances(source: SourceDemo, metric: str = "centre") -> NDArray[np.float64]:
+    """``(T, K)`` distance from the EE to each object: its first-frame centre or nearest point."""
+    ee = source.agent_pos[:, :3]
+    if metric == "centre":
+        return np.linalg.norm(ee[:, None] - object_centres(source)[None], axis=2)
+    if metric == "nearest":
+        from scipy.spatial import cKDTree
+
+        pts = source.point_clouds[0][:, :3]
+        return np.stack(
+            [cKDTree(pts[source.first_frame_labels == k]).query(ee)[0] for k in range(1, len(source.object_names) + 1)],
+            axis=1,
+        )
+    raise GenerationError(f"parse metric must be 'centre' or 'nearest', got {metric!r}")
+
+
 def parse_segments(
     source: SourceDemo,
     threshold: float | Sequence[float] = 0.05,
     manual: Sequence[tuple[int, int]] | None = None,
     max_gap: int = 3,
+    metric: str = "centre",
 ) -> tuple[Segment, ...]:
     """Split ``source`` into motion and skill segments covering all its frames.
 
@@ -50,6 +68,8 @@ def parse_segments(
         manual: per object, in object order, its skill's ``(start, end)`` frames — skips
             the automatic parse.
         max_gap: frames out of range inside a skill that do not end it (noise).
+        metric: ``"centre"`` (distance to the object's first-frame centre, the paper's) or
+            ``"nearest"`` (to its nearest first-frame point).
 
     Returns:
         Segments in time order, alternating, covering ``[0, T)``.
@@ -78,14 +98,15 @@ def parse_segments(
         thr = np.broadcast_to(np.asarray(threshold, float), (k_len,))
         if np.any(thr <= 0):
             raise GenerationError(f"parse thresholds must be positive, got {thr.tolist()}")
-        dist = np.linalg.norm(source.agent_pos[:, None, :3] - object_centres(source)[None], axis=2)
+        dist = ee_object_distances(source, metric)
         runs = []
         for k, name in enumerate(source.object_names):
             run = _first_run(dist[:, k] < thr[k], max_gap)
             if run is None:
                 raise GenerationError(
                     f"the parse finds no skill segment for object {name!r}: the EE comes no closer than "
-                    f"{dist[:, k].min():.3f} m to its centre (threshold {thr[k]:.3f} m)"
+                    f"{dist[:, k].min():.3f} m to its {'centre' if metric == 'centre' else 'points'} "
+                    f"(threshold {thr[k]:.3f} m)"
                 )
             runs.append(run)
     order = sorted(range(k_len), key=lambda k: runs[k][0])

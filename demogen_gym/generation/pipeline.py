@@ -31,6 +31,7 @@ class GenerationConfig:
 
     Attributes:
         parse_threshold: EE-to-object distance (m) of a skill; one value or one per object.
+        parse_metric: ``"centre"`` or ``"nearest"`` (see :func:`~.parsing.parse_segments`).
         manual_segments: per object ``(start, end)`` skill frames, overriding the parse.
         motion_length: ``"source"`` (keep frame counts) or ``"speed"`` (source speed).
         obstacles: plan motions with RRT-Connect around these.
@@ -39,6 +40,7 @@ class GenerationConfig:
     """
 
     parse_threshold: float | tuple[float, ...] = 0.05
+    parse_metric: str = "centre"
     manual_segments: tuple[tuple[int, int], ...] | None = None
     motion_length: Literal["source", "speed"] = "source"
     obstacles: Obstacles | None = None
@@ -61,7 +63,7 @@ class ParsedSource:
 
 def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
     """Parse a source and precompute what synthesis needs."""
-    segments = parse_segments(source, config.parse_threshold, config.manual_segments)
+    segments = parse_segments(source, config.parse_threshold, config.manual_segments, metric=config.parse_metric)
     if not any(s.kind == "skill" for s in segments):
         raise GenerationError("the parse finds no skill segment")
     return ParsedSource(source, segments, analyse_source(source, segments))
