@@ -3,11 +3,10 @@
 A frame belongs to the skill segment of object k while the EE is within a threshold of
 the centre of object k's first-frame points (the only object information a real robot
 has) — or, with ``metric="nearest"``, of the nearest of those points, which suits objects
-touched far from their centre (a faucet handle, a drawer front). Frames before the first
-touched far from their centre (a faucet handle, a drawer front). Frames before the first
-skill are a motion from the start pose; frames between two skills are a motion;
-it) are kept with the last skill. A manual list of frame ranges overrides the automatic
-parse.
+touched far from their centre. Frames before the first skill are a motion from the start
+pose; frames between two skills are a motion; frames after the last skill (a lift or
+retreat that carries on from it) are kept with the last skill. A manual list of frame
+ranges overrides the automatic parse.
 """
 
 from __future__ import annotations
