@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
-from demogen_gym.exceptions import DemoGenError
+from demogen_gym.exceptions import DemoGenError, PolicySpecError
 from demogen_gym.policies import make_expert
 
 __all__ = [
@@ -78,10 +78,6 @@ _POLICY_FORMS = (
 # gym.make keywords that change what a policy observes: a checkpoint trained with other
 # values sees other observations.
 _OBS_KWARGS = ("num_points", "rgb", "dbscan", "crop", "camera")
-
-
-class PolicySpecError(DemoGenError, ValueError):
-    """A ``--policy`` string cannot be turned into a policy for the env."""
 
 
 # --- adapters -------------------------------------------------------------------------

@@ -14,6 +14,7 @@ __all__ = [
     "DatasetError",
     "MissingKeyError",
     "MalformedDatasetError",
+    "CheckpointError",
 ]
 
 
@@ -46,3 +47,27 @@ class MissingKeyError(DatasetError, KeyError):
 
 class MalformedDatasetError(DatasetError, ValueError):
     """A dataset key is present but has the wrong shape, dtype or content."""
+
+
+class CheckpointError(DemoGenError, ValueError):
+    """A file is not a usable DP3 checkpoint (missing, unreadable, wrong format or task)."""
+
+
+class PolicySpecError(DemoGenError, ValueError):
+    """A ``--policy`` string cannot be turned into a policy for the env."""
+
+
+class DriverError(DemoGenError, RuntimeError):
+    """The robot or camera driver failed (lost connection, fault, bad data, replay ended)."""
+
+
+class SafetyError(DemoGenError, ValueError):
+    """A commanded target was refused because it is outside the configured safe region."""
+
+
+class PlanningError(DemoGenError, RuntimeError):
+    """No collision-free motion was found."""
+
+
+class GenerationError(DemoGenError, ValueError):
+    """The source or the request cannot be turned into a generated demo."""

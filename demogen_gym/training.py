@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from demogen_gym import __version__, keys
 from demogen_gym.dataset import DemoDataset, load_dataset
-from demogen_gym.exceptions import DatasetError, DemoGenError
+from demogen_gym.exceptions import CheckpointError, DatasetError, DemoGenError
 from demogen_gym.policies.dp3 import ACTION, CONFIGS, DP3Config, DP3Policy, EMAModel, get_config
 
 __all__ = [
@@ -55,10 +55,6 @@ CHECKPOINT_FORMAT = "demogen_gym.dp3"
 """Value of a checkpoint's ``format`` entry."""
 CHECKPOINT_VERSION = 1
 _CHECKPOINT_KEYS = ("format", "format_version", "config", "state_dict", "env_id")
-
-
-class CheckpointError(DemoGenError, ValueError):
-    """A file is not a usable DP3 checkpoint (missing, unreadable, wrong format or task)."""
 
 
 def resolve_device(device: str | torch.device | None = None) -> torch.device:

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, backproject
 from demogen_gym.envs.factory import point_cloud_stack
-from demogen_gym.exceptions import DemoGenError, InvalidPoseError, UnknownObjectError
+from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, POSE_DIM, QUAT, canonical_quat
 
@@ -85,14 +85,6 @@ _CAMERA_TOL = 1e-6
 # Targets within this of the workspace box count as inside: float32 actions cannot hit a
 # float64 bound exactly, and 1 um is far below any arm's repeatability.
 _BOUNDS_SLACK = 1e-6
-
-
-class DriverError(DemoGenError, RuntimeError):
-    """The robot or camera driver failed (lost connection, fault, bad data, replay ended)."""
-
-
-class SafetyError(DemoGenError, ValueError):
-    """A commanded target was refused because it is outside the configured safe region."""
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from demogen_gym.exceptions import DemoGenError
+from demogen_gym.exceptions import PlanningError
 
 __all__ = [
     "BoxObstacle",
@@ -28,10 +28,6 @@ __all__ = [
     "path_clearance",
     "slerp_matrices",
 ]
-
-
-class PlanningError(DemoGenError, RuntimeError):
-    """No collision-free motion was found."""
 
 
 @dataclass(frozen=True)

@@ -8,14 +8,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym.exceptions import DemoGenError
+from demogen_gym.exceptions import GenerationError
 from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, POSE_DIM
 
 __all__ = ["SourceDemo", "Segment", "GeneratedDemo", "GenerationError"]
-
-
-class GenerationError(DemoGenError, ValueError):
-    """The source or the request cannot be turned into a generated demo."""
 
 
 @dataclass(frozen=True)
