@@ -31,6 +31,7 @@ from demogen_gym.generation.dataset_io import episode_from_generated, sources_fr
 from demogen_gym.generation.pipeline import generate_one, parse_source  # noqa: E402
 
 ENV_ID = "DemoGen/PickCube-v0"
+BATCH = 50
 
 
 def measure(num_points: int, n: int, rollouts: int, repeats: int, tmp: Path) -> dict[str, float]:
@@ -49,14 +50,24 @@ def measure(num_points: int, n: int, rollouts: int, repeats: int, tmp: Path) -> 
         mem.append(time.perf_counter() - t0)
     pairs = sum(d.length for d in demos)
 
-    disk = []
+    disk, disk1 = [], []
     for r in range(repeats):
         info = DatasetInfo(**{**ds.info.__dict__})
         t0 = time.perf_counter()
         writer = DemoWriter.create(tmp / f"gen_{num_points}_{r}.zarr", info, overwrite=True)
-        for t in targets:
-            writer.append(episode_from_generated(generate_one(parsed, t, cfg), source.first_frame_labels))
+        batch = []
+        for t in targets:  # as scripts/generate.py --commit-every BATCH
+            batch.append(episode_from_generated(generate_one(parsed, t, cfg), source.first_frame_labels))
+            if len(batch) == BATCH:
+                writer.append_many(batch)
+                batch = []
+        writer.append_many(batch)
         disk.append(time.perf_counter() - t0)
+        writer1 = DemoWriter.create(tmp / f"gen1_{num_points}_{r}.zarr", info, overwrite=True)
+        t0 = time.perf_counter()
+        for t in targets[:20]:  # one commit per episode (the default)
+            writer1.append(episode_from_generated(generate_one(parsed, t, cfg), source.first_frame_labels))
+        disk1.append((time.perf_counter() - t0) / 20)
 
     env = gym.make(ENV_ID, workspace="generation", num_points=num_points, terminate_on_success=False)
     sim_pairs, t0 = 0, time.perf_counter()
@@ -69,7 +80,8 @@ def measure(num_points: int, n: int, rollouts: int, repeats: int, tmp: Path) -> 
     sim = (time.perf_counter() - t0) / sim_pairs
     env.close()
     m, d = float(np.median(mem)) / pairs, float(np.median(disk)) / pairs
-    return {"pairs": pairs, "T": pairs / n, "mem": m, "disk": d, "sim": sim}
+    d1 = float(np.median(disk1)) / (pairs / n)
+    return {"pairs": pairs, "T": pairs / n, "mem": m, "disk": d, "disk1": d1, "sim": sim}
 
 
 def main() -> None:
@@ -84,8 +96,8 @@ def main() -> None:
             r = measure(points, args.n, args.rollouts, args.repeats, Path(tmp))
             rows.append(
                 f"| {points} | {1e6 * r['mem']:.1f} | {1e3 * r['mem'] * r['T']:.2f} | {1e6 * r['disk']:.1f} | "
-                f"{1e3 * r['disk'] * r['T']:.2f} | {1e3 * r['sim']:.2f} | {r['sim'] / r['mem']:.0f}x | "
-                f"{r['sim'] / r['disk']:.0f}x |"
+                f"{1e3 * r['disk'] * r['T']:.2f} | {1e6 * r['disk1']:.0f} | {1e3 * r['sim']:.2f} | "
+                f"{r['sim'] / r['mem']:.0f}x | {r['sim'] / r['disk']:.0f}x |"
             )
             print(rows[-1], flush=True)
     body = [
@@ -94,9 +106,9 @@ def main() -> None:
         "(the MimicGen-style alternative). Paper: 0.15 ms per pair, 10 ms per trajectory. "
         "Goals: ≤ 15 µs per pair in memory, ≥ 1000x cheaper than the rollout.",
         "",
-        "| points | µs/pair (memory) | ms/trajectory (memory) | µs/pair (+ zarr write) | ms/trajectory (+ zarr) "
-        "| ms/pair (simulator) | sim / memory | sim / zarr |",
-        "|---|---|---|---|---|---|---|---|",
+        "| points | µs/pair (memory) | ms/trajectory (memory) | µs/pair (+ zarr, 50 per commit) "
+        "| ms/trajectory (+ zarr) | µs/pair (+ zarr, 1 per commit) | ms/pair (simulator) | sim / memory | sim / zarr |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     write_section("Synthesis speed", "python benchmarks/synthesis_speed.py", "\n".join(body))

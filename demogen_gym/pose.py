@@ -49,6 +49,7 @@ __all__ = [
     "make_action",
     "quat_multiply",
     "quat_conjugate",
+    "quat_slerp",
 ]
 
 POS = slice(0, 3)
@@ -97,9 +98,39 @@ def canonical_quat(q: ArrayLike) -> NDArray[np.float64]:
 
 
 def quat_to_matrix(q: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix/matrices ``(..., 3, 3)`` of quaternion(s) ``(..., 4)`` w,x,y,z."""
-    q = normalize_quat(q)
-    return Rotation.from_quat(q.reshape(-1, 4), scalar_first=True).as_matrix().reshape(q.shape[:-1] + (3, 3))
+    """Rotation matrix/matrices ``(..., 3, 3)`` of quaternion(s) ``(..., 4)`` w,x,y,z.
+
+    The closed form, in numpy: it runs per generated frame, where scipy's per-call overhead
+    (~20 µs) would be most of the cost. Tested against scipy's ``Rotation``.
+    """
+    w, x, y, z = np.moveaxis(normalize_quat(q), -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def quat_slerp(q0: ArrayLike, q1: ArrayLike, alphas: ArrayLike) -> NDArray[np.float64]:
+    """Unit quaternions ``(len(alphas), 4)`` on the shortest arc from ``q0`` to ``q1``.
+
+    ``alpha = 0`` gives ``q0`` and ``alpha = 1`` gives ``q1`` (or ``-q1``, the same rotation).
+    Tested against scipy's ``Slerp``.
+    """
+    q0, q1 = normalize_quat(q0), normalize_quat(q1)
+    alphas = np.asarray(alphas, float)[:, None]
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:  # the shorter way round
+        q1, dot = -q1, -dot
+    if dot > 1.0 - 1e-12:
+        out = q0 + alphas * (q1 - q0)
+    else:
+        theta = np.arccos(dot)
+        out = (np.sin((1 - alphas) * theta) * q0 + np.sin(alphas * theta) * q1) / np.sin(theta)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def matrix_to_quat(m: ArrayLike) -> NDArray[np.float64]:

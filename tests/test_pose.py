@@ -80,3 +80,17 @@ def test_bad_pose_shapes_raise():
         pose_to_matrix(np.zeros(6))
     with pytest.raises(InvalidPoseError, match="4x4"):
         matrix_to_pose(np.eye(3))
+
+
+def test_quat_slerp_matches_scipy():
+    from scipy.spatial.transform import Slerp
+
+    from demogen_gym.pose import quat_slerp
+
+    r = Rotation.random(2, random_state=3)
+    q = r.as_quat(scalar_first=True)
+    alphas = np.linspace(0, 1, 9)
+    ours = quat_slerp(q[0], -q[1], alphas)  # the sign of q1 must not matter
+    expected = Slerp([0, 1], r)(alphas).as_quat(scalar_first=True)
+    np.testing.assert_allclose(quat_angle(ours, expected), 0, atol=1e-6)
+    np.testing.assert_allclose(quat_angle(ours[[0, -1]], q), 0, atol=1e-7)

@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym.generation.motion_planning import Obstacles, interpolate_poses, plan_rrt_connect
+from demogen_gym.generation.motion_planning import Obstacles, interpolate_pose_vectors, plan_rrt_connect
 from demogen_gym.generation.source import Segment
 from demogen_gym.pose import (
     GRIPPER,
@@ -82,6 +82,7 @@ def adapt_actions(
     planning_bounds: tuple[Sequence[float], Sequence[float]] = ((-0.6, 0.3, 0.0), (0.6, 1.1, 0.6)),
     seed: int = 0,
     source_matrices: NDArray[np.float64] | None = None,
+    transform_quats: NDArray[np.float64] | None = None,
 ) -> AdaptedActions:
     """Adapt a source action sequence to new object poses.
 
@@ -95,6 +96,7 @@ def adapt_actions(
         planning_bounds: position search box for RRT-Connect.
         seed: planner seed.
         source_matrices: ``(T, 4, 4)`` of ``actions`` if already computed (saves time).
+        transform_quats: ``(K, 4)`` quaternions of ``transforms`` if already known.
 
     Returns:
         The adapted actions, with per-frame provenance and the output segments.
@@ -102,7 +104,7 @@ def adapt_actions(
     actions = np.asarray(actions, float)
     T_src = pose_to_matrix(actions[:, :7]) if source_matrices is None else source_matrices
     # Quaternions of the object changes, composed directly (cheaper than matrix -> quat).
-    q_delta = matrix_to_quat(transforms[:, :3, :3])
+    q_delta = matrix_to_quat(transforms[:, :3, :3]) if transform_quats is None else transform_quats
     out: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
     mats: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
     provenance: list[NDArray[np.int64]] = [None] * len(segments)  # type: ignore[list-item]
@@ -125,6 +127,18 @@ def adapt_actions(
         next_delta = transforms[segments[i + 1].obj] if i + 1 < len(segments) else prev_delta
         start = T_src[seg.start] if first else prev_delta @ T_src[seg.start - 1]
         end = next_delta @ T_src[seg.end] if i + 1 < len(segments) else T_src[seg.end - 1]
+        # The same two poses as 7-vectors, composed with quaternions (no matrix -> quat).
+        q_prev = np.array([1.0, 0, 0, 0]) if first else q_delta[segments[i - 1].obj]
+        q_next = q_delta[segments[i + 1].obj] if i + 1 < len(segments) else q_prev
+        start_vec = np.concatenate(
+            [start[:3, 3], actions[seg.start, QUAT] if first else quat_multiply(q_prev, actions[seg.start - 1, QUAT])]
+        )
+        end_vec = np.concatenate(
+            [
+                end[:3, 3],
+                quat_multiply(q_next, actions[seg.end, QUAT]) if i + 1 < len(segments) else actions[seg.end - 1, QUAT],
+            ]
+        )
         unchanged = _is_identity(prev_delta) and _is_identity(next_delta)
         n = seg.length if unchanged else _motion_length(seg, start, end, actions, motion_length)
         # The first motion starts at the robot's start pose (alpha 0); inner motions step
@@ -136,13 +150,15 @@ def adapt_actions(
             mats[i] = T_src[seg.start : seg.end]
             provenance[i] = np.arange(seg.start, seg.end)
             continue
+        grip = actions[src_idx, GRIPPER : GRIPPER + 1]
         if obstacles is not None:
             poses = plan_rrt_connect(start, end, alphas, obstacles, planning_bounds, seed=seed + i)
+            out[i] = np.concatenate([matrix_to_pose(poses), grip], 1)
+            mats[i] = poses
         else:
-            poses = interpolate_poses(start, end, alphas)
-        grip = actions[src_idx, GRIPPER : GRIPPER + 1]
-        out[i] = np.concatenate([matrix_to_pose(poses), grip], 1)
-        mats[i] = poses
+            vectors = interpolate_pose_vectors(start_vec, end_vec, alphas)
+            out[i] = np.concatenate([vectors, grip], 1)
+            mats[i] = pose_to_matrix(vectors)
         provenance[i] = src_idx
     cursor, new_segments = 0, []
     for seg, a in zip(segments, out, strict=True):

@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import PlanningError
+from demogen_gym.pose import canonical_quat, quat_slerp
 
 __all__ = [
     "BoxObstacle",
@@ -64,6 +65,21 @@ class Obstacles:
             gap = np.maximum(np.maximum(np.asarray(box.low) - p, p - np.asarray(box.high)), 0.0)
             d = np.minimum(d, np.linalg.norm(gap, axis=1))
         return d
+
+
+def interpolate_pose_vectors(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> NDArray[np.float64]:
+    """Pose 7-vectors ``(len(alphas), 7)`` between two poses: lerp position, slerp rotation.
+
+    The generator's hot path (no matrix round trips); ``alpha`` 0 and 1 give the end poses.
+    """
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    alphas = np.asarray(alphas, float)
+    out = np.empty((len(alphas), 7))
+    out[:, :3] = (1 - alphas)[:, None] * start[:3] + alphas[:, None] * end[:3]
+    out[:, 3:] = canonical_quat(quat_slerp(start[3:], end[3:], np.clip(alphas, 0.0, 1.0)))
+    out[alphas == 0.0] = start
+    out[alphas == 1.0] = end
+    return out
 
 
 def interpolate_poses(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> NDArray[np.float64]:

@@ -143,7 +143,8 @@ def synthesize_observations(
     clouds = source.point_clouds[s]  # a gathered copy
     xyz = clouds[..., :3]
     R = change[:, :3, :3].astype(np.float32)
-    out = np.matmul(xyz, np.swapaxes(R, 1, 2)) + change[:, None, :3, 3].astype(np.float32)
+    out = np.matmul(xyz, np.swapaxes(R, 1, 2))
+    out += change[:, None, :3, 3].astype(np.float32)
     group = analysis.group[s]
     for k in range(transforms.shape[0]):
         f, n = np.nonzero(group == k + 1)
@@ -155,5 +156,7 @@ def synthesize_observations(
         done = analysis.stage[s[f], k] == DONE
         T = np.where(done[:, None, None], frozen, transforms[k]).astype(np.float32)
         out[f, n] = np.einsum("mij,mj->mi", T[:, :3, :3], xyz[f, n]) + T[:, :3, 3]
+    if clouds.shape[2] == 3:
+        return agent, out, analysis.stage[s]
     clouds[..., :3] = out
     return agent, clouds.astype(np.float32, copy=False), analysis.stage[s]

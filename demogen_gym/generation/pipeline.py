@@ -21,6 +21,7 @@ from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse
 from demogen_gym.generation.parsing import parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
+from demogen_gym.pose import quat_conjugate, quat_multiply
 
 __all__ = ["GenerationConfig", "ParsedSource", "parse_source", "generate", "generate_one"]
 
@@ -76,6 +77,8 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
     if target.shape != source.object_poses.shape:
         raise GenerationError(f"target must be (K={len(source.object_names)}, 7), got {target.shape}")
     transforms = object_transforms(source.object_poses, target)
+    # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
+    transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
     adapted = adapt_actions(
         source.actions,
         parsed.segments,
@@ -85,6 +88,7 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         config.planning_bounds,
         config.seed,
         source_matrices=parsed.analysis.ee_source,
+        transform_quats=transform_quats,
     )
     agent, clouds, stages = synthesize_observations(
         source, parsed.analysis, adapted.actions, adapted.source_frame, transforms, adapted.matrices
