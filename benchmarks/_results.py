@@ -24,11 +24,11 @@ def machine() -> str:
     return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, commit {commit or '?'}, {when}"
 
 
-def write_section(name: str, command: str, body: str) -> None:
-    """Replace (or append) the section ``name`` of RESULTS.md."""
-    text = RESULTS.read_text() if RESULTS.exists() else HEADER
+def write_section(name: str, command: str, body: str, path: Path = RESULTS) -> None:
+    """Replace (or append) the section ``name`` of ``path`` (RESULTS.md; another file in tests)."""
+    text = path.read_text() if path.exists() else HEADER
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
     section = f"{start}\n## {name}\n\nReproduce: `{command}`  \nMachine: {machine()}\n\n{body.strip()}\n{end}"
     pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
     text = pattern.sub(lambda _: section, text) if pattern.search(text) else text.rstrip() + "\n\n" + section + "\n"
-    RESULTS.write_text(text)
+    path.write_text(text)
