@@ -23,6 +23,10 @@ Root attributes: ``env_id``, ``env_kwargs``, ``object_names``, ``camera_resoluti
 ``episodes_tried``, ``demogen_format_version``. Extra per-episode arrays (e.g. a generated
 episode's target configuration) go under ``meta/`` with a leading axis of ``E``.
 
+Integrity: every chunk carries a Fletcher-32 checksum (a numcodecs filter, readable by
+any zarr-2 reader with numcodecs), so a damaged chunk fails loudly instead of decoding
+to wrong numbers.
+
 Crash safety: an episode's rows are appended to every array first and ``meta/episode_ends``
 last; zarr writes each chunk by atomic rename. A writer killed mid-episode therefore leaves
 rows past the last committed end, which :meth:`DemoWriter.open` discards — committed
@@ -37,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numcodecs
 import numpy as np
 import zarr
 from numpy.typing import NDArray
@@ -137,6 +142,15 @@ class DatasetInfo:
             raise ValueError(f"env_kwargs must be JSON-serialisable: {err}") from None
 
 
+def _checksum() -> list[Any]:
+    """A Fletcher-32 checksum filter for every chunk.
+
+    A chunk cut short can otherwise decode to plausible numbers (blosc does not check),
+    i.e. a silently wrong dataset.
+    """
+    return [numcodecs.Fletcher32()]
+
+
 def _fill_value(dtype: Any) -> Any:
     """A fill value no real row can equal, so that zarr never skips writing a chunk.
 
@@ -188,10 +202,18 @@ class DemoWriter:
                 keys.ATTR_EPISODES_TRIED: info.episodes_tried,
             }
         )
-        group.create_array(keys.META_CAMERA_INTRINSICS, data=np.asarray(info.camera_intrinsics, np.float64))
-        group.create_array(keys.META_CAMERA_EXTRINSICS, data=np.asarray(info.camera_extrinsics, np.float64))
+        for key, value in (
+            (keys.META_CAMERA_INTRINSICS, info.camera_intrinsics),
+            (keys.META_CAMERA_EXTRINSICS, info.camera_extrinsics),
+        ):
+            group.create_array(key, data=np.asarray(value, np.float64), filters=_checksum())
         group.create_array(
-            keys.META_EPISODE_ENDS, shape=(0,), chunks=(4096,), dtype=np.int64, fill_value=_fill_value(np.int64)
+            keys.META_EPISODE_ENDS,
+            shape=(0,),
+            chunks=(4096,),
+            dtype=np.int64,
+            fill_value=_fill_value(np.int64),
+            filters=_checksum(),
         )
         return cls(path, group)
 
@@ -273,6 +295,7 @@ class DemoWriter:
                 chunks=(chunk0, *value.shape[1:]),
                 dtype=value.dtype,
                 fill_value=_fill_value(value.dtype),
+                filters=_checksum(),
             )
             self._arrays[key] = g[key]
         arr = self._arrays[key]

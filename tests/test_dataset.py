@@ -96,9 +96,8 @@ def test_truncated_file_is_rejected(tmp_path):
     write(path, [make_episode(300, 0)])
     chunk = sorted((path / "data" / "action").glob("[0-9]*"))[0]
     chunk.write_bytes(chunk.read_bytes()[:20])  # a chunk cut short
-    # Depending on where it is cut, the codec fails or zarr falls back to the fill value
-    # (NaN, never valid): either way the key is named.
-    with pytest.raises(MalformedDatasetError, match=r"'data/action' (cannot be read|has non-finite values)"):
+    # Blosc alone may decode a cut chunk to plausible numbers; the chunk checksum catches it.
+    with pytest.raises(MalformedDatasetError, match=r"'data/action' cannot be read .*checksum"):
         load_dataset(path)
 
 
