@@ -13,8 +13,13 @@ LEVER = 0.08
 """Distance (m) from the pivot along the handle at which the fingers push."""
 PUSH_HEIGHT = 0.10
 """EE (fingertip) height while pushing: the fingers span the handle (z 0.108-0.142)."""
-HOVER_HEIGHT = 0.22
-"""Height of the approach above the pre-contact pose (the faucet's top is at 0.145)."""
+HOVER_HEIGHT = 0.30
+"""Height of the approach above the pre-contact pose (the faucet's top is at 0.145).
+
+High enough that the skill segment of the parse (EE within 10 cm of the faucet's points)
+begins on the vertical descent: a generated demo's straight-line motion then ends above
+the handle instead of beside it (from 0.22, 48 % of generated demos clipped the handle).
+"""
 GAP = 0.03
 """Free space (m) between fingers and handle at the pre-contact pose."""
 PRESS = 0.005

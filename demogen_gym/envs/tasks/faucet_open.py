@@ -35,13 +35,15 @@ class FaucetOpen(SawyerTask):
     evaluation = Workspace((ObjectRange("faucet", _CENTER, (0.30, 0.30), 0.0, radius=0.05),))
     generation = Workspace((ObjectRange("faucet", _CENTER, (0.40, 0.40), 0.0, radius=0.05),))
     # Start well above the faucet (its top is at z = 0.145) and in front of it.
-    hand_init = (0.0, 0.45, 0.3)
+    hand_init = (0.0, 0.45, 0.4)
     # With the faucet at y = 0.44 the EE starts the push at y = 0.36.
     reach_low = (-0.5, 0.30, 0.0)
     max_episode_steps = 160
-    # The faucet's cloud is centred near its pivot, 6.5-8 cm from where the fingers push the
-    # handle; the EE is within this distance from at most 3 steps before its first touch on.
-    parse_distance = 0.08
+    # Measured to the faucet's nearest first-frame point: the EE comes within 10 cm on the
+    # vertical descent above the pre-contact pose, so the skill starts there (a centre
+    # threshold could not separate the approach from the push: the handle is 8 cm from it).
+    parse_distance = 0.10
+    parse_metric = "nearest"
 
     def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         return np.asarray(poses["faucet"][:3], dtype=np.float64)
