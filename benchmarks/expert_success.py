@@ -51,6 +51,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--env", nargs="*", default=sorted(TASKS))
+    parser.add_argument("--section", default="Expert success", help="RESULTS.md section to (re)write")
     args = parser.parse_args()
     seeds = range(args.seeds)
     rows = []
@@ -73,7 +74,10 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
         *rows,
     ]
-    write_section("Expert success", "python benchmarks/expert_success.py", "\n".join(body))
+    command = "python benchmarks/expert_success.py" + (
+        "" if args.env == sorted(TASKS) else " --env " + " ".join(args.env)
+    )
+    write_section(args.section, command, "\n".join(body))
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from _results import write_section  # noqa: E402
 
 import demogen_gym  # noqa: E402,F401
 from demogen_gym.collect import collect  # noqa: E402
+from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS  # noqa: E402
 from demogen_gym.envs.tasks import TASKS, task_class  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 from demogen_gym.validation import validate_dataset  # noqa: E402
@@ -32,12 +33,13 @@ def main() -> None:
     parser.add_argument("--chamfer-every", type=int, default=2)
     parser.add_argument("--scale", type=float, default=1.0, help="fraction of the 100/200 demos (for quick runs)")
     parser.add_argument("--json", default=None, help="also write all reports here")
+    parser.add_argument("--section", default="Generated-demo validation", help="RESULTS.md section to (re)write")
     args = parser.parse_args()
     rows, reports = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for env_id in args.env:
             t0 = time.perf_counter()
-            k = len(task_class(env_id).objects)
+            k = len(task_class(env_id).objects) if env_id in TASKS else len(ROBOSUITE_TASKS[env_id].objects)
             n = max(1, round((100 if k == 1 else 200) * args.scale))
             src, gen = Path(tmp) / "src.zarr", Path(tmp) / "gen.zarr"
             collect(env_id, 1, 0, src, overwrite=True, progress=False)
@@ -69,7 +71,10 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
         *rows,
     ]
-    write_section("Generated-demo validation", "python benchmarks/validation_figures.py", "\n".join(body))
+    command = "python benchmarks/validation_figures.py" + (
+        "" if args.env == sorted(TASKS) else " --env " + " ".join(args.env)
+    )
+    write_section(args.section, command, "\n".join(body))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
@@ -28,7 +29,6 @@ from tqdm import tqdm
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
 from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
-from demogen_gym.envs.factory import make_task_env
 from demogen_gym.exceptions import DatasetError, DemoGenError
 from demogen_gym.pointcloud import farthest_point_sample
 from demogen_gym.wrappers import BackprojectDepth, CropPointCloud
@@ -80,7 +80,9 @@ def validate_dataset(
     dbscan = kwargs.pop("dbscan", False)
     crop = kwargs.pop("crop", None)
     kwargs.pop("workspace", None)
-    base = make_task_env(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs)
+    # Any backend: the registered id builds the task env; only its raw (depth) env is used,
+    # wrapped without the sampler so that the noise floor can draw twice from one render.
+    base = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs).unwrapped
     env = CropPointCloud(BackprojectDepth(base), *(crop or (base.task.crop.low, base.task.crop.high)))
     if dbscan:
         raise DemoGenError("validation of datasets recorded with dbscan=True is not supported yet")

@@ -11,7 +11,7 @@ SEEDS = range(100, 110)
 
 
 def test_every_task_has_an_expert():
-    assert sorted(EXPERTS) == ENV_IDS
+    assert set(ENV_IDS) <= set(EXPERTS)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

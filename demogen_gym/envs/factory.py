@@ -21,10 +21,11 @@ from demogen_gym.wrappers.point_cloud import (
     SamplePointCloud,
 )
 
-__all__ = ["make_metaworld_env", "make_task_env", "point_cloud_stack"]
+__all__ = ["camera_spec", "make_metaworld_env", "make_task_env", "point_cloud_stack"]
 
 
-def _camera(camera: CameraSpec | Mapping[str, Any] | None) -> CameraSpec:
+def camera_spec(camera: CameraSpec | Mapping[str, Any] | None) -> CameraSpec:
+    """A :class:`CameraSpec` from a spec, a mapping of its fields (as ``gym.make`` passes), or None."""
     if camera is None or isinstance(camera, CameraSpec):
         return camera or CameraSpec()
     if not isinstance(camera, Mapping):
@@ -51,7 +52,7 @@ def make_task_env(
     return MetaWorldTaskEnv(
         task_class(env_id)(),
         workspace=workspace,
-        camera=_camera(camera),
+        camera=camera_spec(camera),
         rgb=rgb,
         labels=labels,
         terminate_on_success=terminate_on_success,

@@ -39,3 +39,6 @@ def register_envs() -> None:
 
     register_synthetic_env()
     register_real_robot_env()
+    from demogen_gym.envs.robosuite_env import register_robosuite_envs
+
+    register_robosuite_envs()  # only when robosuite and mink import

@@ -23,6 +23,8 @@ EXPERTS: dict[str, str] = {
     "DemoGen/BoxLid-v0": "demogen_gym.policies.box_lid:BoxLidExpert",
     "DemoGen/StackCube-v0": "demogen_gym.policies.stack_cube:StackCubeExpert",
     "DemoGen/Assembly-v0": "demogen_gym.policies.assembly:AssemblyExpert",
+    "DemoGen/RobosuiteLift-v0": "demogen_gym.policies.robosuite_lift:RobosuiteLiftExpert",
+    "DemoGen/RobosuiteStack-v0": "demogen_gym.policies.robosuite_stack:RobosuiteStackExpert",
 }
 
 

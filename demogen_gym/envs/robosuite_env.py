@@ -1,0 +1,595 @@
+"""DemoGen tasks on robosuite's Panda, with the same observations and actions as the MetaWorld backend.
+
+:class:`RobosuiteTaskEnv` wraps a robosuite manipulation env (``Lift``, ``Stack``) behind
+the interface of :class:`~demogen_gym.envs.metaworld_env.MetaWorldTaskEnv`: observation
+``agent_pos`` + metric ``depth`` (+ ``rgb``, ``segmentation``), action = absolute EE target
+pose + gripper command. The target goes through :class:`~demogen_gym.ik.PoseIK` (mink) to
+joint-position targets, which robosuite's ``JOINT_POSITION`` controller (absolute input,
+gravity-compensated PD) tracks. The depth camera is rendered by
+:class:`~demogen_gym.envs.rendering.SceneRenderer` from a camera added to robosuite's
+model, not by robosuite's camera observables, so depth, intrinsics and extrinsics follow
+exactly the conventions of the MetaWorld backend.
+
+World frame = robosuite's world frame (floor at z = 0, table top at z = 0.8, Panda base
+at x = -0.56 facing +x). The EE frame sits at the Panda gripper's ``grip_site`` (between
+the finger pads), turned by the fixed rotation :data:`EE_FROM_SITE_QUAT` so that one
+quaternion means one gripper attitude in both backends: ``TOP_DOWN_QUAT`` of
+:mod:`demogen_gym.envs.task` points the fingers straight down, closing along world y, on
+the Panda as on MetaWorld's Sawyer. (The site's own top-down quaternion has w = 0, where
+the canonical w >= 0 sign would flip with every small tilt.)
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from demogen_gym import keys
+from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
+from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
+from demogen_gym.envs.task import TOP_DOWN_QUAT
+from demogen_gym.exceptions import InvalidPoseError
+from demogen_gym.pointcloud import Bounds
+from demogen_gym.pose import (
+    ACTION_DIM,
+    AGENT_POS_HIGH,
+    AGENT_POS_LOW,
+    GRIPPER,
+    POS,
+    QUAT,
+    canonical_quat,
+    quat_conjugate,
+    quat_multiply,
+)
+from demogen_gym.workspace import ObjectRange, Workspace
+
+if TYPE_CHECKING:
+    from demogen_gym.ik import IKResult
+
+__all__ = [
+    "CAMERA_NAME",
+    "INFO_IK_ERROR",
+    "INFO_IK_ORIENTATION_ERROR",
+    "INFO_IK_REACHED",
+    "EE_FROM_SITE_QUAT",
+    "ROBOSUITE_TASKS",
+    "RobosuiteLift",
+    "RobosuiteObject",
+    "RobosuiteStack",
+    "RobosuiteTask",
+    "RobosuiteTaskEnv",
+    "make_robosuite_env",
+    "register_robosuite_envs",
+]
+
+CAMERA_NAME = "demogen_camera"
+INFO_IK_ERROR = keys.INFO_IK_ERROR
+INFO_IK_ORIENTATION_ERROR = keys.INFO_IK_ORIENTATION_ERROR
+INFO_IK_REACHED = keys.INFO_IK_REACHED
+
+_SITE_TOP_DOWN_QUAT = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
+# The Panda grip site's world orientation with the fingers pointing down and closing along y (measured).
+EE_FROM_SITE_QUAT: NDArray[np.float64] = quat_multiply(quat_conjugate(_SITE_TOP_DOWN_QUAT), TOP_DOWN_QUAT)
+"""Rotation from the grip site's frame to the EE frame (``ee = site ⊗ EE_FROM_SITE_QUAT``)."""
+_SITE_FROM_EE_QUAT = quat_conjugate(EE_FROM_SITE_QUAT)
+
+TABLE_TOP = 0.8
+"""Height (m) of the table top in robosuite's table-top tasks."""
+
+_ARM_JOINTS = tuple(f"robot0_joint{i}" for i in range(1, 8))
+_FINGER_JOINTS = ("gripper0_right_finger_joint1", "gripper0_right_finger_joint2")
+_EE_SITE = "gripper0_right_grip_site"
+_FINGER_SPAN = 0.08
+"""Panda finger separation (m) when fully open: each finger slides 4 cm."""
+_HIDDEN_GROUP = 3
+"""MuJoCo's default visual options draw geom groups 0-2 only."""
+
+
+@dataclass(frozen=True)
+class RobosuiteObject:
+    """The MuJoCo elements behind one task object in robosuite's model.
+
+    Attributes:
+        pose_body: body whose world pose is the object's pose.
+        joint: the object's free joint (placement writes its ``qpos``).
+        label_bodies: bodies whose subtrees' geoms get the object's point label.
+        half_size: box half-size (m) the object's geoms are set to; robosuite samples
+            cube sizes at random, which would make the resting height vary.
+    """
+
+    pose_body: str
+    joint: str
+    label_bodies: tuple[str, ...]
+    half_size: float | None = None
+
+
+class RobosuiteTask:
+    """Base class of the robosuite task definitions (one subclass per task).
+
+    Mirrors :class:`~demogen_gym.envs.task.SawyerTask`'s public attributes, which the rest
+    of demogen-gym reads (``collect`` reads ``parse_distance``, ``parse_metric`` and
+    ``workspace``; the point-cloud stack reads ``crop``).
+    """
+
+    env_id: ClassVar[str]
+    robosuite_env: ClassVar[str]
+    objects: ClassVar[dict[str, RobosuiteObject]]
+    evaluation: ClassVar[Workspace]
+    generation: ClassVar[Workspace]
+    reach_low: ClassVar[tuple[float, float, float]] = (-0.35, -0.35, TABLE_TOP)
+    reach_high: ClassVar[tuple[float, float, float]] = (0.35, 0.35, TABLE_TOP + 0.5)
+    # Above the table top (0.8 x 0.8 m, top at z = 0.8); the top at 0.45 m above it keeps
+    # gripper and wrist but drops most of the upper arm, as the MetaWorld crop does.
+    crop: ClassVar[Bounds] = Bounds((-0.4, -0.4, TABLE_TOP + 0.008), (0.4, 0.4, TABLE_TOP + 0.45))
+    # Opposite the robot, to its right and above the table, like the MetaWorld camera: sees
+    # the workspace and the gripper from the side the arm does not cover.
+    camera: ClassVar[CameraSpec] = CameraSpec(position=(0.5, 0.3, 1.25), lookat=(-0.08, 0.0, 0.87))
+    max_episode_steps: ClassVar[int] = 150
+    parse_distance: ClassVar[float] = 0.05
+    """EE-to-object distance (m) under which the source demo is in a skill segment."""
+    parse_metric: ClassVar[str] = "centre"
+    """What ``parse_distance`` is measured to: the object's first-frame ``"centre"`` or ``"nearest"`` point."""
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """Object names, in label order (label k is ``object_names[k - 1]``)."""
+        return tuple(self.objects)
+
+    def workspace(self, which: str) -> Workspace:
+        """The ``"evaluation"`` or ``"generation"`` workspace."""
+        if which == "evaluation":
+            return self.evaluation
+        if which == "generation":
+            return self.generation
+        raise ValueError(f"workspace must be 'evaluation' or 'generation', got {which!r}")
+
+    def is_success(self, rs_env: Any) -> bool:
+        """Whether the task is solved now (robosuite's own ``_check_success``)."""
+        return bool(rs_env._check_success())
+
+
+CUBE_HALF = 0.02
+
+
+class RobosuiteLift(RobosuiteTask):
+    """robosuite Lift: pick up the cube (4 cm). Ranges 30 x 30 cm (eval), 36 x 36 cm (gen), table centre.
+
+    Success is robosuite's: the cube's centre 4 cm above the table top.
+    """
+
+    env_id = "DemoGen/RobosuiteLift-v0"
+    robosuite_env = "Lift"
+    objects = {"cube": RobosuiteObject("cube_main", "cube_joint0", ("cube_main",), CUBE_HALF)}
+    evaluation = Workspace((ObjectRange("cube", (0.0, 0.0), (0.30, 0.30), TABLE_TOP + CUBE_HALF, radius=0.03),))
+    generation = Workspace((ObjectRange("cube", (0.0, 0.0), (0.36, 0.36), TABLE_TOP + CUBE_HALF, radius=0.03),))
+    max_episode_steps = 120
+
+
+CUBE_A_HALF = 0.02
+CUBE_B_HALF = 0.025
+
+
+class RobosuiteStack(RobosuiteTask):
+    """robosuite Stack: put cube A (4 cm) on cube B (5 cm). Each 20 x 30 cm (eval), 24 x 36 cm (gen).
+
+    Success is robosuite's: A lifted, resting on B and released.
+    """
+
+    env_id = "DemoGen/RobosuiteStack-v0"
+    robosuite_env = "Stack"
+    objects = {
+        "cube_a": RobosuiteObject("cubeA_main", "cubeA_joint0", ("cubeA_main",), CUBE_A_HALF),
+        "cube_b": RobosuiteObject("cubeB_main", "cubeB_joint0", ("cubeB_main",), CUBE_B_HALF),
+    }
+    evaluation = Workspace(
+        (
+            ObjectRange("cube_a", (-0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_A_HALF, radius=0.04),
+            ObjectRange("cube_b", (0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_B_HALF, radius=0.04),
+        )
+    )
+    generation = Workspace(
+        (
+            ObjectRange("cube_a", (-0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_A_HALF, radius=0.04),
+            ObjectRange("cube_b", (0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_B_HALF, radius=0.04),
+        )
+    )
+    max_episode_steps = 200
+
+
+ROBOSUITE_TASKS: dict[str, type[RobosuiteTask]] = {t.env_id: t for t in (RobosuiteLift, RobosuiteStack)}
+"""The robosuite task classes by env id."""
+
+
+def _controller_config(kp: float) -> dict[str, Any]:
+    """The BASIC composite config of robosuite with an absolute joint-position arm controller."""
+    from robosuite.controllers import load_composite_controller_config
+
+    cfg = load_composite_controller_config(controller="BASIC", robot="Panda")
+    gripper = cfg["body_parts"]["right"].get("gripper", {"type": "GRIP"})
+    # Input and output ranges wide open: the targets are absolute joint angles that the
+    # IK already keeps inside the joint limits; robosuite would otherwise clip them to [-1, 1].
+    cfg["body_parts"]["right"] = {
+        "type": "JOINT_POSITION",
+        "input_type": "absolute",
+        "input_max": 2 * np.pi,
+        "input_min": -2 * np.pi,
+        "output_max": 2 * np.pi,
+        "output_min": -2 * np.pi,
+        "kp": kp,
+        "damping_ratio": 1.0,
+        "impedance_mode": "fixed",
+        "kp_limits": [0, 1000],
+        "damping_ratio_limits": [0, 10],
+        "qpos_limits": None,
+        "interpolation": None,
+        "ramp_ratio": 0.2,
+        "gripper": gripper,
+    }
+    return cfg
+
+
+def _robosuite_subclass(task: RobosuiteTask, camera: CameraSpec) -> type:
+    """A subclass of the task's robosuite env whose model has our camera and fixed-size objects."""
+    from robosuite.environments.base import REGISTERED_ENVS
+
+    base = REGISTERED_ENVS[task.robosuite_env]
+
+    def _load_model(self: Any) -> None:
+        base._load_model(self)
+        self.model.worldbody.append(
+            ET.Element(
+                "camera",
+                name=CAMERA_NAME,
+                pos=" ".join(f"{v:.6f}" for v in camera.position),
+                quat=" ".join(f"{v:.9f}" for v in camera.quat_mujoco),
+                fovy=f"{camera.fovy}",
+            )
+        )
+        for obj in task.objects.values():
+            if obj.half_size is None:
+                continue
+            body = self.model.worldbody.find(f".//body[@name='{obj.pose_body}']")
+            for geom in body.iter("geom"):
+                if geom.get("type", "box") == "box":
+                    geom.set("size", " ".join([f"{obj.half_size}"] * 3))
+
+    # The metaclass registers every subclass by name; a private name keeps robosuite's own.
+    return type(f"_DemoGen{base.__name__}", (base,), {"_load_model": _load_model})
+
+
+class RobosuiteTaskEnv(gym.Env):
+    """A DemoGen task on robosuite's Panda with absolute EE-pose actions.
+
+    Observation (``Dict``): ``agent_pos`` ``(8,)`` float32 (EE position, EE quaternion
+    w,x,y,z, gripper opening in [0, 1]) and ``depth`` ``(H, W)`` float32 metres; with
+    ``rgb=True`` also ``rgb`` ``(H, W, 3)`` uint8, with ``labels=True`` also
+    ``segmentation`` ``(H, W)`` int32 (0 robot/other, k for ``object_names[k - 1]``).
+
+    Action: ``Box(8,)`` float32 — EE target position (clipped to the reachable box,
+    ``info["action_clipped"]`` says when), target quaternion (normalised; all zeros keeps
+    the previous one), gripper command in [-1, 1] (+1 closes).
+
+    Info (always): ``is_success`` (bool, robosuite's ``_check_success``), ``object_poses``
+    ({name: 7-vector}), ``action_clipped`` (bool), ``ik_error`` (m), ``ik_orientation_error``
+    (rad) and ``ik_reached`` (bool) of the last IK solve (0, 0, True at reset).
+
+    Reset options: ``{"object_poses": {name: [x, y, z, qw, qx, qy, qz]}}`` as in the MetaWorld
+    backend, validated by the task's workspace.
+
+    Args:
+        task: the task definition.
+        workspace: ``"evaluation"`` (default) or ``"generation"`` randomisation range.
+        camera: the depth camera's placement and resolution (the task's by default).
+        rgb: also render colour.
+        labels: also render per-pixel object labels.
+        terminate_on_success: end the episode at the first successful step.
+        render_mode: ``"rgb_array"`` or ``"depth_array"`` for :meth:`render`.
+        control_freq: control steps per simulated second.
+        kp: stiffness of robosuite's joint-position controller.
+        ik_iterations: IK iterations per step at most.
+
+    Attributes:
+        render_observations: when False, observations carry no image (depth at its
+            maximum) — for rollouts that only need the privileged state.
+        ik: the :class:`~demogen_gym.ik.PoseIK` that maps grip-site targets to joint targets.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        task: RobosuiteTask,
+        workspace: str = "evaluation",
+        camera: CameraSpec | None = None,
+        rgb: bool = False,
+        labels: bool = False,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+        control_freq: int = 20,
+        kp: float = 300.0,
+        ik_iterations: int = 20,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.task = task
+        self.workspace_name = workspace
+        self.workspace = task.workspace(workspace)
+        self.camera = camera or task.camera
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": control_freq}
+        self._rgb = rgb
+        self._labels = labels
+        self.terminate_on_success = terminate_on_success
+        self.render_observations = True
+
+        # Imported here: this module must import (for registration) without mink installed.
+        from demogen_gym.ik import PoseIK
+
+        cls = _robosuite_subclass(task, self.camera)
+        # No robosuite cameras or renderers (we render ourselves); no hard reset, so the
+        # model — and the renderer and IK built on it — live as long as the env; no joint
+        # noise at reset (it draws from numpy's global RNG, which breaks seeding).
+        self._rs = cls(
+            robots="Panda",
+            controller_configs=_controller_config(kp),
+            has_renderer=False,
+            has_offscreen_renderer=False,
+            use_camera_obs=False,
+            use_object_obs=False,
+            hard_reset=False,
+            initialization_noise=None,
+            ignore_done=True,
+            horizon=10**9,
+            reward_shaping=False,
+            control_freq=control_freq,
+        )
+        self.model: mujoco.MjModel = self._rs.sim.model._model
+        self.data: mujoco.MjData = self._rs.sim.data._data
+        self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.camera.width)
+        self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.camera.height)
+        cheapen_visuals(self.model)
+        # Draw what a real camera sees: robosuite's visual meshes (group 1), not the
+        # coarser collision geoms (group 0) nor its EE-target markers (group 2). Geom
+        # groups only matter to rendering; physics uses contype/conaffinity.
+        self.model.geom_group[self.model.geom_group != 1] = _HIDDEN_GROUP
+
+        geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
+        self._renderer: SceneRenderer | None = SceneRenderer(
+            self.model, CAMERA_NAME, self.camera.width, self.camera.height, geom_labels
+        )
+        self.ik = PoseIK(self.model, _EE_SITE, "site", _ARM_JOINTS, max_iterations=ik_iterations)
+        self._site_id = self.model.site(_EE_SITE).id
+        self._finger_adr = [int(self.model.joint(j).qposadr[0]) for j in _FINGER_JOINTS]
+        self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
+        self._object_qpos = {name: int(self.model.joint(o.joint).qposadr[0]) for name, o in task.objects.items()}
+        self._object_qvel = {name: int(self.model.joint(o.joint).dofadr[0]) for name, o in task.objects.items()}
+        self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
+        self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
+
+        h, w = self.camera.height, self.camera.width
+        obs_spaces: dict[str, spaces.Space] = {
+            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
+            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
+        }
+        if rgb:
+            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        if labels:
+            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, len(task.objects), (h, w), np.int32)
+        self.observation_space = spaces.Dict(obs_spaces)
+        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
+        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
+
+        self._target_quat = np.asarray(TOP_DOWN_QUAT)
+        self._joint_targets: NDArray[np.float64] | None = None
+        self._gripper_command = -1.0
+
+    # --- public properties ---------------------------------------------------------
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        """The task's objects; point label k is ``object_names[k - 1]``."""
+        return self.task.object_names
+
+    @property
+    def camera_intrinsics(self) -> NDArray[np.float64]:
+        """3x3 pinhole K of the depth camera."""
+        return self.camera.intrinsics
+
+    @property
+    def camera_extrinsics(self) -> NDArray[np.float64]:
+        """4x4 world-from-camera transform (OpenCV axes), read from the compiled model."""
+        cam = self.data.cam(CAMERA_NAME)
+        return mujoco_to_opencv(cam.xmat.reshape(3, 3), cam.xpos)
+
+    # --- state readers --------------------------------------------------------------
+    def ee_pose(self) -> NDArray[np.float64]:
+        """Current EE pose 7-vector in the world frame (grip site position, EE-frame orientation)."""
+        site = self.ik.frame_pose(self.data)
+        return np.concatenate([site[POS], canonical_quat(quat_multiply(site[QUAT], EE_FROM_SITE_QUAT))])
+
+    def gripper_opening(self) -> float:
+        """Finger separation normalised to [0, 1] (1 = fully open)."""
+        q1, q2 = self.data.qpos[self._finger_adr]
+        return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
+
+    def object_poses(self) -> dict[str, NDArray[np.float64]]:
+        """World pose 7-vector of every object's reference body."""
+        return {
+            name: np.concatenate([self.data.xpos[b], canonical_quat(self.data.xquat[b])])
+            for name, b in self._pose_body_ids.items()
+        }
+
+    def privileged_state(self) -> dict[str, Any]:
+        """Simulator state for scripted experts: object poses, EE pose, gripper opening."""
+        return {
+            keys.OBJECT_POSES: self.object_poses(),
+            "ee_pose": self.ee_pose(),
+            "gripper_opening": self.gripper_opening(),
+        }
+
+    # --- gym API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        requested = options.pop(keys.OPT_OBJECT_POSES, None) or {}
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; supported: ['{keys.OPT_OBJECT_POSES}']")
+        poses = self.workspace.sample(self.np_random, fixed=requested)
+        self._rs.reset()
+        for name, pose in poses.items():
+            a, v = self._object_qpos[name], self._object_qvel[name]
+            self.data.qpos[a : a + 7] = pose
+            self.data.qvel[v : v + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        self._target_quat = np.asarray(TOP_DOWN_QUAT)
+        self._joint_targets = None
+        self._gripper_command = -1.0
+        info = self._info(clipped=False)
+        info.update({INFO_IK_ERROR: 0.0, INFO_IK_ORIENTATION_ERROR: 0.0, INFO_IK_REACHED: True})
+        return self._observe(), info
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (ACTION_DIM,):
+            raise InvalidPoseError(
+                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
+                f"got shape {np.shape(action)}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        pos = np.clip(a[POS], self._reach_low, self._reach_high)
+        clipped = bool(np.any(pos != a[POS]))
+        q = a[QUAT]
+        norm = np.linalg.norm(q)
+        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
+            self._target_quat = q / norm
+        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
+        target = np.concatenate([pos, self._target_quat])
+        site_target = np.concatenate([pos, quat_multiply(self._target_quat, _SITE_FROM_EE_QUAT)])
+        # The orientation error is the same for site and EE frames (one fixed rotation apart).
+        # Warm-started from the previous solution: successive targets give a smooth joint
+        # path, and the arm's tracking lag does not feed back into the targets.
+        result: IKResult = self.ik.solve(self.data, site_target, initial=self._joint_targets)
+        self._joint_targets = result.joint_targets
+        self._rs.step(np.concatenate([result.joint_targets, [self._gripper_command]]))
+        info = self._info(clipped=clipped)
+        info[keys.EE_TARGET] = target
+        info[INFO_IK_ERROR] = result.position_error
+        info[INFO_IK_ORIENTATION_ERROR] = result.orientation_error
+        info[INFO_IK_REACHED] = result.reached
+        success = info[keys.IS_SUCCESS]
+        return self._observe(), float(success), bool(success and self.terminate_on_success), False, info
+
+    def render(self) -> NDArray | None:
+        if self._renderer is None or self.render_mode is None:
+            return None
+        if self.render_mode == "depth_array":
+            return self._renderer.depth(self.data)
+        return self._renderer.rgb(self.data)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._rs.close()
+
+    # --- helpers ------------------------------------------------------------------
+    def _observe(self) -> dict[str, NDArray]:
+        if self._renderer is None:
+            raise RuntimeError("env is closed")
+        h, w = self.camera.height, self.camera.width
+        if not self.render_observations:
+            depth = np.full((h, w), MAX_DEPTH, np.float32)
+            labels = np.zeros((h, w), np.int32) if self._labels else None
+        elif self._labels:
+            depth, labels = self._renderer.depth_and_labels(self.data)
+        else:
+            depth, labels = self._renderer.depth(self.data), None
+        obs: dict[str, NDArray] = {
+            keys.AGENT_POS: np.concatenate([self.ee_pose(), [self.gripper_opening()]]).astype(np.float32),
+            keys.DEPTH: np.minimum(depth, MAX_DEPTH),
+        }
+        if self._rgb:
+            obs[keys.RGB] = self._renderer.rgb(self.data) if self.render_observations else np.zeros((h, w, 3), np.uint8)
+        if labels is not None:
+            obs[keys.SEGMENTATION] = labels
+        return obs
+
+    def _info(self, clipped: bool) -> dict[str, Any]:
+        return {
+            keys.IS_SUCCESS: self.task.is_success(self._rs),
+            keys.OBJECT_POSES: self.object_poses(),
+            keys.ACTION_CLIPPED: clipped,
+        }
+
+
+def make_robosuite_env(
+    task: str,
+    workspace: str = "evaluation",
+    num_points: int = 512,
+    rgb: bool = False,
+    point_labels: bool = False,
+    dbscan: bool = False,
+    crop: tuple[Sequence[float], Sequence[float]] | None = None,
+    camera: CameraSpec | Mapping[str, Any] | None = None,
+    terminate_on_success: bool = True,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """Entry point of the ``DemoGen/Robosuite*-v0`` ids (same keywords as the MetaWorld ones).
+
+    Args:
+        task: the env id of the task (set by the registration).
+        workspace: ``"evaluation"`` or ``"generation"`` object ranges.
+        num_points: points per observation after FPS.
+        rgb: add colour to the points.
+        point_labels: add ``point_labels`` from the segmentation.
+        dbscan: remove outliers with DBSCAN before sampling.
+        crop: ``(low, high)`` workspace bounds; the task's own by default.
+        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields; the task's by default.
+        terminate_on_success: end episodes at the first success.
+        render_mode: ``"rgb_array"`` or ``"depth_array"``.
+
+    Returns:
+        The wrapped env; ``env.unwrapped`` is the :class:`RobosuiteTaskEnv`.
+    """
+    from demogen_gym.envs.factory import camera_spec, point_cloud_stack
+
+    if task not in ROBOSUITE_TASKS:
+        raise ValueError(f"unknown robosuite task {task!r}; known: {sorted(ROBOSUITE_TASKS)}")
+    env = RobosuiteTaskEnv(
+        ROBOSUITE_TASKS[task](),
+        workspace=workspace,
+        camera=None if camera is None else camera_spec(camera),
+        rgb=rgb,
+        labels=point_labels,
+        terminate_on_success=terminate_on_success,
+        render_mode=render_mode,
+    )
+    return point_cloud_stack(env, num_points, crop, dbscan)
+
+
+def register_robosuite_envs() -> None:
+    """Register the ``DemoGen/Robosuite*-v0`` ids if robosuite and mink are installed (idempotent)."""
+    import importlib.util
+
+    # find_spec, not import: importing robosuite at package import costs ~1 s and prints
+    # its set-up warnings; the ids only need to know that it is there.
+    if importlib.util.find_spec("robosuite") is None or importlib.util.find_spec("mink") is None:
+        return
+    for env_id, task in ROBOSUITE_TASKS.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="demogen_gym.envs.robosuite_env:make_robosuite_env",
+            kwargs={"task": env_id},
+            max_episode_steps=task.max_episode_steps,
+        )
