@@ -75,6 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--env", nargs="*", default=sorted(TASKS))
+    parser.add_argument("--section", default="Env speed", help="RESULTS.md section to (re)write")
     args = parser.parse_args()
     rows = []
     for env_id in args.env:
@@ -84,7 +85,8 @@ def main() -> None:
         rows.append(f"| {env_id} | {plain:.0f} | {labelled:.0f} | {rgb:.0f} |")
         print(rows[-1], flush=True)
     rates = [float(r.split("|")[2]) for r in rows]
-    stages = stage_costs(args.env[0], 50)
+    # The stage breakdown reads MetaWorld internals; other backends report steps/s only.
+    stages = stage_costs(args.env[0], 50) if args.env[0] in TASKS else {}
     body = [
         "Steps per second of `gym.make(ID)` (128x128 depth camera → crop → FPS to 512 points), "
         f"median over each env of {args.steps} steps. Goal: ≥ 100 steps/s; "
@@ -94,13 +96,15 @@ def main() -> None:
         "|---|---|---|---|",
         *rows,
         "",
-        f"Cost per stage on {args.env[0]} (median of 50, ms):",
-        "",
-        "| stage | ms |",
-        "|---|---|",
-        *[f"| {k} | {v:.2f} |" for k, v in stages.items()],
+        *(
+            [f"Cost per stage on {args.env[0]} (median of 50, ms):", "", "| stage | ms |", "|---|---|"]
+            + [f"| {k} | {v:.2f} |" for k, v in stages.items()]
+            if stages
+            else []
+        ),
     ]
-    write_section("Env speed", "python benchmarks/env_speed.py", "\n".join(body))
+    command = "python benchmarks/env_speed.py" + ("" if args.env == sorted(TASKS) else " --env " + " ".join(args.env))
+    write_section(args.section, command, "\n".join(body))
     print("\n".join(body))
 
 
