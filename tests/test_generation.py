@@ -620,3 +620,27 @@ def test_nearest_point_metric_measures_to_the_object_surface(src):
     assert [s.kind for s in segs if s.kind == "skill"] == ["skill", "skill"]
     with pytest.raises(GenerationError, match="parse metric must be 'centre' or 'nearest'"):
         parse_segments(source, 0.03, metric="edge")
+
+
+def test_generation_runs_without_any_simulator_installed():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "for m in ('mujoco', 'metaworld', 'robosuite', 'mink'): sys.modules[m] = None\n"
+        "import numpy as np\n"
+        "from demogen_gym.generation import SourceDemo, generate\n"
+        "t = 6\n"
+        "act = np.tile([0, 0.6, 0.1, 1, 0, 0, 0, -1.0], (t, 1)); act[:, 2] = np.linspace(0.2, 0.02, t)\n"
+        "pc = np.zeros((t, 8, 3), np.float32); pc[:, :4] = [0, 0.6, 0.02]; pc[:, 4:] = [0.3, 0.3, 0.3]\n"
+        "lab = np.array([1, 1, 1, 1, 0, 0, 0, 0])\n"
+        "src = SourceDemo(act, act.copy(), pc, lab, np.array([[0, 0.6, 0.02, 1, 0, 0, 0.0]]), ('cube',))\n"
+        "tgt = np.array([[[0.1, 0.6, 0.02, 1, 0, 0, 0.0]]])\n"
+        "d = generate(src, tgt)[0]\n"
+        "assert 'mujoco' not in [k for k, v in sys.modules.items() if v is not None]\n"
+        "print(round(float(d.actions[-1, 0]), 6))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "0.1"  # the last (skill) action moved with the cube

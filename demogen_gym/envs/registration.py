@@ -25,7 +25,7 @@ def register_envs() -> None:
         try:
             steps = task_class(env_id).max_episode_steps
         except ModuleNotFoundError as err:
-            if err.name in _BACKENDS:  # that backend is not installed: its ids stay unregistered
+            if (err.name or "").split(".")[0] in _BACKENDS:  # backend not installed: its ids stay unregistered
                 continue
             raise
         gym.register(
@@ -39,6 +39,10 @@ def register_envs() -> None:
 
     register_synthetic_env()
     register_real_robot_env()
-    from demogen_gym.envs.robosuite_env import register_robosuite_envs
-
-    register_robosuite_envs()  # only when robosuite and mink import
+    try:
+        from demogen_gym.envs.robosuite_env import register_robosuite_envs
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] not in _BACKENDS:
+            raise
+        return
+    register_robosuite_envs()  # only when robosuite and mink are installed
