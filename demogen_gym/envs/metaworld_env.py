@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -20,23 +19,17 @@ from numpy.typing import NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
-from demogen_gym.exceptions import InvalidPoseError
 from demogen_gym.pose import (
-    ACTION_DIM,
     AGENT_POS_HIGH,
     AGENT_POS_LOW,
-    GRIPPER,
-    POS,
-    QUAT,
     canonical_quat,
     quat_to_matrix,
 )
 
 __all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
-
-CAMERA_NAME = "demogen_camera"
 
 
 def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
@@ -62,7 +55,7 @@ def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
     return type(f"DemoGen{base.__name__}", (base,), {"_initialize_simulation": _initialize_simulation})
 
 
-class MetaWorldTaskEnv(gym.Env):
+class MetaWorldTaskEnv(MujocoTaskEnv):
     """A DemoGen task on MetaWorld's Sawyer with absolute EE-pose actions.
 
     Observation (``Dict``): ``agent_pos`` ``(8,)`` float32 (EE position, EE quaternion
@@ -171,25 +164,6 @@ class MetaWorldTaskEnv(gym.Env):
         self._gripper_command = -1.0
         self._target_quat = np.asarray(TOP_DOWN_QUAT)
 
-    # --- public properties ---------------------------------------------------------
-    @property
-    def object_names(self) -> tuple[str, ...]:
-        """The task's objects; point label k is ``object_names[k - 1]``."""
-        return self.task.object_names
-
-    @property
-    def camera_intrinsics(self) -> NDArray[np.float64]:
-        """3x3 pinhole K of the depth camera."""
-        return self.camera.intrinsics
-
-    @property
-    def camera_extrinsics(self) -> NDArray[np.float64]:
-        """4x4 world-from-camera transform (OpenCV axes), read from the compiled model."""
-        from demogen_gym.camera import mujoco_to_opencv
-
-        cam = self.data.cam(CAMERA_NAME)
-        return mujoco_to_opencv(cam.xmat.reshape(3, 3), cam.xpos)
-
     # --- state readers --------------------------------------------------------------
     def ee_pose(self) -> NDArray[np.float64]:
         """Current EE pose 7-vector (fingertip centre, hand orientation)."""
@@ -201,13 +175,6 @@ class MetaWorldTaskEnv(gym.Env):
         """Finger separation normalised to [0, 1] (1 = fully open), as MetaWorld defines it."""
         right, left = self.data.body("rightclaw").xpos, self.data.body("leftclaw").xpos
         return float(np.clip(np.linalg.norm(right - left) / 0.1, 0.0, 1.0))
-
-    def object_poses(self) -> dict[str, NDArray[np.float64]]:
-        """World pose 7-vector of every object's reference body."""
-        return {
-            name: np.concatenate([self.data.xpos[b], canonical_quat(self.data.xquat[b])])
-            for name, b in self._pose_body_ids.items()
-        }
 
     def privileged_state(self) -> dict[str, Any]:
         """Simulator state for scripted experts: object poses, EE pose, task extras."""
@@ -221,11 +188,7 @@ class MetaWorldTaskEnv(gym.Env):
     # --- gym API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
-        options = dict(options or {})
-        requested = options.pop(keys.OPT_OBJECT_POSES, None) or {}
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; supported: ['{keys.OPT_OBJECT_POSES}']")
-        poses = self.workspace.sample(self.np_random, fixed=requested)
+        poses = self._reset_poses(options)
         self._mw._last_rand_vec = self.task.rand_vec(poses)
         self._mw.reset()
         self.task.place(self._mw, poses)
@@ -235,21 +198,7 @@ class MetaWorldTaskEnv(gym.Env):
         return self._observe(), self._info(clipped=False)
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(
-                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
-                f"got shape {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
-        pos = np.clip(a[POS], self._reach_low, self._reach_high)
-        clipped = bool(np.any(pos != a[POS]))
-        q = a[QUAT]
-        norm = np.linalg.norm(q)
-        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
-            self._target_quat = q / norm
-        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
+        pos, clipped = self._parse_action(action)
         R = quat_to_matrix(self._target_quat)
         self.data.mocap_pos[0] = pos - R @ self.tcp_offset
         self.data.mocap_quat[0] = self._target_quat
@@ -260,13 +209,6 @@ class MetaWorldTaskEnv(gym.Env):
         success = info[keys.IS_SUCCESS]
         return self._observe(), float(success), bool(success and self.terminate_on_success), False, info
 
-    def render(self) -> NDArray | None:
-        if self._renderer is None or self.render_mode is None:
-            return None
-        if self.render_mode == "depth_array":
-            return self._renderer.depth(self.data)
-        return self._renderer.rgb(self.data)
-
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
@@ -274,28 +216,6 @@ class MetaWorldTaskEnv(gym.Env):
         self._mw.close()
 
     # --- helpers ------------------------------------------------------------------
-    def _observe(self) -> dict[str, NDArray]:
-        if self._renderer is None:
-            raise RuntimeError("env is closed")
-        ee = self.ee_pose()
-        h, w = self.camera.height, self.camera.width
-        if not self.render_observations:
-            depth = np.full((h, w), MAX_DEPTH, np.float32)
-            labels = np.zeros((h, w), np.int32) if self._labels else None
-        elif self._labels:
-            depth, labels = self._renderer.depth_and_labels(self.data)
-        else:
-            depth, labels = self._renderer.depth(self.data), None
-        obs: dict[str, NDArray] = {
-            keys.AGENT_POS: np.concatenate([ee, [self.gripper_opening()]]).astype(np.float32),
-            keys.DEPTH: np.minimum(depth, MAX_DEPTH),
-        }
-        if self._rgb:
-            obs[keys.RGB] = self._renderer.rgb(self.data) if self.render_observations else np.zeros((h, w, 3), np.uint8)
-        if labels is not None:
-            obs[keys.SEGMENTATION] = labels
-        return obs
-
     def _info(self, clipped: bool) -> dict[str, Any]:
         return {
             keys.IS_SUCCESS: self.task.is_success(self._mw, self._gripper_command),

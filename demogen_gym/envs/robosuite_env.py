@@ -33,16 +33,14 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
+from demogen_gym.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT
-from demogen_gym.exceptions import InvalidPoseError
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import (
-    ACTION_DIM,
     AGENT_POS_HIGH,
     AGENT_POS_LOW,
-    GRIPPER,
     POS,
     QUAT,
     canonical_quat,
@@ -70,7 +68,6 @@ __all__ = [
     "register_robosuite_envs",
 ]
 
-CAMERA_NAME = "demogen_camera"
 INFO_IK_ERROR = keys.INFO_IK_ERROR
 INFO_IK_ORIENTATION_ERROR = keys.INFO_IK_ORIENTATION_ERROR
 INFO_IK_REACHED = keys.INFO_IK_REACHED
@@ -265,7 +262,7 @@ def _robosuite_subclass(task: RobosuiteTask, camera: CameraSpec) -> type:
     return type(f"_DemoGen{base.__name__}", (base,), {"_load_model": _load_model})
 
 
-class RobosuiteTaskEnv(gym.Env):
+class RobosuiteTaskEnv(MujocoTaskEnv):
     """A DemoGen task on robosuite's Panda with absolute EE-pose actions.
 
     Observation (``Dict``): ``agent_pos`` ``(8,)`` float32 (EE position, EE quaternion
@@ -392,23 +389,6 @@ class RobosuiteTaskEnv(gym.Env):
         self._joint_targets: NDArray[np.float64] | None = None
         self._gripper_command = -1.0
 
-    # --- public properties ---------------------------------------------------------
-    @property
-    def object_names(self) -> tuple[str, ...]:
-        """The task's objects; point label k is ``object_names[k - 1]``."""
-        return self.task.object_names
-
-    @property
-    def camera_intrinsics(self) -> NDArray[np.float64]:
-        """3x3 pinhole K of the depth camera."""
-        return self.camera.intrinsics
-
-    @property
-    def camera_extrinsics(self) -> NDArray[np.float64]:
-        """4x4 world-from-camera transform (OpenCV axes), read from the compiled model."""
-        cam = self.data.cam(CAMERA_NAME)
-        return mujoco_to_opencv(cam.xmat.reshape(3, 3), cam.xpos)
-
     # --- state readers --------------------------------------------------------------
     def ee_pose(self) -> NDArray[np.float64]:
         """Current EE pose 7-vector in the world frame (grip site position, EE-frame orientation)."""
@@ -419,13 +399,6 @@ class RobosuiteTaskEnv(gym.Env):
         """Finger separation normalised to [0, 1] (1 = fully open)."""
         q1, q2 = self.data.qpos[self._finger_adr]
         return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
-
-    def object_poses(self) -> dict[str, NDArray[np.float64]]:
-        """World pose 7-vector of every object's reference body."""
-        return {
-            name: np.concatenate([self.data.xpos[b], canonical_quat(self.data.xquat[b])])
-            for name, b in self._pose_body_ids.items()
-        }
 
     def privileged_state(self) -> dict[str, Any]:
         """Simulator state for scripted experts: object poses, EE pose, gripper opening."""
@@ -438,11 +411,7 @@ class RobosuiteTaskEnv(gym.Env):
     # --- gym API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
-        options = dict(options or {})
-        requested = options.pop(keys.OPT_OBJECT_POSES, None) or {}
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; supported: ['{keys.OPT_OBJECT_POSES}']")
-        poses = self.workspace.sample(self.np_random, fixed=requested)
+        poses = self._reset_poses(options)
         self._rs.reset()
         for name, pose in poses.items():
             a, v = self._object_qpos[name], self._object_qvel[name]
@@ -457,21 +426,7 @@ class RobosuiteTaskEnv(gym.Env):
         return self._observe(), info
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(
-                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
-                f"got shape {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
-        pos = np.clip(a[POS], self._reach_low, self._reach_high)
-        clipped = bool(np.any(pos != a[POS]))
-        q = a[QUAT]
-        norm = np.linalg.norm(q)
-        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
-            self._target_quat = q / norm
-        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
+        pos, clipped = self._parse_action(action)
         target = np.concatenate([pos, self._target_quat])
         site_target = np.concatenate([pos, quat_multiply(self._target_quat, _SITE_FROM_EE_QUAT)])
         # The orientation error is the same for site and EE frames (one fixed rotation apart).
@@ -488,13 +443,6 @@ class RobosuiteTaskEnv(gym.Env):
         success = info[keys.IS_SUCCESS]
         return self._observe(), float(success), bool(success and self.terminate_on_success), False, info
 
-    def render(self) -> NDArray | None:
-        if self._renderer is None or self.render_mode is None:
-            return None
-        if self.render_mode == "depth_array":
-            return self._renderer.depth(self.data)
-        return self._renderer.rgb(self.data)
-
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()
@@ -502,27 +450,6 @@ class RobosuiteTaskEnv(gym.Env):
         self._rs.close()
 
     # --- helpers ------------------------------------------------------------------
-    def _observe(self) -> dict[str, NDArray]:
-        if self._renderer is None:
-            raise RuntimeError("env is closed")
-        h, w = self.camera.height, self.camera.width
-        if not self.render_observations:
-            depth = np.full((h, w), MAX_DEPTH, np.float32)
-            labels = np.zeros((h, w), np.int32) if self._labels else None
-        elif self._labels:
-            depth, labels = self._renderer.depth_and_labels(self.data)
-        else:
-            depth, labels = self._renderer.depth(self.data), None
-        obs: dict[str, NDArray] = {
-            keys.AGENT_POS: np.concatenate([self.ee_pose(), [self.gripper_opening()]]).astype(np.float32),
-            keys.DEPTH: np.minimum(depth, MAX_DEPTH),
-        }
-        if self._rgb:
-            obs[keys.RGB] = self._renderer.rgb(self.data) if self.render_observations else np.zeros((h, w, 3), np.uint8)
-        if labels is not None:
-            obs[keys.SEGMENTATION] = labels
-        return obs
-
     def _info(self, clipped: bool) -> dict[str, Any]:
         return {
             keys.IS_SUCCESS: self.task.is_success(self._rs),
