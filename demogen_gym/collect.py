@@ -8,7 +8,6 @@ Example:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ from tqdm import tqdm
 
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
+from demogen_gym.cli_args import env_kwargs_arg, registered_env_arg
 from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode
 from demogen_gym.exceptions import DemoGenError
 from demogen_gym.policies import make_expert
@@ -171,16 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.add_argument("--png", default=None, help="also save a picture of the first episode here")
     args = parser.parse_args(argv)
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-        if not isinstance(env_kwargs, dict):
-            raise ValueError("not a JSON object")
-    except ValueError as err:
-        parser.error(f"--env-kwargs must be a JSON object: {err}")
-    if args.env not in gym.registry:
-        parser.error(
-            f"unknown env id {args.env!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}"
-        )
+    env_kwargs = env_kwargs_arg(parser, args.env_kwargs)
+    registered_env_arg(parser, args.env)
     try:
         stats = collect(args.env, args.episodes, args.seed, args.out, env_kwargs, args.max_tries, args.overwrite)
     except DemoGenError as err:

@@ -49,6 +49,7 @@ from tqdm import tqdm
 
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
+from demogen_gym.cli_args import env_kwargs_arg, registered_env_arg
 from demogen_gym.exceptions import DemoGenError, PolicySpecError
 from demogen_gym.policies import make_expert
 
@@ -533,16 +534,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default=None, help="torch device for DP3 (CUDA when available)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    try:
-        env_kwargs = json.loads(args.env_kwargs)
-        if not isinstance(env_kwargs, dict):
-            raise ValueError("not a JSON object")
-    except ValueError as err:
-        parser.error(f"--env-kwargs must be a JSON object: {err}")
-    if args.env not in gym.registry:
-        parser.error(
-            f"unknown env id {args.env!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}"
-        )
+    env_kwargs = env_kwargs_arg(parser, args.env_kwargs)
+    registered_env_arg(parser, args.env)
     try:
         rep = evaluate(
             args.env,

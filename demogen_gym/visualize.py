@@ -105,6 +105,25 @@ def plot_episode(
 _STAGE_COLOURS = ("tab:blue", "tab:orange", "tab:green")  # to-do, doing, done
 
 
+def _draw_parse(ax: plt.Axes, src: DemoDataset) -> None:
+    """Overlay the source's parse on its top view: EE path by segment, as generation sees it."""
+    from demogen_gym import keys
+    from demogen_gym.generation.dataset_io import source_from_dataset
+    from demogen_gym.generation.parsing import parse_segments
+
+    source = source_from_dataset(src, 0)
+    segments = parse_segments(
+        source,
+        float(src.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)),
+        metric=str(src.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
+    )
+    ee = source.agent_pos[:, :2]
+    for seg in segments:
+        colour = _ROBOT_COLOUR if seg.obj is None else _OBJECT_COLOURS[seg.obj % len(_OBJECT_COLOURS)]
+        part = ee[seg.start : min(seg.end + 1, len(ee))]
+        ax.plot(part[:, 0], part[:, 1], color=colour, lw=3 if seg.kind == "skill" else 1.5)
+
+
 def plot_generation(
     source: str | Path | DemoDataset,
     generated: str | Path | DemoDataset,
@@ -146,7 +165,8 @@ def plot_generation(
         ax.set_xlabel("x")
         ax.set_ylabel("y")
 
-    draw(axes[0], src.episode(0), "source (EE path black)")
+    draw(axes[0], src.episode(0), "source: parse (motion grey, skill = object colour)")
+    _draw_parse(axes[0], src)
     for ax, i in zip(axes[1:], episodes, strict=False):
         ep = gen.episode(i)
         draw(

@@ -76,3 +76,12 @@ def test_cli_writes_report_and_rejects_source_datasets(generated, tmp_path):
     assert json.loads(report.read_text())["successes"] == 2
     with pytest.raises(DatasetError, match="not a generated dataset"):
         validate_dataset(src, progress=False)
+
+
+def test_source_vs_generated_picture(generated, tmp_path):
+    from demogen_gym.visualize import plot_generation
+
+    src, gen, _ = generated
+    report = validate_dataset(gen, chamfer_every=0, progress=False)
+    out = plot_generation(src, gen, tmp_path / "gen.png", report=report)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000

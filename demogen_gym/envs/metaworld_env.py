@@ -14,17 +14,14 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from gymnasium import spaces
 from numpy.typing import NDArray
 
 from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
 from demogen_gym.pose import (
-    AGENT_POS_HIGH,
-    AGENT_POS_LOW,
     canonical_quat,
     quat_to_matrix,
 )
@@ -141,19 +138,7 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
         self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
 
-        h, w = self.camera.height, self.camera.width
-        obs_spaces: dict[str, spaces.Space] = {
-            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
-            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
-        }
-        if rgb:
-            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
-        if labels:
-            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, len(task.objects), (h, w), np.int32)
-        self.observation_space = spaces.Dict(obs_spaces)
-        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
-        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
-        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self._set_spaces(len(task.objects))
 
         # The EE frame is the hand body moved to the fingertip centre (what touches the
         # objects), with the hand's orientation. Measured once at the rest pose.

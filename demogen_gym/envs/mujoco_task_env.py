@@ -13,12 +13,13 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 from numpy.typing import NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, mujoco_to_opencv
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import ACTION_DIM, GRIPPER, POS, QUAT, canonical_quat
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat
 
 __all__ = ["CAMERA_NAME", "MujocoTaskEnv"]
 
@@ -37,6 +38,22 @@ class MujocoTaskEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 80}
+
+    def _set_spaces(self, num_objects: int) -> None:
+        """The observation and action spaces every backend shares (after ``_reach_low/high``)."""
+        h, w = self.camera.height, self.camera.width
+        obs_spaces: dict[str, spaces.Space] = {
+            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
+            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
+        }
+        if self._rgb:
+            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
+        if self._labels:
+            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, num_objects, (h, w), np.int32)
+        self.observation_space = spaces.Dict(obs_spaces)
+        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
+        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
+        self.action_space = spaces.Box(low, high, dtype=np.float32)
 
     @property
     def object_names(self) -> tuple[str, ...]:

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import PlanningError
@@ -53,14 +55,17 @@ class Obstacles:
     boxes: tuple[BoxObstacle, ...] = ()
     clearance: float = 0.03
 
+    @cached_property
+    def _tree(self) -> cKDTree | None:
+        # Built once: the planner asks for distances thousands of times per plan.
+        return cKDTree(self.points) if self.points is not None and len(self.points) else None
+
     def distance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """Distance of each row of ``p`` ``(Q, 3)`` to the nearest obstacle."""
         p = np.atleast_2d(p)
         d = np.full(len(p), np.inf)
-        if self.points is not None and len(self.points):
-            from scipy.spatial import cKDTree
-
-            d = np.minimum(d, cKDTree(self.points).query(p)[0])
+        if self._tree is not None:
+            d = np.minimum(d, self._tree.query(p)[0])
         for box in self.boxes:
             gap = np.maximum(np.maximum(np.asarray(box.low) - p, p - np.asarray(box.high)), 0.0)
             d = np.minimum(d, np.linalg.norm(gap, axis=1))
