@@ -351,8 +351,10 @@ def train(
         if cfg.use_ema
         else None
     )
+    # Fused: one kernel over all parameters instead of ~10 small ops per tensor; on the CPU
+    # the per-tensor loop was a fifth of a step of the small config.
     optimizer = torch.optim.AdamW(
-        policy.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.adam_eps, weight_decay=cfg.weight_decay
+        policy.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.adam_eps, weight_decay=cfg.weight_decay, fused=True
     )
     steps = math.ceil(obs_action_pairs / cfg.batch_size)
     if cfg.lr_warmup_steps >= steps:

@@ -22,13 +22,16 @@ from demogen_gym.envs.robosuite_env import (  # noqa: E402
     INFO_IK_ERROR,
     INFO_IK_ORIENTATION_ERROR,
     INFO_IK_REACHED,
+    NUT_TABLE_TOP,
     RobosuiteLift,
+    RobosuiteNutAssembly,
     RobosuiteStack,
     RobosuiteTaskEnv,
     register_robosuite_envs,
 )
 from demogen_gym.ik import PoseIK  # noqa: E402
 from demogen_gym.policies.robosuite_lift import RobosuiteLiftExpert  # noqa: E402
+from demogen_gym.policies.robosuite_nut_assembly import RobosuiteNutAssemblyExpert  # noqa: E402
 from demogen_gym.policies.robosuite_stack import RobosuiteStackExpert  # noqa: E402
 
 # The grip site pointing down (the IK works on the site; the env's EE frame is turned from it).
@@ -234,12 +237,42 @@ def test_stack_env_places_both_cubes_and_its_expert_succeeds():
         env.close()
 
 
+def test_nut_assembly_moves_the_world_fixed_peg_and_its_expert_threads_the_nut():
+    env = RobosuiteTaskEnv(RobosuiteNutAssembly(), labels=True)
+    try:
+        _check_without_warnings(env)
+        obs, info = env.reset(seed=0)
+        assert sorted(info[keys.OBJECT_POSES]) == ["nut", "peg"]
+        assert set(np.unique(obs[keys.SEGMENTATION])) == {0, 1, 2}
+        poses = {k: v.tolist() for k, v in info[keys.OBJECT_POSES].items()}
+        poses["peg"][:2] = [0.10, -0.05]  # the peg has no joint: placed through the model
+        poses["nut"] = RobosuiteNutAssembly.evaluation.objects[0].pose(-0.05, 0.12, 0.3).tolist()
+        _, again = env.reset(seed=1, options={keys.OPT_OBJECT_POSES: poses})
+        for name, pose in poses.items():
+            np.testing.assert_allclose(again[keys.OBJECT_POSES][name], pose, atol=1e-6)
+        # The depth camera sees the peg where it was put: its points are above the table
+        # top around the commanded axis (the peg is 3.2 cm square).
+        pts = backproject(env._observe()[keys.DEPTH], env.camera_intrinsics, env.camera_extrinsics)
+        seg = env._observe()[keys.SEGMENTATION].reshape(-1)
+        peg = pts.reshape(-1, 3)[seg == 2]
+        assert len(peg) > 20
+        assert np.all(np.abs(peg[:, :2] - [0.10, -0.05]) < 0.017 + 0.004)
+        assert peg[:, 2].min() > NUT_TABLE_TOP - 1e-3
+        # robosuite's round peg is gone from the scene.
+        assert env.data.body("peg2").xpos[2] < 0.0
+        assert not again[keys.IS_SUCCESS]
+        _run_expert(env, RobosuiteNutAssemblyExpert(env), range(3), "evaluation")
+    finally:
+        env.close()
+
+
 def test_registration_is_idempotent_and_makes_the_wrapped_env():
     register_robosuite_envs()
     register_robosuite_envs()
     spec = gym.spec("DemoGen/RobosuiteLift-v0")
     assert spec.max_episode_steps == RobosuiteLift.max_episode_steps
     assert "DemoGen/RobosuiteStack-v0" in gym.registry
+    assert "DemoGen/RobosuiteNutAssembly-v0" in gym.registry
     env = gym.make("DemoGen/RobosuiteLift-v0", num_points=128, point_labels=True)
     try:
         obs, _ = env.reset(seed=0)

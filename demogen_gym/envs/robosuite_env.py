@@ -93,14 +93,15 @@ class RobosuiteObject:
 
     Attributes:
         pose_body: body whose world pose is the object's pose.
-        joint: the object's free joint (placement writes its ``qpos``).
+        joint: the object's free joint (placement writes its ``qpos``); None for an object
+            fixed to the world (a peg), which placement moves by the body's model pose.
         label_bodies: bodies whose subtrees' geoms get the object's point label.
         half_size: box half-size (m) the object's geoms are set to; robosuite samples
             cube sizes at random, which would make the resting height vary.
     """
 
     pose_body: str
-    joint: str
+    joint: str | None
     label_bodies: tuple[str, ...]
     half_size: float | None = None
 
@@ -127,6 +128,8 @@ class RobosuiteTask:
     # the workspace and the gripper from the side the arm does not cover.
     camera: ClassVar[CameraSpec] = CameraSpec(position=(0.5, 0.3, 1.25), lookat=(-0.08, 0.0, 0.87))
     max_episode_steps: ClassVar[int] = 150
+    removed_bodies: ClassVar[tuple[str, ...]] = ()
+    """World-fixed bodies of robosuite's scene that the task does not use (moved under the floor)."""
     parse_distance: ClassVar[float] = 0.05
     """EE-to-object distance (m) under which the source demo is in a skill segment."""
     parse_metric: ClassVar[str] = "centre"
@@ -198,7 +201,61 @@ class RobosuiteStack(RobosuiteTask):
     max_episode_steps = 200
 
 
-ROBOSUITE_TASKS: dict[str, type[RobosuiteTask]] = {t.env_id: t for t in (RobosuiteLift, RobosuiteStack)}
+NUT_TABLE_TOP = 0.82
+"""Table-top height (m) of robosuite's NutAssembly scene (2 cm above the other tasks')."""
+NUT_HANDLE_OFFSET = 0.054
+"""Distance (m) from the square nut's centre to its handle's centre, along the nut's x axis."""
+NUT_REST_Z = NUT_TABLE_TOP + 0.01
+"""Height of the square nut's centre lying flat on the table (the ring is 2 cm thick)."""
+_HANDLE_LEFT = (float(np.sqrt(0.5)), 0.0, 0.0, float(np.sqrt(0.5)))
+# Nominal nut orientation: yawed 90° so the handle points to +y, across the robot's reach
+# rather than away from it (pointing +x put the placement beyond the Panda's reach).
+PEG_Z = 0.85
+"""Height of the square peg's body frame (its 20 cm box's centre; robosuite's fixed value)."""
+PEG_TOP = PEG_Z + 0.1
+"""Height of the square peg's top (13 cm above the table)."""
+
+
+class RobosuiteNutAssembly(RobosuiteTask):
+    """robosuite NutAssemblySquare: put the square nut over the square peg.
+
+    Two objects, both placed per episode: the nut (x-y 16 x 16 cm, yaw ±30° about a handle
+    pointing +y for evaluation; 20 x 20 cm, ±36° for generation) and the peg (16 x 16 / 20 x 20 cm, no yaw; robosuite
+    fixes it, the task moves it by its model pose). The round nut and round peg of
+    robosuite's scene are removed. The peg's 6.75 mm clearance each side of the nut's hole
+    makes the placement the precision stage; the nut's yaw makes the grasp an orientation
+    adaptation. Success is robosuite's: the nut's centre within 3 cm of the peg's axis,
+    below 5 cm above the table (robosuite's table top here is at 0.82 m), and the gripper
+    away from it.
+    """
+
+    env_id = "DemoGen/RobosuiteNutAssembly-v0"
+    robosuite_env = "NutAssemblySquare"
+    objects = {
+        "nut": RobosuiteObject("SquareNut_main", "SquareNut_joint0", ("SquareNut_main",)),
+        "peg": RobosuiteObject("peg1", None, ("peg1",)),
+    }
+    evaluation = Workspace(
+        (
+            ObjectRange("nut", (-0.10, 0.10), (0.16, 0.16), NUT_REST_Z, _HANDLE_LEFT, (-np.pi / 6, np.pi / 6), 0.09),
+            ObjectRange("peg", (0.06, -0.10), (0.16, 0.16), PEG_Z, radius=0.03),
+        )
+    )
+    generation = Workspace(
+        (
+            ObjectRange("nut", (-0.10, 0.10), (0.20, 0.20), NUT_REST_Z, _HANDLE_LEFT, (-np.pi / 5, np.pi / 5), 0.09),
+            ObjectRange("peg", (0.06, -0.10), (0.20, 0.20), PEG_Z, radius=0.03),
+        )
+    )
+    removed_bodies = ("peg2",)
+    reach_low = (-0.35, -0.35, NUT_TABLE_TOP)
+    crop = Bounds((-0.4, -0.4, NUT_TABLE_TOP + 0.008), (0.4, 0.4, NUT_TABLE_TOP + 0.45))
+    max_episode_steps = 250
+
+
+ROBOSUITE_TASKS: dict[str, type[RobosuiteTask]] = {
+    t.env_id: t for t in (RobosuiteLift, RobosuiteStack, RobosuiteNutAssembly)
+}
 """The robosuite task classes by env id."""
 
 
@@ -363,8 +420,15 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         self._site_id = self.model.site(_EE_SITE).id
         self._finger_adr = [int(self.model.joint(j).qposadr[0]) for j in _FINGER_JOINTS]
         self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
-        self._object_qpos = {name: int(self.model.joint(o.joint).qposadr[0]) for name, o in task.objects.items()}
-        self._object_qvel = {name: int(self.model.joint(o.joint).dofadr[0]) for name, o in task.objects.items()}
+        free = {name: o for name, o in task.objects.items() if o.joint is not None}
+        self._object_qpos = {name: int(self.model.joint(o.joint).qposadr[0]) for name, o in free.items()}
+        self._object_qvel = {name: int(self.model.joint(o.joint).dofadr[0]) for name, o in free.items()}
+        for name, o in task.objects.items():
+            if o.joint is None and self.model.body(o.pose_body).parentid[0] != 0:
+                raise ValueError(f"object {name!r}: body {o.pose_body!r} has no joint and is not a child of the world")
+        for body in task.removed_bodies:
+            # Under the floor: out of the camera's view and the crop; world-fixed bodies do not collide.
+            self.model.body_pos[self.model.body(body).id] = (0.0, 0.0, -1.0)
         self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
         self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
 
@@ -399,6 +463,11 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         poses = self._reset_poses(options)
         self._rs.reset()
         for name, pose in poses.items():
+            if name not in self._object_qpos:  # world-fixed: the model pose is the pose
+                b = self._pose_body_ids[name]
+                self.model.body_pos[b] = pose[POS]
+                self.model.body_quat[b] = pose[QUAT]
+                continue
             a, v = self._object_qpos[name], self._object_qvel[name]
             self.data.qpos[a : a + 7] = pose
             self.data.qvel[v : v + 6] = 0.0

@@ -25,6 +25,7 @@ EXPERTS: dict[str, str] = {
     "DemoGen/Assembly-v0": "demogen_gym.policies.assembly:AssemblyExpert",
     "DemoGen/RobosuiteLift-v0": "demogen_gym.policies.robosuite_lift:RobosuiteLiftExpert",
     "DemoGen/RobosuiteStack-v0": "demogen_gym.policies.robosuite_stack:RobosuiteStackExpert",
+    "DemoGen/RobosuiteNutAssembly-v0": "demogen_gym.policies.robosuite_nut_assembly:RobosuiteNutAssemblyExpert",
 }
 
 

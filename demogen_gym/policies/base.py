@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.envs.task import TOP_DOWN_QUAT
-from demogen_gym.pose import make_action
+from demogen_gym.pose import make_action, quat_angle, quat_slerp
 
 __all__ = ["ScriptedExpert", "Waypoint", "WaypointExpert", "OPEN", "CLOSE"]
 
@@ -74,13 +74,16 @@ class WaypointExpert(ScriptedExpert):
     """An expert that plans waypoints from the state at reset and follows them.
 
     Subclasses implement :meth:`plan`. The commanded target moves towards each waypoint
-    by at most ``speed`` per step; the waypoint counts as reached when the measured EE is
-    within ``tolerance`` of it, then it is held ``hold`` steps. After the last waypoint
-    the expert keeps commanding it.
+    by at most ``speed`` per step and turns towards its orientation by at most
+    :attr:`turn_speed`; the waypoint counts as reached when the measured EE is within
+    ``tolerance`` of it (and the commanded orientation has arrived), then it is held
+    ``hold`` steps. After the last waypoint the expert keeps commanding it.
     """
 
     max_steps_per_waypoint = 80
     """Give up waiting on an unreachable waypoint after this many steps."""
+    turn_speed = 0.05
+    """Largest change of the commanded orientation per step (rad): a re-orientation is a smooth turn."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -89,6 +92,7 @@ class WaypointExpert(ScriptedExpert):
         self._held = 0
         self._steps_here = 0
         self._target: NDArray[np.float64] | None = None
+        self._quat: NDArray[np.float64] | None = None
 
     def plan(self, state: dict[str, Any]) -> list[Waypoint]:
         """Waypoints for the episode, from the privileged state at its first step."""
@@ -100,6 +104,7 @@ class WaypointExpert(ScriptedExpert):
         self._held = 0
         self._steps_here = 0
         self._target = None
+        self._quat = None
 
     @property
     def done(self) -> bool:
@@ -112,7 +117,16 @@ class WaypointExpert(ScriptedExpert):
         if not self._plan:
             self._plan = self.plan(state)
             self._target = ee.copy()
+            self._quat = np.asarray(self._plan[0].quat, dtype=np.float64)
         wp = self._plan[min(self._index, len(self._plan) - 1)]
+        assert self._quat is not None
+        angle = float(quat_angle(self._quat, wp.quat))
+        turned = angle <= self.turn_speed
+        self._quat = (
+            np.asarray(wp.quat, dtype=np.float64)
+            if turned
+            else quat_slerp(self._quat, wp.quat, [self.turn_speed / angle])[0]
+        )
         goal = np.asarray(wp.position(state) if callable(wp.position) else wp.position, dtype=np.float64)
         assert self._target is not None
         delta = goal - self._target
@@ -120,7 +134,7 @@ class WaypointExpert(ScriptedExpert):
         self._target = goal.copy() if dist <= wp.speed else self._target + delta * (wp.speed / dist)
         if self._index < len(self._plan):
             self._steps_here += 1
-            reached = np.linalg.norm(goal - ee) <= wp.tolerance and dist <= wp.speed
+            reached = np.linalg.norm(goal - ee) <= wp.tolerance and dist <= wp.speed and turned
             if reached or self._steps_here >= self.max_steps_per_waypoint:
                 if self._held >= wp.hold:
                     self._index += 1
@@ -128,4 +142,4 @@ class WaypointExpert(ScriptedExpert):
                     self._steps_here = 0
                 else:
                     self._held += 1
-        return make_action(self._target, wp.quat, wp.gripper)
+        return make_action(self._target, self._quat, wp.gripper)
