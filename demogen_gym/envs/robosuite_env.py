@@ -248,6 +248,10 @@ class RobosuiteNutAssembly(RobosuiteTask):
         )
     )
     removed_bodies = ("peg2",)
+    # The handle is 5.4 cm from the ring's centre, the grasp is 5 cm above the peg's top:
+    # nearest first-frame points, not centres, say when the EE is at each object.
+    parse_distance = 0.07
+    parse_metric = "nearest"
     reach_low = (-0.35, -0.35, NUT_TABLE_TOP)
     crop = Bounds((-0.4, -0.4, NUT_TABLE_TOP + 0.008), (0.4, 0.4, NUT_TABLE_TOP + 0.45))
     max_episode_steps = 250
