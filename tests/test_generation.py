@@ -21,7 +21,13 @@ from demogen_gym.generation.motion_planning import (
     path_clearance,
     plan_rrt_connect,
 )
-from demogen_gym.generation.observation_synthesis import DOING, DONE, TODO, synthesize_observations
+from demogen_gym.generation.observation_synthesis import (
+    DOING,
+    DONE,
+    TODO,
+    estimate_tracking_lag,
+    synthesize_observations,
+)
 from demogen_gym.generation.parsing import describe_segments, object_centres, parse_segments
 from demogen_gym.generation.pipeline import parse_source
 from demogen_gym.generation.source import GenerationError, Segment
@@ -32,7 +38,7 @@ from demogen_gym.generation.target_configurations import (
     random_targets,
     validate_targets,
 )
-from demogen_gym.pose import invert, matrix_to_pose, pose_to_matrix
+from demogen_gym.pose import invert, matrix_to_pose, pose_to_matrix, quat_angle
 from demogen_gym.workspace import ObjectRange, Workspace
 
 CUBE_POSE = np.array([0.10, 0.60, 0.02, 1.0, 0.0, 0.0, 0.0])
@@ -423,7 +429,11 @@ def test_object_points_follow_their_stage(src):
     parsed, transforms, ad, agent, clouds, stages = adapted(source, target)
     s = ad.source_frame
     src_pts = source.point_clouds[s].astype(np.float64)
-    change = pose_to_matrix(ad.actions[:, :7]) @ invert(pose_to_matrix(source.actions[s, :7]))
+    # The fixture's arm trails its targets by one step, and synthesis finds that out; the
+    # robot and held points then move with the change of the frame before.
+    assert parsed.analysis.lag == 1
+    lagged = np.maximum(np.arange(len(s)) - 1, 0)
+    change = pose_to_matrix(ad.actions[lagged, :7]) @ invert(pose_to_matrix(source.actions[s[lagged], :7]))
     cube_skill, plate_skill = parsed.segments[1], parsed.segments[3]
     assert clouds.shape == (len(ad.actions), source.point_clouds.shape[1], 3) and clouds.dtype == np.float32
 
@@ -466,13 +476,41 @@ def test_object_points_follow_their_stage(src):
     np.testing.assert_array_equal(
         clouds[done][:, idx["cube"]], np.broadcast_to(clouds[done[0]][idx["cube"]], (len(done), len(idx["cube"]), 3))
     )
-    # ... which is on the moved plate, as the EE put it there.
-    np.testing.assert_allclose(frozen.mean(0)[:2], target[1, :2], atol=1e-6)
+    # ... which is on the moved plate, as the EE put it there: the arm, a step behind its
+    # targets, lets go one step short of the plate skill's first target.
+    r = done[0]
+    step = np.linalg.norm(ad.actions[r, :2] - ad.actions[r - 1, :2])
+    assert 0.0 < step < 0.02
+    assert np.linalg.norm(frozen.mean(0)[:2] - target[1, :2]) < step + 1e-3
+    no_lag = adapted(source, target, GenerationConfig(tracking_lag=0))
+    np.testing.assert_allclose(no_lag[4][r][idx["cube"]].mean(0)[:2], target[1, :2], atol=1e-6)
 
     # Proprio follows the EE change; the gripper opening is kept.
     obs = pose_to_matrix(source.agent_pos[s, :7])
     np.testing.assert_allclose(pose_to_matrix(agent[:, :7].astype(np.float64)), change @ obs, atol=1e-6)
     np.testing.assert_array_equal(agent[:, 7], source.agent_pos[s, 7].astype(np.float32))
+
+
+def test_synthetic_proprio_trails_the_new_targets_as_the_arm_does(src):
+    """In re-planned motions the EE is observed where a one-step-lag arm is: at the previous target.
+
+    The paper's ``Â_t A_t^-1 o_t`` keeps the source's lag offset in the source's target frame,
+    i.e. pointing along the *source's* motion; with the lag compensated, the synthetic EE is
+    the adapted target of one step before, whatever the new motion's direction.
+    """
+    source, _, _ = src
+    target = target_config()
+    parsed, _, ad, agent, _, _ = adapted(source, target)
+    assert np.array_equal(ad.source_frame, np.arange(len(ad.source_frame)))  # frame counts kept
+    t = np.arange(1, len(ad.actions))
+    np.testing.assert_allclose(agent[t, :3], ad.actions[t - 1, :3], atol=1e-5)
+    assert np.all(quat_angle(agent[t, 3:7], ad.actions[t - 1, 3:7]) < 1e-4)
+    # The paper's formula (lag 0) is off by up to a step's length wherever the new motion
+    # turns away from the source's.
+    paper = adapted(source, target, GenerationConfig(tracking_lag=0))[3]
+    off = np.linalg.norm(paper[t, :3] - ad.actions[t - 1, :3], axis=1)
+    assert off.max() > 0.01
+    assert estimate_tracking_lag(source) == 1
 
 
 def test_zero_transform_reproduces_the_source_exactly(src):

@@ -45,6 +45,7 @@ def make_task_env(
     labels: bool = False,
     terminate_on_success: bool = True,
     render_mode: str | None = None,
+    show_arm: bool = False,
 ) -> gym.Env:
     """The unwrapped task env of ``env_id`` (raw depth observations)."""
     from demogen_gym.envs.metaworld_env import MetaWorldTaskEnv
@@ -57,6 +58,7 @@ def make_task_env(
         labels=labels,
         terminate_on_success=terminate_on_success,
         render_mode=render_mode,
+        show_arm=show_arm,
     )
 
 
@@ -88,6 +90,7 @@ def make_metaworld_env(
     camera: CameraSpec | Mapping[str, Any] | None = None,
     terminate_on_success: bool = True,
     render_mode: str | None = None,
+    show_arm: bool = False,
 ) -> gym.Env:
     """Entry point of the ``DemoGen/<Task>-v0`` ids.
 
@@ -102,9 +105,11 @@ def make_metaworld_env(
         camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields.
         terminate_on_success: end episodes at the first success.
         render_mode: ``"rgb_array"`` to render camera images.
+        show_arm: let the camera see the arm's links behind the wrist (hidden by default:
+            see :func:`~demogen_gym.envs.rendering.hide_arm`).
 
     Returns:
         The wrapped env; ``env.unwrapped`` is the task env.
     """
-    env = make_task_env(task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode)
+    env = make_task_env(task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm)
     return point_cloud_stack(env, num_points, crop, dbscan)

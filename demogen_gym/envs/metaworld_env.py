@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
-from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
+from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table, hide_arm
 from demogen_gym.envs.task import TOP_DOWN_QUAT, SawyerTask
 from demogen_gym.pose import (
     canonical_quat,
@@ -87,6 +87,10 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         labels: also render per-pixel object labels.
         terminate_on_success: end the episode at the first successful step.
         render_mode: ``"rgb_array"`` for :meth:`render` images from the camera.
+        show_arm: let the camera see the Sawyer's links before its last wrist link (by
+            default only that link, the hand and the fingers are seen — the parts
+            segment-and-transform can move correctly; see
+            :func:`~demogen_gym.envs.rendering.hide_arm`).
 
     Attributes:
         render_observations: when False, observations carry no image (depth at its
@@ -106,6 +110,7 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         labels: bool = False,
         terminate_on_success: bool = True,
         render_mode: str | None = None,
+        show_arm: bool = False,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -128,6 +133,9 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         self._mw.hand_init_pos = np.asarray(task.hand_init, dtype=np.float64)
         task.configure(self._mw)
         self.model, self.data = self._mw.model, self._mw.data
+        self.show_arm = show_arm
+        if not show_arm:
+            hide_arm(self.model, "base", "right_l6")
 
         geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
         self._renderer: SceneRenderer | None = SceneRenderer(

@@ -14,7 +14,10 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["SceneRenderer", "geom_label_table", "cheapen_visuals"]
+__all__ = ["HIDDEN_GROUP", "SceneRenderer", "geom_label_table", "cheapen_visuals", "hide_arm"]
+
+HIDDEN_GROUP = 3
+"""A geom group MuJoCo's default visual options do not draw (they draw groups 0-2)."""
 
 _OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX)
 
@@ -22,6 +25,42 @@ _OFF = (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujo
 def cheapen_visuals(model: mujoco.MjModel) -> None:
     """Turn off multisampling so offscreen renders are ~10x faster on a software GL."""
     model.vis.quality.offsamples = 0
+
+
+def _in_subtree(model: mujoco.MjModel, body: int, root: int) -> bool:
+    while body != root and body != 0:
+        body = int(model.body_parentid[body])
+    return body == root
+
+
+def hide_arm(model: mujoco.MjModel, base: str, wrist: str) -> int:
+    """Hide from the camera the robot's links from ``base`` up to, not including, ``wrist``.
+
+    Segment-and-transform moves the robot's points with the EE, which is right for the
+    parts rigidly attached to it (the wrist's last link, hand and fingers) and wrong for
+    the arm's other links, whose pose depends on the joint configuration. Kept in view,
+    those links are most of the cloud (MetaWorld's Sawyer: ~440 of ~670 points in the
+    crop), and synthetic clouds show them where the real arm never is — a DP3 policy
+    trained on DemoGen data then keys on an arm that looks different at test time. A real
+    setup does the same by masking the arm out of the depth image (robot-model rendering
+    or a mask network) or by placing the camera so that only the gripper is seen.
+
+    Args:
+        model: the compiled model; geom groups are rendering-only (physics ignores them).
+        base: the robot's root body.
+        wrist: the first body that moves rigidly with the EE.
+
+    Returns:
+        The number of geoms hidden.
+    """
+    b, w = model.body(base).id, model.body(wrist).id
+    hidden = 0
+    for g in range(model.ngeom):
+        body = int(model.geom_bodyid[g])
+        if _in_subtree(model, body, b) and not _in_subtree(model, body, w):
+            model.geom_group[g] = HIDDEN_GROUP
+            hidden += 1
+    return hidden
 
 
 def geom_label_table(model: mujoco.MjModel, label_roots: list[tuple[str, ...]]) -> NDArray[np.int32]:

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
-from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table
+from demogen_gym.envs.rendering import HIDDEN_GROUP, SceneRenderer, cheapen_visuals, geom_label_table, hide_arm
 from demogen_gym.envs.task import TOP_DOWN_QUAT
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import (
@@ -83,8 +83,6 @@ _FINGER_JOINTS = ("gripper0_right_finger_joint1", "gripper0_right_finger_joint2"
 _EE_SITE = "gripper0_right_grip_site"
 _FINGER_SPAN = 0.08
 """Panda finger separation (m) when fully open: each finger slides 4 cm."""
-_HIDDEN_GROUP = 3
-"""MuJoCo's default visual options draw geom groups 0-2 only."""
 
 
 @dataclass(frozen=True)
@@ -350,6 +348,9 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         control_freq: control steps per simulated second.
         kp: stiffness of robosuite's joint-position controller.
         ik_iterations: IK iterations per step at most.
+        show_arm: let the camera see the Panda's links before link 7 (by default only
+            link 7, the hand and the fingers are seen; see
+            :func:`~demogen_gym.envs.rendering.hide_arm`).
 
     Attributes:
         render_observations: when False, observations carry no image (depth at its
@@ -371,6 +372,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         control_freq: int = 20,
         kp: float = 300.0,
         ik_iterations: int = 20,
+        show_arm: bool = False,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
@@ -414,7 +416,10 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         # Draw what a real camera sees: robosuite's visual meshes (group 1), not the
         # coarser collision geoms (group 0) nor its EE-target markers (group 2). Geom
         # groups only matter to rendering; physics uses contype/conaffinity.
-        self.model.geom_group[self.model.geom_group != 1] = _HIDDEN_GROUP
+        self.model.geom_group[self.model.geom_group != 1] = HIDDEN_GROUP
+        self.show_arm = show_arm
+        if not show_arm:
+            hide_arm(self.model, "robot0_base", "robot0_link7")
 
         geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
         self._renderer: SceneRenderer | None = SceneRenderer(
@@ -527,6 +532,7 @@ def make_robosuite_env(
     camera: CameraSpec | Mapping[str, Any] | None = None,
     terminate_on_success: bool = True,
     render_mode: str | None = None,
+    show_arm: bool = False,
 ) -> gym.Env:
     """Entry point of the ``DemoGen/Robosuite*-v0`` ids (same keywords as the MetaWorld ones).
 
@@ -541,6 +547,7 @@ def make_robosuite_env(
         camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields; the task's by default.
         terminate_on_success: end episodes at the first success.
         render_mode: ``"rgb_array"`` or ``"depth_array"``.
+        show_arm: let the camera see the arm's links behind the wrist.
 
     Returns:
         The wrapped env; ``env.unwrapped`` is the :class:`RobosuiteTaskEnv`.
@@ -557,6 +564,7 @@ def make_robosuite_env(
         labels=point_labels,
         terminate_on_success=terminate_on_success,
         render_mode=render_mode,
+        show_arm=show_arm,
     )
     return point_cloud_stack(env, num_points, crop, dbscan)
 

@@ -37,7 +37,15 @@ from demogen_gym.generation.target_configurations import (
 
 __all__ = ["GenerateArgs", "run_generation", "main"]
 
-_CONFIG_KEYS = {"parse_threshold", "parse_metric", "manual_segments", "motion_length", "obstacles", "perturb_offset"}
+_CONFIG_KEYS = {
+    "parse_threshold",
+    "parse_metric",
+    "manual_segments",
+    "motion_length",
+    "obstacles",
+    "perturb_offset",
+    "tracking_lag",
+}
 
 
 @dataclass(frozen=True)
@@ -101,6 +109,7 @@ def _generation_config(
         parse_metric=cfg.get("parse_metric", default_metric),
         obstacles=obstacles,
         seed=seed,
+        tracking_lag=None if cfg.get("tracking_lag") is None else int(cfg["tracking_lag"]),
     )
 
 
@@ -147,6 +156,7 @@ def run_generation(
     parsed = [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
+        print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
     targets = make_targets(args, workspace)
 
     out = Path(out)
@@ -203,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--config",
         default=None,
-        help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset",
+        help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

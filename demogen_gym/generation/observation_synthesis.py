@@ -3,6 +3,16 @@
 Proprio follows the EE's change: with source target ``A_t`` and adapted target ``Â_t``,
 the observed EE pose ``o_t`` becomes ``Â_t · A_t^-1 · o_t``; the gripper opening is kept.
 
+That formula (the paper's) assumes the arm is where it was sent. An arm that trails its
+targets by ``d`` control steps (MetaWorld's mocap-welded Sawyer: 5 steps, robosuite's Panda
+under our IK: 3) observes at frame ``t`` roughly the target of frame ``t - d``; keeping
+that offset in the *source's* target frame points it along the source's motion, so in a
+motion re-planned in another direction the synthetic EE ran up to 5 cm from where the arm
+really is. Synthesis therefore applies the change of frame ``t - d`` instead:
+``o'_t = Â_{t-d} · A_{s(t-d)}^-1 · o_{s(t)}``, and moves the robot's and held objects'
+points with it. ``d`` is the shift that best aligns the source's observed EE positions
+with its targets (:func:`estimate_tracking_lag`); ``d = 0`` is the paper's formula.
+
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
 
@@ -30,11 +40,21 @@ from numpy.typing import NDArray
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.pose import GRIPPER, QUAT, canonical_quat, invert, pose_to_matrix, quat_conjugate, quat_multiply
 
-__all__ = ["TODO", "DOING", "DONE", "SourceAnalysis", "analyse_source", "synthesize_observations"]
+__all__ = [
+    "TODO",
+    "DOING",
+    "DONE",
+    "SourceAnalysis",
+    "analyse_source",
+    "estimate_tracking_lag",
+    "synthesize_observations",
+]
 
 TODO, DOING, DONE = 0, 1, 2
 _BOX_MARGIN = 0.01
 _SAME = 1e-9  # a change this close to the identity is the identity
+MAX_TRACKING_LAG = 10
+"""Largest tracking lag (control steps) :func:`estimate_tracking_lag` considers."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +69,7 @@ class SourceAnalysis:
         ee_source: ``(T, 4, 4)`` source EE targets ``A_t``.
         ee_inverse: ``(T, 4, 4)`` their inverses.
         ee_quat_inverse: ``(T, 4)`` conjugates of their quaternions.
+        lag: control steps the observed EE trails its targets by (see the module docstring).
     """
 
     stage: NDArray[np.int8]
@@ -57,6 +78,19 @@ class SourceAnalysis:
     ee_source: NDArray[np.float64]
     ee_inverse: NDArray[np.float64]
     ee_quat_inverse: NDArray[np.float64]
+    lag: int = 0
+
+
+def estimate_tracking_lag(source: SourceDemo, max_lag: int = MAX_TRACKING_LAG) -> int:
+    """Steps ``d`` by which the source's observed EE trails its targets.
+
+    The ``d`` that minimises the mean distance between observed positions ``o_t`` and
+    targets ``A_{t-d}``; 0 for an arm that reaches each target within its control step.
+    """
+    obs, target = source.agent_pos[:, :3], source.actions[:, :3]
+    n = len(obs)
+    errors = [float(np.mean(np.linalg.norm(obs[d:] - target[: n - d], axis=1))) for d in range(min(max_lag, n - 1) + 1)]
+    return int(np.argmin(errors))
 
 
 def _is_identity(T: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -67,8 +101,14 @@ def _skill_of(segments: Sequence[Segment], k: int) -> Segment:
     return next(s for s in segments if s.kind == "skill" and s.obj == k)
 
 
-def analyse_source(source: SourceDemo, segments: Sequence[Segment]) -> SourceAnalysis:
-    """Stages, point membership and freeze frames of a parsed source demo."""
+def analyse_source(source: SourceDemo, segments: Sequence[Segment], lag: int | None = None) -> SourceAnalysis:
+    """Stages, point membership, freeze frames and tracking lag of a parsed source demo.
+
+    Args:
+        source: the source demo.
+        segments: its parse.
+        lag: the arm's tracking lag in steps; None estimates it from the source.
+    """
     t_len, k_len = source.length, len(source.object_names)
     grip = source.actions[:, GRIPPER] > 0
     A = pose_to_matrix(source.actions[:, :7])
@@ -101,7 +141,11 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment]) -> SourceAna
         inside = np.all((local >= lo) & (local <= hi), axis=2)
         visible = (stage[:, k] != DOING)[:, None] & inside & (group == 0)
         group[visible] = k + 1
-    return SourceAnalysis(stage, group, freeze, A, invert(A), quat_conjugate(source.actions[:, QUAT]))
+    if lag is None:
+        lag = estimate_tracking_lag(source)
+    elif lag < 0:
+        raise ValueError(f"tracking lag must be a non-negative number of steps, got {lag}")
+    return SourceAnalysis(stage, group, freeze, A, invert(A), quat_conjugate(source.actions[:, QUAT]), int(lag))
 
 
 def synthesize_observations(
@@ -127,7 +171,9 @@ def synthesize_observations(
     """
     s = source_frame
     mats = pose_to_matrix(actions[:, :7]) if action_matrices is None else action_matrices
-    change = mats @ analysis.ee_inverse[s]  # C_t = Â_t A_t^-1
+    # The change of the frame whose target the arm is at: C_t = Â_{t-d} A_{s(t-d)}^-1.
+    lagged = np.maximum(np.arange(len(s)) - analysis.lag, 0)
+    change = mats[lagged] @ analysis.ee_inverse[s[lagged]]
     # Where nothing moved use the identity itself, so that a zero change gives the source back
     # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
     still = _is_identity(change)
@@ -135,7 +181,7 @@ def synthesize_observations(
     transforms = np.where(_is_identity(transforms)[:, None, None], np.eye(4), transforms)
     # o' = C_t o_t: position by the matrix, orientation by quaternion products.
     obs_pos = np.einsum("tij,tj->ti", change[:, :3, :3], source.agent_pos[s, :3]) + change[:, :3, 3]
-    q_change = quat_multiply(actions[:, QUAT], analysis.ee_quat_inverse[s])
+    q_change = quat_multiply(actions[lagged][:, QUAT], analysis.ee_quat_inverse[s[lagged]])
     obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
     agent = np.concatenate([obs_pos, obs_quat, source.agent_pos[s, GRIPPER:]], 1).astype(np.float32)
     agent[still] = source.agent_pos[s[still]]

@@ -38,6 +38,9 @@ class GenerationConfig:
         obstacles: plan motions with RRT-Connect around these.
         planning_bounds: RRT-Connect position search box.
         seed: planner seed.
+        tracking_lag: steps the source arm trails its targets by, which observation
+            synthesis compensates; None estimates it from the source, 0 is the paper's
+            synthesis (an arm exactly at its targets).
     """
 
     parse_threshold: float | tuple[float, ...] = 0.05
@@ -47,10 +50,13 @@ class GenerationConfig:
     obstacles: Obstacles | None = None
     planning_bounds: tuple[tuple[float, float, float], tuple[float, float, float]] = ((-0.6, 0.3, 0.0), (0.6, 1.1, 0.6))
     seed: int = 0
+    tracking_lag: int | None = None
 
     def __post_init__(self) -> None:
         if self.motion_length not in ("source", "speed"):
             raise ValueError(f"motion_length must be 'source' or 'speed', got {self.motion_length!r}")
+        if self.tracking_lag is not None and self.tracking_lag < 0:
+            raise ValueError(f"tracking_lag must be None or a non-negative number of steps, got {self.tracking_lag}")
 
 
 @dataclass(frozen=True)
@@ -67,7 +73,7 @@ def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
     segments = parse_segments(source, config.parse_threshold, config.manual_segments, metric=config.parse_metric)
     if not any(s.kind == "skill" for s in segments):
         raise GenerationError("the parse finds no skill segment")
-    return ParsedSource(source, segments, analyse_source(source, segments))
+    return ParsedSource(source, segments, analyse_source(source, segments, config.tracking_lag))
 
 
 def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConfig) -> GeneratedDemo:
