@@ -69,8 +69,13 @@ SETTING_DATA = {"source1": "source_1", "demogen": "generated_ok", "sources10": "
 PAPER = {"source1": (16, 13), "demogen": (91, 88), "sources10": (70, 68), "sources25": (94, 91)}
 QUICK_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0", "DemoGen/HandlePress-v0")
 # The cpu preset keeps the paper's 500 warm-up steps; at a 30k-pair budget (938 steps of 32) that would be
-# half the run, so the quick plan warms up for 50 steps (~5 %, like 500 of the paper's 15.6k).
-QUICK_OVERRIDES: dict[str, Any] = {"lr_warmup_steps": 50}
+# half the run, so the quick plan warms up for 50 steps (~5 %, like 500 of the paper's 15.6k). And at 1.5 % of
+# the paper's budget lr 1e-4 leaves DP3 far from converged (PickCube on DemoGen data: final loss 0.0030 at
+# 1e-4, 0.0006 at 1e-3), so the quick plan trains at 1e-3.
+QUICK_OVERRIDES: dict[str, Any] = {"lr_warmup_steps": 50, "lr": 1e-3}
+# At the quick budget DP3 needs more distinct configurations than the paper's 100 / 200 demos (PickCube, seed 0,
+# 30k pairs, 10 episodes: 93 kept demos -> 0 %, 284 -> 40 %); generation is cheap, so the quick plan makes 3x.
+QUICK_GENERATED_SCALE = 3
 SOURCE_SEED = 0  # reset seed of the one source demo
 MORE_SOURCES_SEED = 1  # the 10 / 25 sources are collected from the seed after the first one
 GENERATION_SEED = 0
@@ -102,7 +107,8 @@ class Plan:
         config_overrides: fields changed from the preset.
         budget: obs-action pairs per training run (the same for every setting).
         episodes: evaluation episodes per policy.
-        generated: DemoGen demos per task; None for 100 (one object) / 200 (two objects).
+        generated: DemoGen demos per task; None for ``generated_scale`` x 100 (one object) / 200 (two objects).
+        generated_scale: multiplier of the paper's 100 / 200 when ``generated`` is None.
         eval_seed: seed of the fixed evaluation configuration set.
         max_episode_steps: evaluation episode limit (None: the task's own).
         device: torch device (None: CUDA when available).
@@ -117,6 +123,7 @@ class Plan:
     budget: int = 30_000
     episodes: int = 20
     generated: int | None = None
+    generated_scale: int = 1
     eval_seed: int = 0
     max_episode_steps: int | None = None
     device: str | None = None
@@ -133,7 +140,7 @@ class Plan:
         """DemoGen demos generated for ``task``."""
         if self.generated is not None:
             return self.generated
-        return 100 if len(task_class(task).objects) == 1 else 200
+        return self.generated_scale * (100 if len(task_class(task).objects) == 1 else 200)
 
     def cells(self) -> list[Cell]:
         """Every cell, task-major (so a task's table row completes before the next task starts)."""
@@ -389,6 +396,7 @@ def run(
     command: str = "python benchmarks/sim_table.py",
     progress: bool = False,
     keep_checkpoints: bool = True,
+    shard: tuple[int, int] = (0, 1),
 ) -> dict[Cell, dict[str, Any]]:
     """Run every cell of ``plan`` not already cached, writing the RESULTS section after each task.
 
@@ -399,12 +407,16 @@ def run(
         command: the reproduce command written in the section.
         progress: show the training / evaluation progress bars.
         keep_checkpoints: keep each ``ckpt.pt`` after its evaluation (a ``paper`` one is 1 GB).
+        shard: ``(k, n)``: run only the cells whose index in :meth:`Plan.cells` is k mod n, so that
+            n processes share a machine's cores (the datasets must be built first: they are
+            shared, and building them is not safe to run twice at once).
 
     Returns:
         The finished cells' records.
     """
     workdir = Path(workdir)
-    cells = plan.cells()
+    k, n = shard
+    cells = [c for j, c in enumerate(plan.cells()) if j % n == k]
     records: dict[Cell, dict[str, Any]] = {}
     data_by_task: dict[str, dict[str, dict[str, Any]]] = {}
     errors: dict[str, str] = {}
@@ -555,7 +567,11 @@ def section_text(
         f"- Sources: the scripted expert's successful episodes on the evaluation range; the 1 source is reset seed "
         f"{SOURCE_SEED}, the 10 / 25 sources are the first successes from reset seed {MORE_SOURCES_SEED} on.",
         f"- DemoGen: {' / '.join(map(str, sorted(n_gen)))} demos per task"
-        + (" (100 for one-object tasks, 200 for two-object tasks)" if plan.generated is None else "")
+        + (
+            f" ({plan.generated_scale} x the paper's 100 for one-object tasks, 200 for two-object tasks)"
+            if plan.generated is None
+            else ""
+        )
         + f" at random targets over the generation range (seed {GENERATION_SEED}) from the 1 source; "
         "**every generated demo was replayed open-loop in simulation and only the successful ones were kept** "
         "for training.",
@@ -644,6 +660,7 @@ def plan_from_args(args: argparse.Namespace) -> Plan:
         budget=args.budget or (30_000 if quick else 2_000_000),
         episodes=args.episodes or (20 if quick else 50),
         generated=args.generated,
+        generated_scale=args.generated_scale or (QUICK_GENERATED_SCALE if quick else 1),
         max_episode_steps=args.max_episode_steps,
         device=args.device,
     )
@@ -697,6 +714,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--budget", type=int, default=None, help="obs-action pairs per run (30k quick, 2M full)")
     parser.add_argument("--episodes", type=int, default=None, help="evaluation episodes (20 quick, 50 full)")
     parser.add_argument("--generated", type=int, default=None, help="DemoGen demos per task (default 100 / 200)")
+    parser.add_argument(
+        "--generated-scale", type=int, default=None, help="x the paper's 100 / 200 demos (3 quick, 1 full)"
+    )
+    parser.add_argument(
+        "--shard",
+        default=None,
+        metavar="K/N",
+        help="run only cells K, K+N, K+2N, ... (0-based; after --prepare-only, run N shards in parallel)",
+    )
+    parser.add_argument("--prepare-only", action="store_true", help="build every task's datasets and stop")
     parser.add_argument("--max-episode-steps", type=int, default=None, help="evaluation limit (the task's own)")
     parser.add_argument("--device", default=None, help="torch device (CUDA when available)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (torch's default)")
@@ -715,6 +742,15 @@ def main(argv: list[str] | None = None) -> int:
         plan = plan_from_args(args)
     except (ValueError, TypeError) as err:
         parser.error(str(err))
+    shard = (0, 1)
+    if args.shard:
+        try:
+            k, n = (int(v) for v in args.shard.split("/"))
+            if not 0 <= k < n:
+                raise ValueError
+        except ValueError:
+            parser.error(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
+        shard = (k, n)
     workdir = Path(args.workdir)
     command = "python benchmarks/sim_table.py" + ("".join(f" {a}" for a in sys.argv[1:]) if argv is None else "")
     if args.dry_run:
@@ -731,8 +767,14 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     progress = sys.stderr.isatty() if args.progress is None else args.progress
     keep = plan.mode == "quick" if args.keep_checkpoints is None else args.keep_checkpoints
+    if args.prepare_only:
+        for task in plan.tasks:
+            prepare_data(plan, workdir, task, progress)
+        print(describe(plan, workdir), flush=True)
+        return 0
     print(describe(plan, workdir), flush=True)
-    run(plan, workdir, args.results, command, progress, keep)
+    # A shard writes no section (it knows only its own cells): --report-only after all shards.
+    run(plan, workdir, None if shard[1] > 1 else args.results, command, progress, keep, shard)
     return 0
 
 

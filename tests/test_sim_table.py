@@ -89,6 +89,22 @@ def test_plan_counts_and_generated_demos_per_object_count():
     assert plan.n_generated("DemoGen/StackCube-v0") == 200
     assert plan.datasets() == ["source_1", "generated_ok", "sources_10", "sources_25"]
     assert tiny_plan(settings=("demogen",)).datasets() == ["source_1", "generated_ok"]
+    scaled = sim_table.Plan("quick", plan.tasks, sim_table.SETTINGS, (0,), "cpu", generated_scale=3)
+    assert scaled.n_generated("DemoGen/PickCube-v0") == 300 and scaled.n_generated("DemoGen/StackCube-v0") == 600
+
+
+def test_shards_partition_the_cells_and_write_no_section(tmp_path, monkeypatch):
+    plan = sim_table.Plan(
+        "quick", ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0"), sim_table.SETTINGS, (0, 1, 2), "cpu"
+    )
+    seen = []
+    fake = {"train": {"steps": 1, "seconds": 0.0}, "eval": {"successes": 0, "episodes": 1, "seconds": 0.0}}
+    monkeypatch.setattr(sim_table, "prepare_data", lambda *a, **k: {})
+    monkeypatch.setattr(sim_table, "run_cell", lambda plan, workdir, cell, *a, **k: seen.append(cell) or fake)
+    for k in range(3):
+        sim_table.run(plan, tmp_path, None, shard=(k, 3))
+    assert sorted(seen, key=plan.cells().index) == plan.cells() and len(set(seen)) == len(seen)
+    assert not (tmp_path / "RESULTS.md").exists()
 
 
 def test_cached_cells_are_reused_and_a_changed_plan_is_not(tmp_path, monkeypatch):
@@ -152,6 +168,7 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsy
     assert "1 tasks x 4 settings x 3 seeds = 12 cells" in out
     assert "30,000 obs-action pairs = 938 steps" in out
     assert "cache: 0 done, 0 trained, 12 todo" in out
+    assert "generated_ok (300 generated, validated)" in out  # the quick plan makes 3x the paper's demos
     assert not any(tmp_path.iterdir())
 
 
@@ -176,7 +193,7 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
     assert second == first
 
 
-@pytest.mark.parametrize("bad", [["--set", "nope=1"], ["--env", "NoSuchTask"]])
+@pytest.mark.parametrize("bad", [["--set", "nope=1"], ["--env", "NoSuchTask"], ["--shard", "2/2"], ["--shard", "x"]])
 def test_bad_arguments_fail_before_any_work(tmp_path, bad):
     with pytest.raises(SystemExit):
         sim_table.main(["--quick", "--dry-run", "--workdir", str(tmp_path), *bad])
