@@ -165,3 +165,40 @@ def test_bad_env_kwargs_are_explained():
 
 def test_mujoco_version_is_the_pinned_one():
     assert mujoco.__version__ == "3.3.0"
+
+
+def _visible_bodies(env):
+    """Bodies whose geoms the task camera sees, from MuJoCo's own segmentation render."""
+    from demogen_gym.envs.mujoco_task_env import CAMERA_NAME
+
+    renderer = mujoco.Renderer(env.model, env.camera.height, env.camera.width)
+    try:
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(env.data, camera=CAMERA_NAME)
+        geoms = np.unique(renderer.render()[..., 0])
+    finally:
+        renderer.close()
+    return {env.model.body(int(env.model.geom_bodyid[g])).name for g in geoms if g >= 0}
+
+
+def test_camera_sees_only_the_robot_parts_rigid_with_the_ee():
+    from demogen_gym.envs.factory import make_task_env
+
+    hidden = make_task_env("DemoGen/PickCube-v0")
+    shown = make_task_env("DemoGen/PickCube-v0", show_arm=True)
+    try:
+        for env in (hidden, shown):
+            env.reset(seed=0)
+        arm = {"right_l4", "right_l5"}
+        gripper = {"right_l6", "right_hand", "leftpad", "rightpad", "obj"}
+        assert gripper <= _visible_bodies(hidden) and not arm & _visible_bodies(hidden)
+        assert arm <= _visible_bodies(shown)
+        # Hiding is for the camera only: the physics of the two envs is the same.
+        action = np.array([0.05, 0.55, 0.1, *hidden.ee_pose()[3:7], 1.0], np.float32)
+        for _ in range(10):
+            hidden.step(action)
+            shown.step(action)
+        np.testing.assert_array_equal(hidden.data.qpos, shown.data.qpos)
+    finally:
+        hidden.close()
+        shown.close()
