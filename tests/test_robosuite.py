@@ -273,6 +273,13 @@ def test_registration_is_idempotent_and_makes_the_wrapped_env():
     assert spec.max_episode_steps == RobosuiteLift.max_episode_steps
     assert "DemoGen/RobosuiteStack-v0" in gym.registry
     assert "DemoGen/RobosuiteNutAssembly-v0" in gym.registry
+    nut = gym.make("DemoGen/RobosuiteNutAssembly-v0", num_points=128, point_labels=True)
+    try:
+        _check_without_warnings(nut)
+        obs, _ = nut.reset(seed=0)
+        assert obs[keys.POINT_CLOUD].shape == (128, 3) and set(np.unique(obs[keys.POINT_LABELS])) <= {0, 1, 2}
+    finally:
+        nut.close()
     env = gym.make("DemoGen/RobosuiteLift-v0", num_points=128, point_labels=True)
     try:
         obs, _ = env.reset(seed=0)
