@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,9 @@ class RobosuiteNutAssemblyExpert(WaypointExpert):
         # Over the peg the ring must be square to it: turn by the yaw left over modulo 90°.
         place_quat = tuple(quat_multiply(yaw_quat(nut_yaw - _square_yaw(nut_yaw)), TOP_DOWN_QUAT))
 
-        def over_peg(z: float):  # noqa: ANN202  (a waypoint position callable)
+        def over_peg(z: float) -> Callable[[dict[str, Any]], NDArray[np.float64]]:
+            """A waypoint position: the EE where the nut's measured centre is over the peg, at height z."""
+
             def position(s: dict[str, Any]) -> NDArray[np.float64]:
                 ee = s["ee_pose"][POS]
                 centre = s[keys.OBJECT_POSES]["nut"][POS]
