@@ -192,9 +192,9 @@ def _env_id(env: gym.Env) -> str | None:
 
 def _obs_settings(kwargs: Mapping[str, Any]) -> dict[str, Any]:
     """The observation-defining ``gym.make`` arguments, defaults filled in (JSON-normalised, as stored in datasets)."""
-    from demogen_gym.envs.factory import make_metaworld_env
+    from demogen_gym.envs.factory import make_env
 
-    defaults = inspect.signature(make_metaworld_env).parameters
+    defaults = inspect.signature(make_env).parameters
     return {k: json.loads(json.dumps(kwargs.get(k, defaults[k].default), default=str)) for k in _OBS_KWARGS}
 
 

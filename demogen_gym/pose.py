@@ -47,6 +47,7 @@ __all__ = [
     "quat_to_yaw",
     "quat_angle",
     "make_action",
+    "check_action",
     "quat_multiply",
     "quat_conjugate",
     "quat_slerp",
@@ -189,6 +190,22 @@ def quat_angle(q1: ArrayLike, q2: ArrayLike) -> NDArray[np.float64]:
     q1, q2 = normalize_quat(q1), normalize_quat(q2)
     dot = np.clip(np.abs(np.sum(q1 * q2, axis=-1)), 0.0, 1.0)
     return 2.0 * np.arccos(dot)
+
+
+def check_action(action: ArrayLike) -> NDArray[np.float64]:
+    """An action as a float64 ``(8,)`` array, or a clear error: every env checks actions with this.
+
+    Raises:
+        InvalidPoseError: for another number of entries or non-finite ones.
+    """
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape != (ACTION_DIM,):
+        raise InvalidPoseError(
+            f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], got shape {np.shape(action)}"
+        )
+    if not np.all(np.isfinite(a)):
+        raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+    return a
 
 
 def make_action(pos: ArrayLike, quat: ArrayLike, gripper: float) -> NDArray[np.float32]:

@@ -24,3 +24,21 @@ def make_env():
     yield _make
     for env in made:
         env.close()
+
+
+def check_env_without_warnings(env, skip_render_check=True):
+    """gymnasium's ``check_env``, failing on any warning but the two expected ones.
+
+    Expected: the wrapped-env notice, and the advice to normalise Box actions (ours are
+    absolute EE poses in metres by design: the paper's IK + absolute targets).
+    """
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=skip_render_check)
+    expected = ("different from the unwrapped", "symmetric and normalized space")
+    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in expected)]
+    assert not unexpected, unexpected

@@ -1,15 +1,12 @@
-import warnings
-
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from demogen_gym import keys
 from demogen_gym.envs.tasks import TASKS, task_class
 from demogen_gym.pose import quat_angle
-from tests.conftest import ENV_IDS
+from tests.conftest import ENV_IDS, check_env_without_warnings
 
 
 def test_every_task_is_registered():
@@ -17,22 +14,11 @@ def test_every_task_is_registered():
     assert len(ENV_IDS) == 8
 
 
-def _check_without_warnings(env):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env, skip_render_check=True)
-    # Expected: the wrapped-env notice, and SB3's advice to normalise Box actions — ours are
-    # absolute EE poses in metres by design (the paper's IK + absolute targets).
-    expected = ("different from the unwrapped", "symmetric and normalized space")
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in expected)]
-    assert not unexpected, unexpected
-
-
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_check_env_unwrapped_and_wrapped(env_id, make_env):
     env = make_env(env_id, point_labels=True)
-    _check_without_warnings(env.unwrapped)
-    _check_without_warnings(env)
+    check_env_without_warnings(env.unwrapped)
+    check_env_without_warnings(env)
     obs, info = env.reset(seed=0)
     n = len(env.unwrapped.object_names)
     assert obs[keys.POINT_CLOUD].shape == (512, 3) and obs[keys.POINT_CLOUD].dtype == np.float32

@@ -1,13 +1,11 @@
 """RealRobotEnv through ReplayDriver: the sim's recorded episode played back as a real robot."""
 
 import os
-import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
-from gymnasium.utils.env_checker import check_env
 
 from demogen_gym import keys
 from demogen_gym.collect import record_episode
@@ -28,6 +26,7 @@ from demogen_gym.envs.real_robot import (
 )
 from demogen_gym.envs.replay_driver import ReplayDriver, load_recording, record_sim_episode
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MissingKeyError, UnknownObjectError
+from tests.conftest import check_env_without_warnings
 
 ENV_ID = "DemoGen/PickCube-v0"
 SEED = 0
@@ -73,28 +72,17 @@ def _real(recording, driver=None, **kwargs):
     return RealRobotEnv(driver or ReplayDriver(recording), **kw, **kwargs)
 
 
-def _check_without_warnings(env):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env, skip_render_check=True)
-    # Expected: the wrapped-env notice, and the advice to normalise Box actions (ours are
-    # absolute EE poses in metres by design).
-    expected = ("different from the unwrapped", "symmetric and normalized space")
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in expected)]
-    assert not unexpected, unexpected
-
-
 def test_check_env_unwrapped_wrapped_and_registered(recording):
     env = _real(recording, boxes=_cube_box(recording), rgb=True)
-    _check_without_warnings(env)
+    check_env_without_warnings(env)
     wrapped = make_real_robot_env(ReplayDriver(recording), **recording.env_kwargs(), boxes=_cube_box(recording))
-    _check_without_warnings(wrapped)
+    check_env_without_warnings(wrapped)
     obs, _ = wrapped.reset(seed=0)
     assert obs[keys.POINT_CLOUD].shape == (1024, 3) and obs[keys.POINT_LABELS].shape == (1024,)
     register_real_robot_env()
     register_real_robot_env()  # idempotent
     made = gym.make(REAL_ROBOT_ENV_ID, driver=ReplayDriver(recording), **recording.env_kwargs(), labels=False)
-    _check_without_warnings(made)
+    check_env_without_warnings(made)
     # The spaces are the sim task env's: same keys, dtypes and bounds (agent_pos, depth, rgb, labels).
     sim = make_task_env(ENV_ID, rgb=True, labels=True)
     try:

@@ -1,18 +1,16 @@
 """The robosuite backend: IK, the Panda task envs, their conventions and the Lift expert."""
 
-import warnings
-
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from demogen_gym import keys
 from demogen_gym.camera import backproject
 from demogen_gym.envs.factory import point_cloud_stack
 from demogen_gym.envs.task import TOP_DOWN_QUAT
 from demogen_gym.pose import matrix_to_quat, quat_angle, quat_conjugate, quat_multiply, yaw_quat
+from tests.conftest import check_env_without_warnings
 
 pytest.importorskip("robosuite")
 pytest.importorskip("mink")
@@ -47,20 +45,11 @@ def lift():
     env.close()
 
 
-def _check_without_warnings(env):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env, skip_render_check=True)
-    expected = ("different from the unwrapped", "symmetric and normalized space")
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in expected)]
-    assert not unexpected, unexpected
-
-
 def test_check_env_unwrapped_and_through_point_cloud_stack(lift):
-    _check_without_warnings(lift)
+    check_env_without_warnings(lift)
     crop = lift.task.crop
     wrapped = point_cloud_stack(lift, num_points=256, crop=(crop.low, crop.high))
-    _check_without_warnings(wrapped)
+    check_env_without_warnings(wrapped)
     obs, info = wrapped.reset(seed=0)
     assert obs[keys.POINT_CLOUD].shape == (256, 3) and obs[keys.POINT_CLOUD].dtype == np.float32
     assert np.all(obs[keys.POINT_CLOUD][:, 2] >= crop.low[2] - 1e-5)
@@ -240,7 +229,7 @@ def test_stack_env_places_both_cubes_and_its_expert_succeeds():
 def test_nut_assembly_moves_the_world_fixed_peg_and_its_expert_threads_the_nut():
     env = RobosuiteTaskEnv(RobosuiteNutAssembly(), labels=True)
     try:
-        _check_without_warnings(env)
+        check_env_without_warnings(env)
         obs, info = env.reset(seed=0)
         assert sorted(info[keys.OBJECT_POSES]) == ["nut", "peg"]
         assert set(np.unique(obs[keys.SEGMENTATION])) == {0, 1, 2}
@@ -252,8 +241,9 @@ def test_nut_assembly_moves_the_world_fixed_peg_and_its_expert_threads_the_nut()
             np.testing.assert_allclose(again[keys.OBJECT_POSES][name], pose, atol=1e-6)
         # The depth camera sees the peg where it was put: its points are above the table
         # top around the commanded axis (the peg is 3.2 cm square).
-        pts = backproject(env._observe()[keys.DEPTH], env.camera_intrinsics, env.camera_extrinsics)
-        seg = env._observe()[keys.SEGMENTATION].reshape(-1)
+        view = env._observe()
+        pts = backproject(view[keys.DEPTH], env.camera_intrinsics, env.camera_extrinsics)
+        seg = view[keys.SEGMENTATION].reshape(-1)
         peg = pts.reshape(-1, 3)[seg == 2]
         assert len(peg) > 20
         assert np.all(np.abs(peg[:, :2] - [0.10, -0.05]) < 0.017 + 0.004)
@@ -275,7 +265,7 @@ def test_registration_is_idempotent_and_makes_the_wrapped_env():
     assert "DemoGen/RobosuiteNutAssembly-v0" in gym.registry
     nut = gym.make("DemoGen/RobosuiteNutAssembly-v0", num_points=128, point_labels=True)
     try:
-        _check_without_warnings(nut)
+        check_env_without_warnings(nut)
         obs, _ = nut.reset(seed=0)
         assert obs[keys.POINT_CLOUD].shape == (128, 3) and set(np.unique(obs[keys.POINT_LABELS])) <= {0, 1, 2}
     finally:

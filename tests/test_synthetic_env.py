@@ -7,7 +7,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
-from gymnasium.utils.env_checker import check_env
 
 from demogen_gym import keys
 from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
@@ -24,6 +23,7 @@ from demogen_gym.exceptions import DatasetError, InvalidPoseError, MalformedData
 from demogen_gym.pose import AGENT_POS_HIGH as _AGENT_HIGH
 from demogen_gym.pose import AGENT_POS_LOW as _AGENT_LOW
 from demogen_gym.pose import GRIPPER, QUAT
+from tests.conftest import check_env_without_warnings
 
 ABSENT_ID = "DemoGen/NotInstalledTask-v0"  # never registered: its spaces must come from the data
 TASK_ID = "DemoGen/PickCube-v0"
@@ -82,17 +82,6 @@ def dataset(tmp_path):
     return path, write_dataset(path)
 
 
-def check_without_unexpected_warnings(env, skip_render_check=False):
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        check_env(env, skip_render_check=skip_render_check)
-    # Expected: the wrapped-env notice, and the advice to normalise Box actions (ours are
-    # absolute EE poses in metres by design).
-    expected = ("different from the unwrapped", "symmetric and normalized space")
-    unexpected = [str(w.message) for w in caught if not any(e in str(w.message) for e in expected)]
-    assert not unexpected, unexpected
-
-
 def assert_same_array(got, want):
     assert got.dtype == want.dtype and got.shape == want.shape
     assert got.tobytes() == want.tobytes()
@@ -139,10 +128,10 @@ def test_registration_is_idempotent(dataset):
 def test_check_env_passes(tmp_path, variant):
     path = tmp_path / "d.zarr"
     write_dataset(path, **variant)
-    check_without_unexpected_warnings(SyntheticDemoEnv(path), skip_render_check=True)
+    check_env_without_warnings(SyntheticDemoEnv(path), skip_render_check=True)
     # Through gym.make, with the spec that check_env needs to try every render mode.
     env = gym.make(SYNTHETIC_ENV_ID, dataset=path)
-    check_without_unexpected_warnings(env)
+    check_env_without_warnings(env, skip_render_check=False)
     env.close()
 
 
@@ -310,7 +299,7 @@ def test_agent_pos_bounds_do_not_need_mujoco(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "demogen_gym.envs.metaworld_env", None)  # makes its import fail
     env = SyntheticDemoEnv(path)
     assert env.observation_space[keys.AGENT_POS] == gym.spaces.Box(_AGENT_LOW, _AGENT_HIGH, dtype=np.float32)
-    check_without_unexpected_warnings(env, skip_render_check=True)
+    check_env_without_warnings(env, skip_render_check=True)
 
 
 def test_bad_dataset_inputs_name_file_and_key(tmp_path):
@@ -394,8 +383,8 @@ def test_spaces_equal_the_task_envs_and_replay_is_exact(source, make_env):
     assert env.observation_space == task.observation_space
     assert env.action_space == task.action_space
     assert set(env.observation_space.spaces) == {keys.POINT_CLOUD, keys.AGENT_POS, keys.POINT_LABELS}
-    check_without_unexpected_warnings(env.unwrapped, skip_render_check=True)
-    check_without_unexpected_warnings(env)
+    check_env_without_warnings(env.unwrapped, skip_render_check=True)
+    check_env_without_warnings(env, skip_render_check=False)
     ep = ds.episode(0)
     observations, rewards, infos, _ = replay_expert(env, 0)
     assert len(rewards) == ep.length and all(r == 0.0 for r in rewards) and infos[-1][keys.IS_SUCCESS]

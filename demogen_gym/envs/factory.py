@@ -1,6 +1,6 @@
 """Builds a registered DemoGen env: the task env plus the point-cloud wrapper stack.
 
-``gym.make("DemoGen/PickCube-v0", **kwargs)`` calls :func:`make_metaworld_env`; every
+``gym.make("DemoGen/PickCube-v0", **kwargs)`` (and every robosuite id) calls :func:`make_env`; every
 keyword below can be passed through ``gym.make`` and is recorded in ``env.spec.kwargs``
 (so collected datasets can rebuild exactly the env they came from).
 """
@@ -21,7 +21,7 @@ from demogen_gym.wrappers.point_cloud import (
     SamplePointCloud,
 )
 
-__all__ = ["camera_spec", "make_metaworld_env", "make_task_env", "point_cloud_stack"]
+__all__ = ["camera_spec", "make_env", "make_task_env", "point_cloud_stack"]
 
 
 def camera_spec(camera: CameraSpec | Mapping[str, Any] | None) -> CameraSpec:
@@ -47,7 +47,22 @@ def make_task_env(
     render_mode: str | None = None,
     show_arm: bool = False,
 ) -> gym.Env:
-    """The unwrapped task env of ``env_id`` (raw depth observations)."""
+    """The unwrapped task env of ``env_id`` (raw depth observations), MetaWorld or robosuite."""
+    from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS
+
+    if env_id in ROBOSUITE_TASKS:
+        from demogen_gym.envs.robosuite_env import RobosuiteTaskEnv
+
+        return RobosuiteTaskEnv(
+            ROBOSUITE_TASKS[env_id](),
+            workspace=workspace,
+            camera=None if camera is None else camera_spec(camera),  # None: the task's own camera
+            rgb=rgb,
+            labels=labels,
+            terminate_on_success=terminate_on_success,
+            render_mode=render_mode,
+            show_arm=show_arm,
+        )
     from demogen_gym.envs.metaworld_env import MetaWorldTaskEnv
 
     return MetaWorldTaskEnv(
@@ -79,7 +94,7 @@ def point_cloud_stack(
     return SamplePointCloud(env, num_points)
 
 
-def make_metaworld_env(
+def make_env(
     task: str,
     workspace: str = "evaluation",
     num_points: int = 512,
@@ -92,7 +107,7 @@ def make_metaworld_env(
     render_mode: str | None = None,
     show_arm: bool = False,
 ) -> gym.Env:
-    """Entry point of the ``DemoGen/<Task>-v0`` ids.
+    """Entry point of the ``DemoGen/<Task>-v0`` ids, MetaWorld and robosuite.
 
     Args:
         task: the env id of the task (set by the registration).
@@ -102,7 +117,8 @@ def make_metaworld_env(
         point_labels: add ``point_labels`` ``(N,)`` from MuJoCo's segmentation.
         dbscan: remove outliers with DBSCAN before sampling.
         crop: ``(low, high)`` workspace bounds; the task's own by default.
-        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields.
+        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields (default:
+            the MetaWorld camera; a robosuite task's own).
         terminate_on_success: end episodes at the first success.
         render_mode: ``"rgb_array"`` to render camera images.
         show_arm: let the camera see the arm's links behind the wrist (hidden by default:

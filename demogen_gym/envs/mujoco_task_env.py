@@ -18,8 +18,7 @@ from numpy.typing import NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, mujoco_to_opencv
-from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat
+from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat, check_action
 
 __all__ = ["CAMERA_NAME", "MujocoTaskEnv"]
 
@@ -92,14 +91,7 @@ class MujocoTaskEnv(gym.Env):
         Returns:
             The EE target position clipped to the reachable box, and whether it was clipped.
         """
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(
-                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
-                f"got shape {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        a = check_action(action)
         pos = np.clip(a[POS], self._reach_low, self._reach_high)
         norm = np.linalg.norm(a[QUAT])
         if norm > 1e-6:  # a zero quaternion keeps the previous orientation target

@@ -51,7 +51,16 @@ from demogen_gym.camera import MAX_DEPTH, backproject
 from demogen_gym.envs.factory import point_cloud_stack
 from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
 from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, POSE_DIM, QUAT, canonical_quat
+from demogen_gym.pose import (
+    AGENT_POS_HIGH,
+    AGENT_POS_LOW,
+    GRIPPER,
+    POS,
+    POSE_DIM,
+    QUAT,
+    canonical_quat,
+    check_action,
+)
 
 __all__ = [
     "REAL_ROBOT_ENV_ID",
@@ -452,14 +461,7 @@ class RealRobotEnv(gym.Env):
         return None
 
     def _check_action(self, action: Any) -> tuple[NDArray[np.float64], float]:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(
-                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
-                f"got shape {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        a = check_action(action)
         pos = a[POS]
         low = self.action_space.low[POS].astype(np.float64) - _BOUNDS_SLACK
         high = self.action_space.high[POS].astype(np.float64) + _BOUNDS_SLACK

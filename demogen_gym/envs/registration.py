@@ -30,7 +30,7 @@ def register_envs() -> None:
             raise
         gym.register(
             id=env_id,
-            entry_point="demogen_gym.envs.factory:make_metaworld_env",
+            entry_point="demogen_gym.envs.factory:make_env",
             kwargs={"task": env_id},
             max_episode_steps=steps,
         )

@@ -22,7 +22,6 @@ the canonical w >= 0 sign would flip with every small tilt.)
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -61,7 +60,6 @@ __all__ = [
     "RobosuiteStack",
     "RobosuiteTask",
     "RobosuiteTaskEnv",
-    "make_robosuite_env",
     "register_robosuite_envs",
 ]
 
@@ -521,54 +519,6 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         }
 
 
-def make_robosuite_env(
-    task: str,
-    workspace: str = "evaluation",
-    num_points: int = 512,
-    rgb: bool = False,
-    point_labels: bool = False,
-    dbscan: bool = False,
-    crop: tuple[Sequence[float], Sequence[float]] | None = None,
-    camera: CameraSpec | Mapping[str, Any] | None = None,
-    terminate_on_success: bool = True,
-    render_mode: str | None = None,
-    show_arm: bool = False,
-) -> gym.Env:
-    """Entry point of the ``DemoGen/Robosuite*-v0`` ids (same keywords as the MetaWorld ones).
-
-    Args:
-        task: the env id of the task (set by the registration).
-        workspace: ``"evaluation"`` or ``"generation"`` object ranges.
-        num_points: points per observation after FPS.
-        rgb: add colour to the points.
-        point_labels: add ``point_labels`` from the segmentation.
-        dbscan: remove outliers with DBSCAN before sampling.
-        crop: ``(low, high)`` workspace bounds; the task's own by default.
-        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields; the task's by default.
-        terminate_on_success: end episodes at the first success.
-        render_mode: ``"rgb_array"`` or ``"depth_array"``.
-        show_arm: let the camera see the arm's links behind the wrist.
-
-    Returns:
-        The wrapped env; ``env.unwrapped`` is the :class:`RobosuiteTaskEnv`.
-    """
-    from demogen_gym.envs.factory import camera_spec, point_cloud_stack
-
-    if task not in ROBOSUITE_TASKS:
-        raise ValueError(f"unknown robosuite task {task!r}; known: {sorted(ROBOSUITE_TASKS)}")
-    env = RobosuiteTaskEnv(
-        ROBOSUITE_TASKS[task](),
-        workspace=workspace,
-        camera=None if camera is None else camera_spec(camera),
-        rgb=rgb,
-        labels=point_labels,
-        terminate_on_success=terminate_on_success,
-        render_mode=render_mode,
-        show_arm=show_arm,
-    )
-    return point_cloud_stack(env, num_points, crop, dbscan)
-
-
 def register_robosuite_envs() -> None:
     """Register the ``DemoGen/Robosuite*-v0`` ids if robosuite and mink are installed (idempotent)."""
     import importlib.util
@@ -582,7 +532,7 @@ def register_robosuite_envs() -> None:
             continue
         gym.register(
             id=env_id,
-            entry_point="demogen_gym.envs.robosuite_env:make_robosuite_env",
+            entry_point="demogen_gym.envs.factory:make_env",
             kwargs={"task": env_id},
             max_episode_steps=task.max_episode_steps,
         )

@@ -43,8 +43,8 @@ from numpy.typing import NDArray
 
 from demogen_gym import keys
 from demogen_gym.dataset import DatasetInfo, DemoDataset, load_dataset
-from demogen_gym.exceptions import DatasetError, InvalidPoseError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, QUAT
+from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, QUAT, check_action
 
 __all__ = [
     "SyntheticDemoEnv",
@@ -352,14 +352,7 @@ class SyntheticDemoEnv(gym.Env):
                 f"episode {self._episode} terminated after its {self._length} recorded steps; "
                 "call env.reset() before env.step()"
             )
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (ACTION_DIM,):
-            raise InvalidPoseError(
-                f"action must have {ACTION_DIM} entries [x, y, z, qw, qx, qy, qz, gripper], "
-                f"got shape {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise InvalidPoseError(f"action has non-finite entries: {a.tolist()}")
+        a = check_action(action)
         expert = self._actions[self._start + self._t]
         # 0.0 - d rather than -d: the expert's own action scores +0.0, not -0.0.
         reward = 0.0 - float(np.linalg.norm(a - expert.astype(np.float64)))
