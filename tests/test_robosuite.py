@@ -213,6 +213,7 @@ def test_lift_expert_succeeds(lift):
 def test_stack_env_places_both_cubes_and_its_expert_succeeds():
     env = RobosuiteTaskEnv(RobosuiteStack(), labels=True)
     try:
+        check_env_without_warnings(env)
         obs, info = env.reset(seed=0)
         assert sorted(info[keys.OBJECT_POSES]) == ["cube_a", "cube_b"]
         assert set(np.unique(obs[keys.SEGMENTATION])) == {0, 1, 2}
