@@ -189,6 +189,32 @@ def test_normalizer_round_trips_and_is_saved_with_the_weights():
         Normalizer({"x": 4}).fit({"x": torch.rand(5, 3)})
 
 
+def test_normalizer_leaves_unit_channels_alone_and_the_policy_uses_them_for_the_proprio_quaternion():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(100, 3, generator=g) * torch.tensor([0.3, 0.02, 0.02]) + torch.tensor([0.5, 0.7, 0.0])
+    norm = Normalizer({"x": 3}, unit_channels={"x": [1, 2]}).fit({"x": x})
+    y = norm.normalize("x", x)
+    torch.testing.assert_close(y[:, 1:], x[:, 1:])  # a 0.02 wide channel is not stretched 100x
+    torch.testing.assert_close(y[:, 0].min(), torch.tensor(-1.0), atol=1e-4, rtol=0)
+    torch.testing.assert_close(norm.unnormalize("x", y), x)
+    with pytest.raises(ValueError, match="unit_channels 'x'"):
+        Normalizer({"x": 3}, unit_channels={"x": [3]})
+    # The proprio quaternion (channels 3:7) of a near-constant orientation: kept as it is by
+    # default, stretched to [-1, 1] with agent_pos_quat_norm="range".
+    data = {
+        "action": torch.rand(50, 8, generator=g),
+        "agent_pos": torch.rand(50, 8, generator=g) * 0.03 + 0.5,
+        "point_cloud": torch.rand(50, 3, generator=g),
+    }
+    for mode, span in (("unit", 0.03), ("range", 2.0)):
+        policy = DP3Policy(get_config("cpu", agent_pos_quat_norm=mode))
+        policy.normalizer.fit(data)
+        q = policy.normalizer.normalize("agent_pos", data["agent_pos"])[:, 3:7]
+        assert float((q.max(0).values - q.min(0).values).max()) == pytest.approx(span, rel=0.05)
+    with pytest.raises(ValueError, match="agent_pos_quat_norm"):
+        get_config("cpu", agent_pos_quat_norm="none")
+
+
 @pytest.mark.parametrize("prediction_type", ["sample", "epsilon"])
 def test_ddim_with_a_perfect_model_returns_the_clean_sample(prediction_type):
     s = DDIMScheduler(100, prediction_type=prediction_type)

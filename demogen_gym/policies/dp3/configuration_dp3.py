@@ -29,6 +29,7 @@ __all__ = ["DP3Config", "CONFIGS", "get_config"]
 _PREDICTION_TYPES = ("sample", "epsilon")
 _BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
 _LR_SCHEDULES = ("cosine", "constant")
+_QUAT_NORMS = ("unit", "range")
 
 
 @dataclass(frozen=True)
@@ -77,6 +78,13 @@ class DP3Config:
         ema_max_decay: upper clamp of the decay.
         ema_update_after_step: steps before the EMA starts averaging.
         normalizer_range_eps: a data range below this counts as constant (maps to 0).
+        agent_pos_quat_norm: how the proprio quaternion is normalised: ``unit`` leaves it as
+            it is (a unit quaternion already lies in [-1, 1]), ``range`` maps each channel's
+            data range to [-1, 1] like every other channel (diffusion_policy's ``limits``).
+            With a near-constant commanded orientation the range is a few degrees of the arm's
+            wobble, which ``range`` stretches into the policy's strongest input; the wobble of
+            a generated demo is the source's, not the arm's, so a policy trained on it is
+            thrown off by the real one (``benchmarks/RESULTS.md``, StackCube).
     """
 
     # --- horizons -----------------------------------------------------------------
@@ -126,6 +134,7 @@ class DP3Config:
     ema_update_after_step: int = 0
     # --- normaliser ---------------------------------------------------------------
     normalizer_range_eps: float = 1e-4
+    agent_pos_quat_norm: str = "unit"
 
     def __post_init__(self) -> None:
         for name in ("n_obs_steps", "horizon", "n_action_steps", "action_dim", "agent_pos_dim", "batch_size"):
@@ -164,6 +173,10 @@ class DP3Config:
             raise ValueError(f"DP3Config.beta_schedule must be one of {_BETA_SCHEDULES}, got {self.beta_schedule!r}")
         if self.lr_scheduler not in _LR_SCHEDULES:
             raise ValueError(f"DP3Config.lr_scheduler must be one of {_LR_SCHEDULES}, got {self.lr_scheduler!r}")
+        if self.agent_pos_quat_norm not in _QUAT_NORMS:
+            raise ValueError(
+                f"DP3Config.agent_pos_quat_norm must be one of {_QUAT_NORMS}, got {self.agent_pos_quat_norm!r}"
+            )
         if not 0 < self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError(
                 f"DP3Config: num_inference_steps={self.num_inference_steps} must be in "

@@ -35,6 +35,7 @@ from torch import nn
 from demogen_gym import keys
 from demogen_gym.policies.dp3.configuration_dp3 import DP3Config
 from demogen_gym.policies.dp3.scheduling_ddim import DDIMScheduler
+from demogen_gym.pose import QUAT
 
 __all__ = [
     "PointNetEncoderXYZ",
@@ -245,15 +246,33 @@ class Normalizer(nn.Module):
     weights. A channel whose range is below ``range_eps`` (e.g. a constant quaternion
     entry) maps to 0 and back to its constant value.
 
+    Channels listed in ``unit_channels`` are left as they are (scale 1, centre 0): values
+    that already lie in ``[-1, 1]`` by construction, such as a unit quaternion, whose data
+    range can be tiny. Stretching a few degrees of orientation jitter to the whole of
+    ``[-1, 1]`` makes a policy read the jitter as its largest input signal.
+
     Args:
         dims: channels (last axis) of each key, e.g. ``{"action": 8, "agent_pos": 8, "point_cloud": 3}``.
         range_eps: smallest range treated as non-constant.
+        unit_channels: per key, channel indices not to rescale.
+
+    Raises:
+        ValueError: for a ``unit_channels`` key or index the normaliser does not have.
     """
 
-    def __init__(self, dims: Mapping[str, int], range_eps: float = 1e-4) -> None:
+    def __init__(
+        self, dims: Mapping[str, int], range_eps: float = 1e-4, unit_channels: Mapping[str, Sequence[int]] | None = None
+    ) -> None:
         super().__init__()
         self.keys = tuple(dims)
         self.range_eps = range_eps
+        self.unit_channels = {k: tuple(int(i) for i in v) for k, v in (unit_channels or {}).items()}
+        for key, channels in self.unit_channels.items():
+            if key not in dims or any(not 0 <= i < dims[key] for i in channels):
+                raise ValueError(
+                    f"Normalizer: unit_channels {key!r}: {list(channels)} must index the channels of a key "
+                    f"in {dict(dims)}"
+                )
         for key, dim in dims.items():
             self.register_buffer(f"{key}_scale", torch.ones(dim))
             self.register_buffer(f"{key}_center", torch.zeros(dim))
@@ -281,6 +300,8 @@ class Normalizer(nn.Module):
             constant = span < self.range_eps
             scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp_min(self.range_eps))
             center = torch.where(constant, lo, (lo + hi) / 2)
+            unit = list(self.unit_channels.get(key, ()))
+            scale[unit], center[unit] = 1.0, 0.0
             for name, value in (("scale", scale), ("center", center), ("min", lo), ("max", hi)):
                 getattr(self, f"{key}_{name}").copy_(value.float())
         self.fitted.fill_(True)
@@ -383,6 +404,7 @@ class DP3Policy(nn.Module):
         self.normalizer = Normalizer(
             {ACTION: config.action_dim, keys.AGENT_POS: config.agent_pos_dim, keys.POINT_CLOUD: config.point_dim},
             config.normalizer_range_eps,
+            {keys.AGENT_POS: range(QUAT.start, QUAT.stop)} if config.agent_pos_quat_norm == "unit" else None,
         )
         self.noise_scheduler = DDIMScheduler(
             num_train_timesteps=config.num_train_timesteps,
