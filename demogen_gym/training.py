@@ -278,7 +278,8 @@ def load_checkpoint(
     if env_id is not None and payload["env_id"] != env_id:
         raise CheckpointError(f"{path}: checkpoint was trained on {payload['env_id']!r}, but the task is {env_id!r}")
     try:
-        config = DP3Config.from_dict(payload["config"])
+        # Checkpoints from before the field existed min-max-normalised the proprio quaternion.
+        config = DP3Config.from_dict({"agent_pos_quat_norm": "range", **payload["config"]})
         policy = DP3Policy(config)
         weights = payload["state_dict"]
         if not use_ema and payload.get("weights") == "ema":

@@ -382,6 +382,14 @@ def test_checkpoint_reloads_and_predicts_identically(trained, tmp_path):
     torch.testing.assert_close(act(averaged, 7), act(ema.averaged_model, 7), rtol=0, atol=0)
     torch.testing.assert_close(act(raw, 7), act(policy, 7), rtol=0, atol=0)
     assert not torch.equal(act(raw, 7), act(averaged, 7))
+    # A checkpoint written before agent_pos_quat_norm existed reads as the min-max scaling it
+    # was fitted with, and acts as before (the normaliser's statistics are in the weights).
+    payload = torch.load(result.checkpoint, map_location="cpu", weights_only=True)
+    del payload["config"]["agent_pos_quat_norm"]
+    torch.save(payload, tmp_path / "old.pt")
+    old = load_checkpoint(tmp_path / "old.pt", device="cpu")
+    assert old.config.agent_pos_quat_norm == "range"
+    torch.testing.assert_close(act(old.policy, 3), act(a, 3), rtol=0, atol=0)
 
 
 def test_bad_checkpoints_say_what_was_expected(trained, tmp_path):
