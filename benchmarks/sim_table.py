@@ -701,6 +701,34 @@ def describe(plan: Plan, workdir: Path) -> str:
     return "\n".join(lines)
 
 
+_RUN_ONLY = {"--report-only": 0, "--prepare-only": 0, "--dry-run": 0, "--shard": 1, "--threads": 1}
+"""Options that say how a run is carried out, not what it measures (with their value counts)."""
+
+
+def reproduce_command(tokens: Sequence[str]) -> str:
+    """The section's reproduce line: the plan's own options, in one process and in shards.
+
+    ``--report-only``, ``--shard`` and the like are dropped, so the section written by a
+    ``--report-only`` after sharded runs names the commands that make the results, not itself.
+    """
+    kept, skip = [], 0
+    for token in tokens:
+        if skip:
+            skip -= 1
+            continue
+        name = token.split("=", 1)[0]
+        if name in _RUN_ONLY:
+            skip = 0 if "=" in token else _RUN_ONLY[name]
+            continue
+        kept.append(token)
+    base = " ".join(["python benchmarks/sim_table.py", *kept])
+    # write_section puts the whole line in backquotes; the inner ones split it into commands.
+    return (
+        f"{base}` in one process, or `{base} --prepare-only`, then `{base} --threads 1 --shard K/2` for "
+        f"K = 0, 1 in parallel, then `{base} --report-only"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring); returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -752,7 +780,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--shard must be K/N with 0 <= K < N, got {args.shard!r}")
         shard = (k, n)
     workdir = Path(args.workdir)
-    command = "python benchmarks/sim_table.py" + ("".join(f" {a}" for a in sys.argv[1:]) if argv is None else "")
+    command = reproduce_command(sys.argv[1:] if argv is None else [])
     if args.dry_run:
         print(describe(plan, workdir))
         return 0

@@ -197,3 +197,12 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
 def test_bad_arguments_fail_before_any_work(tmp_path, bad):
     with pytest.raises(SystemExit):
         sim_table.main(["--quick", "--dry-run", "--workdir", str(tmp_path), *bad])
+
+
+def test_the_reproduce_line_names_the_runs_not_the_report():
+    line = sim_table.reproduce_command(
+        ["--quick", "--threads", "1", "--shard=1/2", "--env", "StackCube", "--report-only"]
+    )
+    assert line.startswith("python benchmarks/sim_table.py --quick --env StackCube` in one process")
+    assert "--shard K/2" in line and line.endswith("--quick --env StackCube --report-only")
+    assert "1/2" not in line and line.count("--threads") == 1
