@@ -17,7 +17,11 @@ orientation (degrees). A policy whose error jumps between two columns while the 
 small is reading that input too closely. The section "Policy input gap" of RESULTS.md
 gets the table.
 
-Usage:
+Usage (the RESULTS run: the quick table's StackCube DemoGen cell, seed 0, against the same
+training with the quaternion min-max normalised):
+    python scripts/train.py --dataset runs/sim_table/StackCube/data/generated_ok.zarr --config cpu \\
+        --seed 0 --obs-action-pairs 30000 --set lr=0.001 --set lr_warmup_steps=50 \\
+        --set agent_pos_quat_norm=range --out runs/obs_gap/range
     python benchmarks/obs_gap.py --dataset runs/sim_table/StackCube/data/generated_ok.zarr \\
         --ckpt range=runs/obs_gap/range/ckpt.pt --ckpt unit=runs/sim_table/StackCube/demogen/seed0/ckpt.pt
 """
@@ -117,6 +121,9 @@ def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every:
     for name, errs in result["errors"].items():
         lines.append(f"| {name} (`{ckpts[name]}`) | " + " | ".join(pct(errs[k]) for k in INPUTS) + " |")
     lines += [
+        "",
+        "Each checkpoint: `python scripts/train.py` as in this script's docstring (the `unit` one is the "
+        "quick table's cell).",
         "",
         f"The gap itself, measured minus synthetic over the same frames: EE position {pct(result['gap_mm'])} mm, "
         f"EE orientation {pct(result['gap_deg'])} degrees (median / p90).",
