@@ -43,6 +43,7 @@ from _results import write_section  # noqa: E402
 import demogen_gym  # noqa: E402,F401  (registers the ids)
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.exceptions import DemoGenError  # noqa: E402
 from demogen_gym.pose import POS, QUAT  # noqa: E402
 from demogen_gym.training import load_checkpoint  # noqa: E402
 
@@ -80,7 +81,8 @@ def inputs(episode, clouds: np.ndarray, proprio: np.ndarray, t: int, to: int) ->
 def measure(ckpts: dict[str, str], dataset: str, demos: int, every: int, frames: int) -> dict:
     ds = load_dataset(dataset)
     policies = {name: load_checkpoint(path, device="cpu", env_id=ds.info.env_id) for name, path in ckpts.items()}
-    env = gym.make(ds.info.env_id, **{**ds.info.env_kwargs, "workspace": "generation"})
+    # Replay every frame: a demo that succeeds early must not end the episode under it.
+    env = gym.make(ds.info.env_id, **{**ds.info.env_kwargs, "workspace": "generation", "terminate_on_success": False})
     errors = {name: {k: [] for k in INPUTS} for name in ckpts}
     gap_mm, gap_deg = [], []
     try:
@@ -147,7 +149,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--ckpt expects NAME=PATH, got {spec!r}")
         ckpts[name] = path
     t0 = time.perf_counter()
-    result = measure(ckpts, args.dataset, args.demos, args.every, args.frames)
+    try:
+        result = measure(ckpts, args.dataset, args.demos, args.every, args.frames)
+    except DemoGenError as err:  # an unreadable dataset or checkpoint, or one of another task
+        parser.exit(2, f"obs_gap.py: error: {err}\n")
     body = report(result, ckpts, args.dataset, args.demos, args.every, args.frames)
     body += f"\n\nRun time {time.perf_counter() - t0:.0f} s."
     print(body)

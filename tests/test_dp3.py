@@ -213,6 +213,9 @@ def test_normalizer_leaves_unit_channels_alone_and_the_policy_uses_them_for_the_
         assert float((q.max(0).values - q.min(0).values).max()) == pytest.approx(span, rel=0.05)
     with pytest.raises(ValueError, match="agent_pos_quat_norm"):
         get_config("cpu", agent_pos_quat_norm="none")
+    with pytest.raises(ValueError, match="agent_pos_dim=4 has none"):
+        get_config("cpu", agent_pos_dim=4)
+    assert get_config("cpu", agent_pos_dim=4, agent_pos_quat_norm="range").agent_pos_dim == 4
 
 
 @pytest.mark.parametrize("prediction_type", ["sample", "epsilon"])

@@ -177,6 +177,11 @@ class DP3Config:
             raise ValueError(
                 f"DP3Config.agent_pos_quat_norm must be one of {_QUAT_NORMS}, got {self.agent_pos_quat_norm!r}"
             )
+        if self.agent_pos_quat_norm == "unit" and self.agent_pos_dim < 7:
+            raise ValueError(
+                f"DP3Config: agent_pos_quat_norm='unit' keeps proprio channels 3:7 (the EE quaternion) unscaled, "
+                f"but agent_pos_dim={self.agent_pos_dim} has none; use agent_pos_quat_norm='range'"
+            )
         if not 0 < self.num_inference_steps <= self.num_train_timesteps:
             raise ValueError(
                 f"DP3Config: num_inference_steps={self.num_inference_steps} must be in "
