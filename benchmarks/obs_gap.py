@@ -3,11 +3,12 @@
 A policy trained on generated demos is deployed on real (here: simulated) observations.
 This replays generated demos open-loop in the simulator, records what the env observes on
 the way (re-rendered point clouds, measured proprio) and asks each checkpoint for its action
-at every ``--every``-th frame from five inputs:
+at every ``--every``-th frame from six inputs:
 
 * ``synthetic``: the demo's own observations (what it was trained on);
 * ``real cloud``: re-rendered cloud, synthetic proprio;
 * ``real position``: synthetic cloud and proprio, but the measured EE position;
+* ``real quaternion``: synthetic cloud and proprio, but the measured EE quaternion;
 * ``real proprio``: synthetic cloud, measured proprio (position, quaternion, gripper);
 * ``real``: re-rendered cloud and measured proprio (what the policy meets at evaluation).
 
@@ -48,7 +49,7 @@ from demogen_gym.pose import POS, QUAT  # noqa: E402
 from demogen_gym.training import load_checkpoint  # noqa: E402
 
 SECTION = "Policy input gap"
-INPUTS = ("synthetic", "real cloud", "real position", "real proprio", "real")
+INPUTS = ("synthetic", "real cloud", "real position", "real quaternion", "real proprio", "real")
 
 
 def replay(env: gym.Env, episode, object_names, frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -64,15 +65,17 @@ def replay(env: gym.Env, episode, object_names, frames: int) -> tuple[np.ndarray
 
 
 def inputs(episode, clouds: np.ndarray, proprio: np.ndarray, t: int, to: int) -> dict[str, tuple]:
-    """The five (cloud, proprio) histories ending at frame ``t``."""
+    """The (cloud, proprio) histories of :data:`INPUTS` ending at frame ``t``."""
     rows = np.clip(np.arange(t - to + 1, t + 1), 0, None)  # padded with frame 0, as at reset
     syn_pc, syn_ap = episode.point_cloud[rows], episode.agent_pos[rows]
-    real_pos = syn_ap.copy()
+    real_pos, real_quat = syn_ap.copy(), syn_ap.copy()
     real_pos[:, POS] = proprio[rows][:, POS]
+    real_quat[:, QUAT] = proprio[rows][:, QUAT]
     return {
         "synthetic": (syn_pc, syn_ap),
         "real cloud": (clouds[rows], syn_ap),
         "real position": (syn_pc, real_pos),
+        "real quaternion": (syn_pc, real_quat),
         "real proprio": (syn_pc, proprio[rows]),
         "real": (clouds[rows], proprio[rows]),
     }
@@ -158,7 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     print(body)
     if not args.no_write:
         command = "python benchmarks/obs_gap.py " + " ".join(
-            [f"--dataset {args.dataset}"] + [f"--ckpt {k}={v}" for k, v in ckpts.items()]
+            [f"--dataset {args.dataset}"]
+            + [f"--ckpt {k}={v}" for k, v in ckpts.items()]
+            + [f"--demos {args.demos} --every {args.every} --frames {args.frames}"]
         )
         write_section(SECTION, command, body)
     return 0

@@ -16,17 +16,12 @@ def test_each_input_swaps_only_what_it_names():
     got = obs_gap.inputs(syn, clouds, proprio, t=3, to=2)
     assert list(got) == list(obs_gap.INPUTS)
     pc_real = {k: bool(np.all(pc == 1)) for k, (pc, _) in got.items()}
-    assert pc_real == {
-        "synthetic": False,
-        "real cloud": True,
-        "real position": False,
-        "real proprio": False,
-        "real": True,
-    }
-    # Which proprio channels are measured: none, none, the position only, all, all.
+    assert pc_real == {k: k in ("real cloud", "real") for k in obs_gap.INPUTS}
+    # Which proprio channels are measured: none, none, the position, the quaternion, all, all.
     measured = {k: np.flatnonzero(ap[-1] == 1).tolist() for k, (_, ap) in got.items()}
     assert measured["synthetic"] == measured["real cloud"] == []
     assert measured["real position"] == [0, 1, 2]
+    assert measured["real quaternion"] == [3, 4, 5, 6]
     assert measured["real proprio"] == measured["real"] == list(range(8))
     # The history ends at frame t; before frame 0 it repeats frame 0, as an env's reset padding does.
     syn.agent_pos[:, 0] = np.arange(t_len)
