@@ -77,6 +77,14 @@ OPT_BOXES = "boxes"
 """RealRobotEnv: ``{name: (low, high)}`` world-frame boxes, one per object."""
 OPT_EPISODE = "episode"
 """SyntheticDemoEnv: index of the episode to replay."""
+OPT_CHECK_RANGE = "check_range"
+"""Sim envs: ``False`` checks requested object poses only for being physical (resting height,
+upright, no overlap), not against the workspace's x/y/yaw ranges (out-of-distribution evaluation)."""
+
+# --- obstacles (out-of-distribution extension) --------------------------------------
+INFO_OBSTACLE_CONTACTS = "obstacle_contacts"
+"""Step info of a sim env made with ``obstacles=``: contacts between the robot or a held
+object and an obstacle in this step (0 without obstacles)."""
 
 # --- zarr dataset layout (diffusion_policy / DP3 ReplayBuffer compatible) -----------
 DATA_GROUP = "data"
@@ -122,6 +130,11 @@ META_SOURCE_INDEX = f"{META_GROUP}/source_index"
 """``(E,)``: which source episode each generated episode was adapted from."""
 DATA_OBJECT_STAGES = f"{DATA_GROUP}/object_stages"
 """``(T, K)`` int8: per frame and object, 0 to-do, 1 doing, 2 done."""
+ATTR_OBSTACLES = "obstacles"
+"""Generated datasets: the obstacle shapes (JSON list) the demos were planned around."""
+META_DISTURBANCES = f"{META_GROUP}/disturbances"
+"""``(D, 10)`` float64, ADR datasets: one row per disturbance,
+``[episode, frame, object index, x, y, z, qw, qx, qy, qz]`` (the object's new pose from that frame on)."""
 FORMAT_VERSION = 1
 
 # --- imported datasets ---------------------------------------------------------------
