@@ -4,6 +4,15 @@ A task's *workspace* says where each object may be placed: an x-y rectangle for 
 object's reference frame at a fixed resting height, and a yaw interval about the vertical
 axis relative to the object's nominal orientation. The paper evaluates on one range and
 generates on a larger one; a task holds both.
+
+Orientation has two intervals per object. ``yaw`` is what the workspace samples and accepts
+(the task's headline ranges keep it at 0 for every MetaWorld object, so the paper-style
+tables are unchanged); ``yaw_limit`` is how far the object can physically be turned in its
+scene (it stays on the table, within reach, clear of the walls; a round peg has no yaw to
+speak of). :meth:`Workspace.with_yaw` widens ``yaw`` up to ``yaw_limit`` — what the
+generation config's ``object_yaw`` does — and a check without ranges
+(``check_range=False``, the out-of-distribution evaluations) still holds poses to
+``yaw_limit``.
 """
 
 from __future__ import annotations
@@ -38,6 +47,10 @@ class ObjectRange:
         nominal_quat: orientation at yaw 0 (w, x, y, z).
         yaw: allowed yaw interval (rad) about world z, relative to ``nominal_quat``.
         radius: footprint radius (m) used to reject overlapping placements.
+        yaw_limit: the interval (rad) the object can physically be turned within in its
+            scene, containing ``yaw``; ``None`` (the default, and what datasets written
+            before it existed read back as) means ``yaw`` itself: the object is not turned
+            further.
     """
 
     name: str
@@ -47,12 +60,36 @@ class ObjectRange:
     nominal_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     yaw: tuple[float, float] = (0.0, 0.0)
     radius: float = 0.05
+    yaw_limit: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         if min(self.size) < 0:
             raise ValueError(f"object {self.name!r}: range size must be non-negative, got {self.size}")
         if self.yaw[0] > self.yaw[1]:
             raise ValueError(f"object {self.name!r}: yaw interval {self.yaw} is reversed")
+        if self.yaw_limit is None:
+            object.__setattr__(self, "yaw_limit", tuple(self.yaw))
+        lo, hi = self.yaw_limit
+        if lo > hi or lo < -np.pi - _EPS or hi > np.pi + _EPS:
+            raise ValueError(f"object {self.name!r}: yaw_limit {self.yaw_limit} must be an interval within [-pi, pi]")
+        if not (lo - _EPS <= self.yaw[0] and self.yaw[1] <= hi + _EPS):
+            raise ValueError(f"object {self.name!r}: yaw interval {self.yaw} is outside its yaw_limit {self.yaw_limit}")
+
+    def with_yaw(self, lo: float, hi: float) -> ObjectRange:
+        """This range with the yaw interval ``[lo, hi]`` (rad), which must lie within ``yaw_limit``.
+
+        Raises:
+            WorkspaceError: for a reversed interval or one beyond the object's ``yaw_limit``.
+        """
+        limit = self.yaw_limit
+        if lo > hi:
+            raise WorkspaceError(f"object {self.name!r}: yaw interval [{lo:.4f}, {hi:.4f}] rad is reversed")
+        if lo < limit[0] - _EPS or hi > limit[1] + _EPS:
+            raise WorkspaceError(
+                f"object {self.name!r}: yaw interval [{np.degrees(lo):.1f}, {np.degrees(hi):.1f}] deg exceeds what "
+                f"the object can turn in its scene, [{np.degrees(limit[0]):.1f}, {np.degrees(limit[1]):.1f}] deg"
+            )
+        return dataclasses.replace(self, yaw=(float(lo), float(hi)))
 
     @property
     def low(self) -> NDArray[np.float64]:
@@ -91,8 +128,13 @@ class ObjectRange:
             )
         return float(np.arctan2(rel[1, 0], rel[0, 0]))
 
-    def validate(self, pose: ArrayLike) -> NDArray[np.float64]:
+    def validate(self, pose: ArrayLike, check_range: bool = True) -> NDArray[np.float64]:
         """Check a pose against the range; return it as float64 with a unit quaternion.
+
+        Args:
+            pose: the 7-vector.
+            check_range: False checks only that the pose is physical — resting height,
+                upright, yaw within ``yaw_limit`` — not the x-y rectangle or ``yaw``.
 
         Raises:
             InvalidPoseError: if the pose is not 7 finite numbers.
@@ -105,7 +147,7 @@ class ObjectRange:
                 f"got {np.asarray(pose).tolist()}"
             )
         for axis, value, lo, hi in (("x", p[0], self.low[0], self.high[0]), ("y", p[1], self.low[1], self.high[1])):
-            if not lo - _EPS <= value <= hi + _EPS:
+            if check_range and not lo - _EPS <= value <= hi + _EPS:
                 raise WorkspaceError(
                     f"object {self.name!r}: {axis} = {value:.4f} is outside the allowed range [{lo:.4f}, {hi:.4f}]"
                 )
@@ -115,10 +157,11 @@ class ObjectRange:
             )
         p[3:] = normalize_quat(p[3:])
         yaw = self.yaw_of(p[3:])
-        if not self.yaw[0] - _EPS <= yaw <= self.yaw[1] + _EPS:
+        lo, hi = self.yaw if check_range else self.yaw_limit
+        if not lo - _EPS <= yaw <= hi + _EPS:
+            what = "allowed range" if check_range else "range the object can turn in its scene (yaw_limit)"
             raise WorkspaceError(
-                f"object {self.name!r}: yaw = {yaw:.4f} rad is outside the allowed range "
-                f"[{self.yaw[0]:.4f}, {self.yaw[1]:.4f}]"
+                f"object {self.name!r}: yaw = {yaw:.4f} rad is outside the {what} [{lo:.4f}, {hi:.4f}]"
             )
         return p
 
@@ -180,23 +223,44 @@ class Workspace:
                     return a, b
         return None
 
+    def with_yaw(self, yaw: Mapping[str, tuple[float, float]]) -> Workspace:
+        """This workspace with the yaw intervals (rad) of the named objects replaced.
+
+        Raises:
+            UnknownObjectError: for a name that is not an object of the task.
+            WorkspaceError: for an interval beyond an object's ``yaw_limit``.
+        """
+        for name in yaw:
+            self.range_of(name)
+        return dataclasses.replace(
+            self, objects=tuple(o.with_yaw(*yaw[o.name]) if o.name in yaw else o for o in self.objects)
+        )
+
     def sample(
-        self, rng: np.random.Generator, fixed: Mapping[str, ArrayLike] | None = None
+        self, rng: np.random.Generator, fixed: Mapping[str, ArrayLike] | None = None, check_range: bool = True
     ) -> dict[str, NDArray[np.float64]]:
         """A random non-overlapping configuration; objects in ``fixed`` keep their pose.
+
+        ``check_range=False`` holds ``fixed`` only to being physical (see :meth:`validate`).
 
         Raises:
             WorkspaceError: if no non-overlapping sample is found in ``max_tries``.
         """
-        fixed = self.validate(fixed or {})
+        fixed = self.validate(fixed or {}, check_range=check_range)
         for _ in range(self.max_tries):
             poses = {o.name: fixed[o.name] if o.name in fixed else o.sample(rng) for o in self.objects}
             if self.overlapping(poses) is None:
                 return poses
         raise WorkspaceError(f"found no non-overlapping placement of {list(self.names)} in {self.max_tries} tries")
 
-    def validate(self, poses: Mapping[str, ArrayLike]) -> dict[str, NDArray[np.float64]]:
+    def validate(self, poses: Mapping[str, ArrayLike], check_range: bool = True) -> dict[str, NDArray[np.float64]]:
         """Validate named poses (any subset of the objects) and return them as arrays.
+
+        Args:
+            poses: ``{name: 7-vector}``.
+            check_range: False checks only that the poses are physical (resting height,
+                upright, yaw within each object's ``yaw_limit``, no overlap), not the
+                x-y rectangles or the ``yaw`` intervals: for evaluations away from the ranges.
 
         Raises:
             UnknownObjectError: for a name that is not an object of the task.
@@ -206,7 +270,7 @@ class Workspace:
             raise WorkspaceError(
                 f"object_poses must be a mapping {{name: [x, y, z, qw, qx, qy, qz]}}, got {type(poses).__name__}"
             )
-        out = {name: self.range_of(name).validate(pose) for name, pose in poses.items()}
+        out = {name: self.range_of(name).validate(pose, check_range) for name, pose in poses.items()}
         pair = self.overlapping(out)
         if pair is not None:
             raise WorkspaceError(

@@ -1,44 +1,151 @@
 """What every MuJoCo-backed DemoGen task env shares, whatever drives its arm.
 
 :class:`MujocoTaskEnv` holds the parts of the observation, action and reset contract that
-do not depend on the backend: the camera attributes, object poses, reset-option parsing,
+do not depend on the backend: the constructor (task, object ranges, camera, renderer,
+spaces, reach box, labels), the camera attributes, object poses, reset-option parsing,
 absolute-action parsing and the rendered observation. The MetaWorld env (mocap) and the
-robosuite env (IK + joint control) subclass it and add only how the arm is moved and how
-objects are placed.
+robosuite env (IK + joint control) subclass it and add only how the simulation is built
+(:meth:`MujocoTaskEnv._build_simulation`, :meth:`MujocoTaskEnv._finish_build`), how the
+arm is moved and how objects are placed.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, mujoco_to_opencv
-from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, canonical_quat, check_action
+from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
+from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
+from demogen_gym.envs.task import Task
+from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
+from demogen_gym.pose import (
+    AGENT_POS_HIGH,
+    AGENT_POS_LOW,
+    GRIPPER,
+    POS,
+    QUAT,
+    TOP_DOWN_QUAT,
+    canonical_quat,
+    check_action,
+    matrix_to_pose,
+    normalize_quat,
+    pose_to_matrix,
+)
 
 __all__ = ["CAMERA_NAME", "MujocoTaskEnv"]
 
 CAMERA_NAME = "demogen_camera"
 """The camera DemoGen adds to every backend's model."""
+_REST_TOL = 1e-3
+"""How far below its resting height (m) a moved object may be placed (the workspace's z tolerance)."""
+_JOINT_DOFS = {
+    int(mujoco.mjtJoint.mjJNT_FREE): 6,
+    int(mujoco.mjtJoint.mjJNT_BALL): 3,
+    int(mujoco.mjtJoint.mjJNT_SLIDE): 1,
+    int(mujoco.mjtJoint.mjJNT_HINGE): 1,
+}
+
+
+def _descends_from(model: mujoco.MjModel, body: int, root: int) -> bool:
+    """Whether ``body`` is ``root`` or lies in its subtree."""
+    while body not in (root, 0):
+        body = int(model.body_parentid[body])
+    return body == root
 
 
 class MujocoTaskEnv(gym.Env):
-    """Base of the MuJoCo task envs; subclasses set the attributes listed below.
+    """Base of the MuJoCo task envs: one constructor, backend hooks.
 
-    Subclasses provide ``task`` (with ``object_names``), ``workspace``, ``camera``,
-    ``model``/``data``, ``_renderer`` (a :class:`~demogen_gym.envs.rendering.SceneRenderer`),
-    ``_pose_body_ids`` ({object name: body id}), ``_reach_low``/``_reach_high``, ``_rgb``,
-    ``_labels``, ``render_observations``, and the methods ``ee_pose`` and
-    ``gripper_opening``.
+    A backend subclass sets :attr:`hidden_arm` and implements :meth:`_build_simulation`
+    (build the simulator with :data:`CAMERA_NAME` in its model; return its model and
+    data), :meth:`_finish_build` (what the backend needs once the renderer and spaces
+    exist), ``ee_pose``, ``gripper_opening``, ``privileged_state``, ``reset``, ``step``
+    and ``close``.
+
+    Args:
+        task: the task record (objects, ranges, crop, reach box, camera, success test).
+        workspace: ``"evaluation"`` (default) or ``"generation"``: which of the task's
+            object ranges resets sample from.
+        camera: the depth camera's placement and resolution (the task's by default).
+        rgb: also render colour.
+        labels: also render per-pixel object labels.
+        terminate_on_success: end the episode at the first successful step.
+        render_mode: ``"rgb_array"`` or ``"depth_array"`` for :meth:`render`.
+        show_arm: let the camera see the arm's links before the wrist (hidden by default:
+            see :func:`~demogen_gym.envs.rendering.hide_arm`).
+
+    Attributes:
+        task: the task record.
+        workspace_name: the name of the object ranges in use.
+        workspace: the :class:`~demogen_gym.workspace.Workspace` (object ranges) resets
+            sample from and validate against.
+        camera: the :class:`~demogen_gym.camera.CameraSpec` of the depth camera.
+        render_observations: when False, observations carry no image (depth at its
+            maximum, i.e. no valid point) — for rollouts that only need the privileged
+            state. Settable at any time.
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 80}
     _episode_over = False  # set by a terminating step, cleared by reset
+    hidden_arm: ClassVar[tuple[str, str]]
+    """``(base, wrist)`` for :func:`~demogen_gym.envs.rendering.hide_arm`: the links hidden unless ``show_arm``."""
+
+    def __init__(
+        self,
+        task: Task,
+        workspace: str = "evaluation",
+        camera: CameraSpec | None = None,
+        rgb: bool = False,
+        labels: bool = False,
+        terminate_on_success: bool = True,
+        render_mode: str | None = None,
+        show_arm: bool = False,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.task = task
+        self.workspace_name = workspace
+        self.workspace = task.workspace(workspace)
+        self.camera = camera or task.camera
+        self.render_mode = render_mode
+        self._rgb = rgb
+        self._labels = labels
+        self.terminate_on_success = terminate_on_success
+        self.render_observations = True
+
+        self.model, self.data = self._build_simulation()
+        self.show_arm = show_arm
+        if not show_arm:
+            hide_arm(self.model, *self.hidden_arm)
+        geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
+        self._renderer: SceneRenderer | None = SceneRenderer(
+            self.model, CAMERA_NAME, self.camera.width, self.camera.height, geom_labels, name=task.env_id
+        )
+        self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
+        self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
+        self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
+        self._set_spaces(len(task.objects))
+        self._gripper_command = -1.0
+        self._target_quat = np.asarray(TOP_DOWN_QUAT)
+        self._finish_build()
+
+    def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """Build the backend's simulator for ``self.task`` and ``self.camera``; return its model and data.
+
+        The model must have the camera :data:`CAMERA_NAME` and an offscreen buffer as large
+        as the camera's image. Called once, before the renderer and the spaces exist.
+        """
+        raise NotImplementedError
+
+    def _finish_build(self) -> None:
+        """Backend set-up that needs the renderer, the object body ids or the spaces (none by default)."""
 
     def _check_running(self) -> None:
         """Raise :class:`~gymnasium.error.ResetNeeded` for a step after the episode terminated (as the real robot)."""
@@ -88,13 +195,102 @@ class MujocoTaskEnv(gym.Env):
             for name, b in self._pose_body_ids.items()
         }
 
+    def move_object(self, name: str, pose: ArrayLike) -> None:
+        """Teleport object ``name`` to the world pose ``pose`` in the middle of an episode.
+
+        The disturbance of the paper's ADR: the object is displaced between two steps, its
+        velocities zeroed, and the next observation shows it at its new place. A free-jointed
+        object (a cube) has its joint's ``qpos`` written; an object fixed to the world (the
+        button box, the toaster, the drawer case) has the model pose of its topmost jointless
+        body moved, so the parts jointed to it (the button, the lever) move with it and keep
+        their joint state.
+
+        Args:
+            name: one of :attr:`object_names`.
+            pose: ``[x, y, z, qw, qx, qy, qz]`` of the object's reference body; the quaternion is
+                normalised. It must lie over the table (the task's crop box in x, y) and not below
+                the object's resting height.
+
+        Raises:
+            UnknownObjectError: ``name`` is not one of the task's objects.
+            InvalidPoseError: ``pose`` is not 7 finite numbers with a non-zero quaternion.
+            WorkspaceError: the pose is off the table or sunk into it, or the object's body can
+                be neither teleported nor moved with its fixed parent.
+        """
+        if name not in self._pose_body_ids:
+            raise UnknownObjectError(
+                f"move_object: unknown object {name!r}; this task's objects are {list(self.object_names)}"
+            )
+        p = np.asarray(pose, dtype=np.float64).reshape(-1)
+        if p.shape != (7,) or not np.all(np.isfinite(p)):
+            raise InvalidPoseError(
+                f"move_object({name!r}): pose must be 7 finite numbers [x, y, z, qw, qx, qy, qz], "
+                f"got {np.asarray(pose).tolist()}"
+            )
+        p[QUAT] = normalize_quat(p[QUAT])
+        self._check_physical(name, p)
+        b = self._pose_body_ids[name]
+        m = self.model
+        if m.body_jntnum[b] == 1 and m.jnt_type[m.body_jntadr[b]] == mujoco.mjtJoint.mjJNT_FREE:
+            j = m.body_jntadr[b]
+            self.data.qpos[m.jnt_qposadr[j] : m.jnt_qposadr[j] + 7] = p
+            self.data.qvel[m.jnt_dofadr[j] : m.jnt_dofadr[j] + 6] = 0.0
+        else:
+            root = b  # the topmost jointless ancestor: the body the object's placement moves
+            while m.body_jntnum[root] == 0 and m.body_parentid[root] != 0:
+                root = int(m.body_parentid[root])
+            if m.body_jntnum[root] != 0:
+                raise WorkspaceError(
+                    f"move_object({name!r}): body {m.body(b).name!r} is jointed to the robot or another "
+                    "body; only free-jointed or world-fixed objects can be moved"
+                )
+            # new root pose = new body pose · (body pose in the root's frame)
+            world_from_body = pose_to_matrix(np.concatenate([self.data.xpos[b], self.data.xquat[b]]))
+            world_from_root = pose_to_matrix(np.concatenate([self.data.xpos[root], self.data.xquat[root]]))
+            new_root = matrix_to_pose(pose_to_matrix(p) @ np.linalg.inv(world_from_body) @ world_from_root)
+            m.body_pos[root] = new_root[POS]
+            m.body_quat[root] = new_root[QUAT]
+            # The parts jointed to the object (button, lever) keep their joint positions, at rest.
+            for j in range(m.njnt):
+                if _descends_from(m, int(m.jnt_bodyid[j]), root):
+                    dof, ndof = m.jnt_dofadr[j], _JOINT_DOFS[int(m.jnt_type[j])]
+                    self.data.qvel[dof : dof + ndof] = 0.0
+        mujoco.mj_forward(m, self.data)
+
+    def _check_physical(self, name: str, p: NDArray[np.float64]) -> None:
+        """Raise :class:`WorkspaceError` if ``p`` puts object ``name`` off the table or into it."""
+        low, high = np.asarray(self.task.crop.low), np.asarray(self.task.crop.high)
+        for axis, i in (("x", 0), ("y", 1)):
+            if not low[i] <= p[i] <= high[i]:
+                raise WorkspaceError(
+                    f"move_object({name!r}): {axis} = {p[i]:.4f} is off the table; "
+                    f"expected [{low[i]:.4f}, {high[i]:.4f}]"
+                )
+        rest = self.workspace.range_of(name).z
+        if not rest - _REST_TOL <= p[2] <= high[2]:
+            raise WorkspaceError(
+                f"move_object({name!r}): z = {p[2]:.4f} must lie between the resting height "
+                f"{rest:.4f} and the top of the workspace {high[2]:.4f}"
+            )
+
     def _reset_poses(self, options: dict[str, Any] | None) -> dict[str, NDArray[np.float64]]:
-        """The episode's object poses: the requested ones (validated), the rest sampled."""
+        """The episode's object poses: the requested ones (validated), the rest sampled.
+
+        ``options[keys.OPT_CHECK_RANGE] = False`` holds the requested poses only to being
+        physical (resting height, upright, yaw within each object's ``yaw_limit``, no
+        overlap), not to the workspace's x-y and yaw ranges: for evaluations away from them.
+        """
         options = dict(options or {})
         requested = options.pop(keys.OPT_OBJECT_POSES, None) or {}
+        check_range = options.pop(keys.OPT_CHECK_RANGE, True)
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; supported: ['{keys.OPT_OBJECT_POSES}']")
-        return self.workspace.sample(self.np_random, fixed=requested)
+            raise ValueError(
+                f"unknown reset options {sorted(options)}; supported: "
+                f"['{keys.OPT_OBJECT_POSES}', '{keys.OPT_CHECK_RANGE}']"
+            )
+        if not isinstance(check_range, bool | np.bool_):
+            raise ValueError(f"reset option {keys.OPT_CHECK_RANGE!r} must be True or False, got {check_range!r}")
+        return self.workspace.sample(self.np_random, fixed=requested, check_range=bool(check_range))
 
     def _parse_action(self, action: Any) -> tuple[NDArray[np.float64], bool]:
         """Validate an action; store its orientation and gripper targets.

@@ -12,6 +12,8 @@ from demogen_gym.workspace import ObjectRange, Workspace
 CUBE_HALF = 0.02
 LIFT_HEIGHT = 0.05
 """The cube counts as picked once its centre is this far above its resting height."""
+CUBE_YAW_LIMIT = (-np.pi, np.pi)
+"""A free cube on an open table can be turned any way (its yaw is the qpos of its free joint)."""
 
 
 def make_cube(spec: mujoco.MjSpec, geom_name: str, rgba: tuple[float, float, float, float]) -> None:
@@ -33,8 +35,13 @@ class PickCube(SawyerTask):
     # towards that edge (a 48 cm range centred at y = 0.65 put its far corners 3-4 cm out
     # of reach). The generation range spans y in [0.30, 0.78], so the reachable box starts
     # nearer the robot than the default.
-    evaluation = Workspace((ObjectRange("cube", (0.0, 0.54), (0.40, 0.40), CUBE_HALF, radius=0.03),))
-    generation = Workspace((ObjectRange("cube", (0.0, 0.54), (0.48, 0.48), CUBE_HALF, radius=0.03),))
+    # Yaw 0 in both (the headline ranges); generation's object_yaw may widen it to the limit.
+    evaluation = Workspace(
+        (ObjectRange("cube", (0.0, 0.54), (0.40, 0.40), CUBE_HALF, radius=0.03, yaw_limit=CUBE_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("cube", (0.0, 0.54), (0.48, 0.48), CUBE_HALF, radius=0.03, yaw_limit=CUBE_YAW_LIMIT),)
+    )
     reach_low = (-0.5, 0.28, 0.0)
     max_episode_steps = 150
 
