@@ -79,7 +79,8 @@ OPT_EPISODE = "episode"
 """SyntheticDemoEnv: index of the episode to replay."""
 OPT_CHECK_RANGE = "check_range"
 """Sim envs: ``False`` checks requested object poses only for being physical (resting height,
-upright, no overlap), not against the workspace's x/y/yaw ranges (out-of-distribution evaluation)."""
+upright, yaw within the object's ``yaw_limit``, no overlap), not against the workspace's x/y/yaw
+ranges (out-of-distribution evaluation)."""
 
 # --- obstacles (out-of-distribution extension) --------------------------------------
 INFO_OBSTACLE_CONTACTS = "obstacle_contacts"
@@ -122,6 +123,10 @@ ATTR_COLLECTION = "collection"
 """How a collected dataset was made (env, seed, counts), for resuming safely."""
 ATTR_COMMITTED_EPISODES = "committed_episodes"
 """Episodes committed: written last, atomically, by every commit; what lies past it is unfinished."""
+ATTR_ACTION_LAYOUT = "action_layout"
+"""The parts of ``data/action`` (:meth:`demogen_gym.layout.Layout.to_dict`); absent: ``SINGLE_ARM``."""
+ATTR_AGENT_POS_LAYOUT = "agent_pos_layout"
+"""The parts of ``data/agent_pos`` (:meth:`demogen_gym.layout.Layout.to_dict`); absent: ``SINGLE_ARM``."""
 
 # --- generated datasets ------------------------------------------------------------
 META_TARGET_OBJECT_POSES = f"{META_GROUP}/target_object_poses"
