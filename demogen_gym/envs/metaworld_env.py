@@ -19,8 +19,9 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
-from demogen_gym.envs.rendering import SceneRenderer, cheapen_visuals, geom_label_table, hide_arm
+from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import SawyerTask
+from demogen_gym.generation.obstacles import ContactCounter, Shape, add_to_spec, load_obstacles
 from demogen_gym.pose import (
     TOP_DOWN_QUAT,
     canonical_quat,
@@ -30,17 +31,19 @@ from demogen_gym.pose import (
 __all__ = ["MetaWorldTaskEnv", "CAMERA_NAME"]
 
 
-def _metaworld_subclass(task: SawyerTask, camera: CameraSpec) -> type:
+def _metaworld_subclass(task: SawyerTask, camera: CameraSpec, obstacles: tuple[Shape, ...] = ()) -> type:
     """A subclass of the task's MetaWorld env that builds its model through MjSpec.
 
     MjSpec lets the task edit MetaWorld's scene (a cube instead of a puck, a second cube,
-    a smaller button) and lets us add our camera without copying MetaWorld's XML files.
+    a smaller button) and lets us add our camera and static obstacles without copying
+    MetaWorld's XML files.
     """
     base = task.metaworld_env
 
     def _initialize_simulation(self: Any) -> tuple[mujoco.MjModel, mujoco.MjData]:
         spec = mujoco.MjSpec.from_file(self.fullpath)
         task.edit_spec(spec)
+        add_to_spec(spec, obstacles)
         spec.worldbody.add_camera(
             name=CAMERA_NAME, pos=list(camera.position), quat=list(camera.quat_mujoco), fovy=camera.fovy
         )
@@ -102,61 +105,28 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 80}
 
-    def __init__(
-        self,
-        task: SawyerTask,
-        workspace: str = "evaluation",
-        camera: CameraSpec | None = None,
-        rgb: bool = False,
-        labels: bool = False,
-        terminate_on_success: bool = True,
-        render_mode: str | None = None,
-        show_arm: bool = False,
-    ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.task = task
-        self.workspace_name = workspace
-        self.workspace = task.workspace(workspace)
-        self.camera = camera or CameraSpec()
-        self.render_mode = render_mode
-        self._rgb = rgb
-        self._labels = labels
-        self.terminate_on_success = terminate_on_success
-        self.render_observations = True
+    task: SawyerTask
+    hidden_arm = ("base", "right_l6")
 
-        cls = _metaworld_subclass(task, self.camera)
+    def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        cls = _metaworld_subclass(self.task, self.camera)
         self._mw = cls(width=self.camera.width, height=self.camera.height)
         self._mw._set_task_called = True  # we place objects ourselves, not via set_task
         self._mw._partially_observable = False
         self._mw._freeze_rand_vec = True
         self._mw.max_path_length = 10**9
-        self._mw.hand_init_pos = np.asarray(task.hand_init, dtype=np.float64)
-        task.configure(self._mw)
-        self.model, self.data = self._mw.model, self._mw.data
-        self.show_arm = show_arm
-        if not show_arm:
-            hide_arm(self.model, "base", "right_l6")
+        self._mw.hand_init_pos = np.asarray(self.task.hand_init, dtype=np.float64)
+        self.task.configure(self._mw)
+        return self._mw.model, self._mw.data
 
-        geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
-        self._renderer: SceneRenderer | None = SceneRenderer(
-            self.model, CAMERA_NAME, self.camera.width, self.camera.height, geom_labels, name=task.env_id
-        )
+    def _finish_build(self) -> None:
         self._hand_id = self.model.body("hand").id
-        self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
-        self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
-        self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
-
-        self._set_spaces(len(task.objects))
-
         # The EE frame is the hand body moved to the fingertip centre (what touches the
         # objects), with the hand's orientation. Measured once at the rest pose.
         self._mw._reset_hand()
         mujoco.mj_forward(self.model, self.data)
         R = self.data.xmat[self._hand_id].reshape(3, 3)
         self.tcp_offset = R.T @ (np.asarray(self._mw.tcp_center) - self.data.xpos[self._hand_id])
-        self._gripper_command = -1.0
-        self._target_quat = np.asarray(TOP_DOWN_QUAT)
 
     # --- state readers --------------------------------------------------------------
     def ee_pose(self) -> NDArray[np.float64]:

@@ -33,7 +33,8 @@ from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.registry import ENVS, ids_of_backend, register_envs
-from demogen_gym.envs.rendering import HIDDEN_GROUP, SceneRenderer, cheapen_visuals, geom_label_table, hide_arm
+from demogen_gym.envs.rendering import HIDDEN_GROUP, cheapen_visuals
+from demogen_gym.envs.task import Task
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import (
     POS,
@@ -102,19 +103,16 @@ class RobosuiteObject:
     half_size: float | None = None
 
 
-class RobosuiteTask:
+class RobosuiteTask(Task):
     """Base class of the robosuite task definitions (one subclass per task).
 
-    Mirrors :class:`~demogen_gym.envs.task.SawyerTask`'s public attributes, which the rest
-    of demogen-gym reads (``collect`` reads ``parse_distance``, ``parse_metric`` and
-    ``workspace``; the point-cloud stack reads ``crop``).
+    Adds to :class:`~demogen_gym.envs.task.Task` what the robosuite env needs: the
+    robosuite env to subclass and the world-fixed bodies to remove; the camera defaults
+    to one opposite the robot, above robosuite's table.
     """
 
-    env_id: ClassVar[str]
     robosuite_env: ClassVar[str]
     objects: ClassVar[dict[str, RobosuiteObject]]
-    evaluation: ClassVar[Workspace]
-    generation: ClassVar[Workspace]
     reach_low: ClassVar[tuple[float, float, float]] = (-0.35, -0.35, TABLE_TOP)
     reach_high: ClassVar[tuple[float, float, float]] = (0.35, 0.35, TABLE_TOP + 0.5)
     # Above the table top (0.8 x 0.8 m, top at z = 0.8); the top at 0.45 m above it keeps
@@ -126,26 +124,9 @@ class RobosuiteTask:
     max_episode_steps: ClassVar[int] = 150
     removed_bodies: ClassVar[tuple[str, ...]] = ()
     """World-fixed bodies of robosuite's scene that the task does not use (moved under the floor)."""
-    parse_distance: ClassVar[float] = 0.05
-    """EE-to-object distance (m) under which the source demo is in a skill segment."""
-    parse_metric: ClassVar[str] = "centre"
-    """What ``parse_distance`` is measured to: the object's first-frame ``"centre"`` or ``"nearest"`` point."""
 
-    @property
-    def object_names(self) -> tuple[str, ...]:
-        """Object names, in label order (label k is ``object_names[k - 1]``)."""
-        return tuple(self.objects)
-
-    def workspace(self, which: str) -> Workspace:
-        """The ``"evaluation"`` or ``"generation"`` workspace."""
-        if which == "evaluation":
-            return self.evaluation
-        if which == "generation":
-            return self.generation
-        raise ValueError(f"workspace must be 'evaluation' or 'generation', got {which!r}")
-
-    def is_success(self, rs_env: Any) -> bool:
-        """Whether the task is solved now (robosuite's own ``_check_success``)."""
+    def is_success(self, rs_env: Any, gripper_command: float = 0.0) -> bool:
+        """Whether the task is solved now (robosuite's own ``_check_success``; the gripper command is unused)."""
         return bool(rs_env._check_success())
 
 
@@ -443,6 +424,9 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
 
+    task: RobosuiteTask
+    hidden_arm = ("robot0_base", "robot0_link7")
+
     def __init__(
         self,
         task: RobosuiteTask,
@@ -457,31 +441,22 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         ik_iterations: int = 20,
         show_arm: bool = False,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.task = task
-        self.workspace_name = workspace
-        self.workspace = task.workspace(workspace)
-        self.camera = camera or task.camera
-        self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": control_freq}
-        self._rgb = rgb
-        self._labels = labels
-        self.terminate_on_success = terminate_on_success
-        self.render_observations = True
+        self._control_freq = control_freq
+        self._kp = kp
+        self._ik_iterations = ik_iterations
+        super().__init__(task, workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm)
 
-        # Imported here: this module must import (for registration) without mink installed.
-        from demogen_gym.ik import PoseIK
-
-        cls = _robosuite_subclass(task, self.camera)
-        # No robosuite cameras or renderers (we render ourselves: the SceneRenderer below is
-        # the env's only GL context, freed in its own context whenever the env goes, which
-        # robosuite's MjRenderContext.__del__ does not do); no hard reset, so the
-        # model — and the renderer and IK built on it — live as long as the env; no joint
+    def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        cls = _robosuite_subclass(self.task, self.camera)
+        # No robosuite cameras or renderers (we render ourselves: the SceneRenderer of the
+        # base class is the env's only GL context, freed in its own context whenever the
+        # env goes, which robosuite's MjRenderContext.__del__ does not do); no hard reset, so
+        # the model — and the renderer and IK built on it — live as long as the env; no joint
         # noise at reset (it draws from numpy's global RNG, which breaks seeding).
         self._rs = cls(
             robots="Panda",
-            controller_configs=_controller_config(kp),
+            controller_configs=_controller_config(self._kp),
             has_renderer=False,
             has_offscreen_renderer=False,
             use_camera_obs=False,
@@ -491,29 +466,26 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
             ignore_done=True,
             horizon=10**9,
             reward_shaping=False,
-            control_freq=control_freq,
+            control_freq=self._control_freq,
         )
-        self.model: mujoco.MjModel = self._rs.sim.model._model
-        self.data: mujoco.MjData = self._rs.sim.data._data
-        self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, self.camera.width)
-        self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, self.camera.height)
-        cheapen_visuals(self.model)
+        model: mujoco.MjModel = self._rs.sim.model._model
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.camera.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.camera.height)
+        cheapen_visuals(model)
         # Draw what a real camera sees: robosuite's visual meshes (group 1), not the
         # coarser collision geoms (group 0) nor its EE-target markers (group 2). Geom
         # groups only matter to rendering; physics uses contype/conaffinity.
-        self.model.geom_group[self.model.geom_group != 1] = HIDDEN_GROUP
-        self.show_arm = show_arm
-        if not show_arm:
-            hide_arm(self.model, "robot0_base", "robot0_link7")
+        model.geom_group[model.geom_group != 1] = HIDDEN_GROUP
+        return model, self._rs.sim.data._data
 
-        geom_labels = geom_label_table(self.model, [o.label_bodies for o in task.objects.values()])
-        self._renderer: SceneRenderer | None = SceneRenderer(
-            self.model, CAMERA_NAME, self.camera.width, self.camera.height, geom_labels, name=task.env_id
-        )
-        self.ik = PoseIK(self.model, _EE_SITE, "site", _ARM_JOINTS, max_iterations=ik_iterations)
+    def _finish_build(self) -> None:
+        # Imported here: this module must import (for registration) without mink installed.
+        from demogen_gym.ik import PoseIK
+
+        task = self.task
+        self.ik = PoseIK(self.model, _EE_SITE, "site", _ARM_JOINTS, max_iterations=self._ik_iterations)
         self._site_id = self.model.site(_EE_SITE).id
         self._finger_adr = [int(self.model.joint(j).qposadr[0]) for j in _FINGER_JOINTS]
-        self._pose_body_ids = {name: self.model.body(o.pose_body).id for name, o in task.objects.items()}
         free = {name: o for name, o in task.objects.items() if o.joint is not None}
         self._object_qpos = {name: int(self.model.joint(o.joint).qposadr[0]) for name, o in free.items()}
         self._object_qvel = {name: int(self.model.joint(o.joint).dofadr[0]) for name, o in free.items()}
@@ -523,15 +495,8 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         for body in task.removed_bodies:
             # Under the floor: out of the camera's view and the crop; world-fixed bodies do not collide.
             self.model.body_pos[self.model.body(body).id] = (0.0, 0.0, -1.0)
-        self._reach_low = np.asarray(task.reach_low, dtype=np.float64)
-        self._reach_high = np.asarray(task.reach_high, dtype=np.float64)
-
-        self._set_spaces(len(task.objects))
         self._control_loop = _ControlLoop(self._rs) if _ControlLoop.applies(self._rs) else None
-
-        self._target_quat = np.asarray(TOP_DOWN_QUAT)
         self._joint_targets: NDArray[np.float64] | None = None
-        self._gripper_command = -1.0
 
     # --- state readers --------------------------------------------------------------
     def ee_pose(self) -> NDArray[np.float64]:

@@ -74,6 +74,7 @@ class StackCube(SawyerTask):
     max_episode_steps = 200
 
     def __init__(self) -> None:
+        super().__init__()
         # Where the green cube started this episode (set by place(); each env has its own task).
         self._green_start: NDArray[np.float64] = np.array([*_GREEN_CENTER, CUBE_HALF])
 
