@@ -1,4 +1,4 @@
-"""The one id table: import cost, limits matching the tasks, spec round-trips, missing backends."""
+"""The one id table (import cost, task limits, spec round-trips, missing backends) and the task contract."""
 
 from __future__ import annotations
 
@@ -9,6 +9,10 @@ import gymnasium as gym
 import pytest
 
 from demogen_gym.envs.registry import ENVS, resolve
+from demogen_gym.envs.task import Task
+from demogen_gym.exceptions import WorkspaceError
+from demogen_gym.pointcloud import Bounds
+from demogen_gym.workspace import ObjectRange, Workspace
 
 
 def _run(code: str) -> subprocess.CompletedProcess[str]:
@@ -33,6 +37,64 @@ def test_every_id_is_registered_with_the_table_limit() -> None:
 def test_table_limit_is_the_task_limit(env_id: str) -> None:
     pytest.importorskip(ENVS[env_id].backend)
     assert resolve(ENVS[env_id].task).max_episode_steps == ENVS[env_id].max_episode_steps
+
+
+@pytest.mark.parametrize("env_id", [e for e, row in ENVS.items() if row.task is not None])
+def test_every_task_record_keeps_the_contract(env_id: str) -> None:
+    pytest.importorskip(ENVS[env_id].backend)
+    task = resolve(ENVS[env_id].task)()  # the constructor checks the record
+    assert isinstance(task, Task)
+    assert task.env_id == env_id
+    assert task.workspace("evaluation").names == task.workspace("generation").names == task.object_names
+
+
+class _Cube(Task):
+    env_id = "Test/Cube-v0"
+    objects = {"cube": None}
+    evaluation = Workspace((ObjectRange("cube", (0.0, 0.6), (0.1, 0.1), 0.02),))
+    generation = Workspace((ObjectRange("cube", (0.0, 0.6), (0.2, 0.2), 0.02),))
+    reach_low = (-0.5, 0.4, 0.0)
+    reach_high = (0.5, 1.0, 0.5)
+    crop = Bounds((-0.6, 0.3, 0.0), (0.6, 1.0, 0.4))
+    max_episode_steps = 100
+
+    def is_success(self, sim: object, gripper_command: float) -> bool:
+        return False
+
+
+def test_a_complete_record_constructs() -> None:
+    assert _Cube().object_names == ("cube",)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "words"),
+    [
+        ({"objects": {"cube": None, "ball": None}}, WorkspaceError, "evaluation ranges are for ['cube']"),
+        ({"reach_high": (0.5, 0.3, 0.5)}, ValueError, "must be below reach_high"),
+        ({"parse_metric": "mean"}, ValueError, "parse_metric must be one of"),
+        ({"max_episode_steps": 0}, ValueError, "must be positive"),
+    ],
+)
+def test_a_bad_record_fails_in_one_line(change: dict, error: type, words: str) -> None:
+    bad = type("Bad", (_Cube,), change)
+    with pytest.raises(error) as info:
+        bad()
+    assert words in str(info.value) and "Bad" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_record_missing_an_attribute_names_it() -> None:
+    class NoCrop(Task):
+        env_id = "Test/NoCrop-v0"
+        objects = _Cube.objects
+        evaluation = _Cube.evaluation
+        generation = _Cube.generation
+        reach_low, reach_high, max_episode_steps = _Cube.reach_low, _Cube.reach_high, 10
+
+        def is_success(self, sim: object, gripper_command: float) -> bool:
+            return False
+
+    with pytest.raises(TypeError, match=r"NoCrop does not set \['crop'\]"):
+        NoCrop()
 
 
 @pytest.mark.parametrize("env_id", ["DemoGen/PickCube-v0", "DemoGen/RobosuiteLift-v0"])
