@@ -46,6 +46,7 @@ from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses
 from demogen_gym.exceptions import DatasetError, DemoGenError
 from demogen_gym.pointcloud import farthest_point_sample
 from demogen_gym.safe_io import refuse_self_overwrite, write_text_atomic
+from demogen_gym.workspace import Workspace
 from demogen_gym.wrappers import BackprojectDepth, CropPointCloud
 
 __all__ = ["chamfer_distance", "validate_dataset", "main"]
@@ -108,6 +109,11 @@ class _EpisodeValidator:
         self.env = CropPointCloud(
             BackprojectDepth(self.base), *(crop or (self.base.task.crop.low, self.base.task.crop.high))
         )
+        # The range the targets were drawn from, as stored with the dataset (generate.py
+        # writes the one its config's object_yaw widened); the env's own default is used
+        # only for datasets that carry none.
+        stored = ds.attrs.get(keys.ATTR_WORKSPACES, {}).get("generation")
+        self.workspace = Workspace.from_list(stored) if stored else None
 
     def close(self) -> None:
         """Close the env."""
@@ -130,7 +136,12 @@ class _EpisodeValidator:
 
         # Render the compared frames and the ones just before them (the one-step floor).
         base.render_observations = compared_frame(0) or compared_frame(1)
-        obs, info = env.reset(seed=i, options={keys.OPT_OBJECT_POSES: dict(zip(names, target.tolist(), strict=True))})
+        poses = dict(zip(names, target.tolist(), strict=True))
+        options: dict[str, Any] = {keys.OPT_OBJECT_POSES: poses}
+        if self.workspace is not None:
+            self.workspace.validate(poses)  # held to the stored range; the env checks them only for being physical
+            options[keys.OPT_CHECK_RANGE] = False
+        obs, info = env.reset(seed=i, options=options)
         success, chamfers, previous, rows = False, [], None, []
         for t in range(ep.length + self.extra_steps):
             # Render only what is compared (the next observation is the one read at the

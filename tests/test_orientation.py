@@ -67,3 +67,74 @@ def test_env_reset_with_check_range_false_places_a_turned_cube_out_of_range():
             env.reset(seed=0, options={keys.OPT_CHECK_RANGE: "no"})
     finally:
         env.close()
+
+
+def test_grid_covers_yaw_only_where_an_object_turns():
+    from demogen_gym.generation.target_configurations import grid_targets, object_grid
+
+    turned = WS.with_yaw({"a": (-0.8, 0.8)})
+    grid = grid_targets(turned, 54)
+    yaws_a = {round(turned.range_of("a").yaw_of(q), 6) for q in grid[:, 0, 3:]}
+    yaws_b = {round(FIXED.yaw_of(q), 6) for q in grid[:, 1, 3:]}
+    assert yaws_a == {-0.8, 0.0, 0.8} and yaws_b == {0.0}
+    # Without yaw, object_grid is the evaluation grid at yaw 0, one pose per x-y cell.
+    assert len(object_grid(turned.range_of("a"), 3)) == 9
+    cells = object_grid(turned.range_of("a"), 3, yaw=True)
+    assert len(cells) == 27 and np.allclose(cells[(1 * 3 + 2) * 3 + 0][:2], [0.0, 0.7])
+    # A full turn leaves out its end, which is its start again.
+    full = ObjectRange("c", (0, 0), (0.1, 0.1), 0.0, yaw=(-np.pi, np.pi))
+    yaws = sorted({round(full.yaw_of(p[3:]), 6) for p in object_grid(full, 4, yaw=True)})
+    assert np.allclose(yaws, [-np.pi, -np.pi / 2, 0.0, np.pi / 2])
+
+
+def test_widen_yaw_from_the_config_in_degrees():
+    from demogen_gym.exceptions import ConfigError
+    from demogen_gym.generation.config_schema import validate_config
+    from demogen_gym.generation.target_configurations import widen_yaw
+
+    one = widen_yaw(WS, [-45, 45])  # one pair: every object that can turn
+    assert np.allclose(one.range_of("a").yaw, np.radians([-45, 45])) and one.range_of("b").yaw == (0.0, 0.0)
+    table = widen_yaw(WS, {"a": [0, 30]})
+    assert np.allclose(table.range_of("a").yaw, np.radians([0, 30]))
+    with pytest.raises(
+        WorkspaceError, match=r"object_yaw: object 'a'.*exceeds.*\(yaw_limit as stored with src\.zarr\)"
+    ):
+        widen_yaw(WS, [-90, 90], "src.zarr")
+    with pytest.raises(WorkspaceError, match="no object of \\['b'\\] can turn"):
+        widen_yaw(Workspace((FIXED,)), [-10, 10])
+    validate_config({"object_yaw": [-180, 180]})
+    validate_config({"object_yaw": {"cube": [-30, 30]}})
+    for bad in ([30, -30], [-200, 0], [0], {"cube": [1, 0]}, "wide"):
+        with pytest.raises(ConfigError, match="object_yaw must be \\[lo, hi\\] degrees"):
+            validate_config({"object_yaw": bad})
+
+
+def test_generate_with_object_yaw_turns_the_targets_and_validation_replays_them(tmp_path):
+    """generate.py's object_yaw: yawed targets, the widened range stored, replayed in the sim."""
+    import zarr
+
+    from demogen_gym.collect import collect
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.generation.dataset_io import workspace_from_dataset
+    from demogen_gym.pose import quat_to_yaw
+    from demogen_gym.validation import validate_dataset
+
+    src, out = tmp_path / "src.zarr", tmp_path / "gen.zarr"
+    collect("DemoGen/PickCube-v0", 1, 0, src, progress=False)
+    run_generation(GenerateArgs(str(src), 4, "grid", config={"object_yaw": [-40, 40]}), out, progress=False)
+    yaws = np.degrees(quat_to_yaw(zarr.open(str(out), mode="r")[keys.META_TARGET_OBJECT_POSES][:, 0, 3:]))
+    assert np.all(np.abs(yaws) <= 40 + 1e-6) and np.ptp(yaws) > 70  # the grid spans the yaw interval
+    stored = workspace_from_dataset(load_dataset(out), "generation").range_of("cube")
+    assert np.allclose(stored.yaw, np.radians([-40, 40]))
+    report = validate_dataset(out, chamfer_every=0, progress=False)
+    assert report["successes"] == 4
+    with pytest.raises(WorkspaceError, match=r"no object of \['cube'\] can turn .*collected again"):
+        # A source collected before its task had turnable objects stores yaw_limit = its yaw range.
+        old = tmp_path / "old.zarr"
+        collect("DemoGen/PickCube-v0", 1, 0, old, progress=False)
+        root = zarr.open(str(old), mode="r+")
+        spaces = dict(root.attrs[keys.ATTR_WORKSPACES])
+        spaces["generation"] = [{k: v for k, v in o.items() if k != "yaw_limit"} for o in spaces["generation"]]
+        root.attrs[keys.ATTR_WORKSPACES] = spaces
+        run_generation(GenerateArgs(str(old), 2, config={"object_yaw": [-90, 90]}), tmp_path / "o.zarr", progress=False)

@@ -11,29 +11,26 @@ arm is moved and how objects are placed.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
 from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
+from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.envs.task import Task
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
 from demogen_gym.pose import (
-    AGENT_POS_HIGH,
-    AGENT_POS_LOW,
-    GRIPPER,
     POS,
     QUAT,
     TOP_DOWN_QUAT,
     canonical_quat,
-    check_action,
     matrix_to_pose,
     normalize_quat,
     pose_to_matrix,
@@ -80,9 +77,14 @@ class MujocoTaskEnv(gym.Env):
         render_mode: ``"rgb_array"`` or ``"depth_array"`` for :meth:`render`.
         show_arm: let the camera see the arm's links before the wrist (hidden by default:
             see :func:`~demogen_gym.envs.rendering.hide_arm`).
+        obstacles: static obstacle shapes added to the scene — a ``.json``/``.toml`` path or a
+            list of shape tables (:func:`~demogen_gym.generation.obstacles.load_obstacles`);
+            every step's info then counts their contacts with the robot or an object
+            (``info[keys.INFO_OBSTACLE_CONTACTS]``, 0 without obstacles).
 
     Attributes:
         task: the task record.
+        obstacles: the obstacle shapes in the scene (empty without).
         workspace_name: the name of the object ranges in use.
         workspace: the :class:`~demogen_gym.workspace.Workspace` (object ranges) resets
             sample from and validate against.
@@ -107,9 +109,13 @@ class MujocoTaskEnv(gym.Env):
         terminate_on_success: bool = True,
         render_mode: str | None = None,
         show_arm: bool = False,
+        obstacles: str | Sequence[Mapping[str, Any]] | None = None,
     ) -> None:
+        from demogen_gym.generation.obstacles import ContactCounter, load_obstacles
+
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.obstacles = load_obstacles(obstacles)  # before the build: backends add them to their model
         self.task = task
         self.workspace_name = workspace
         self.workspace = task.workspace(workspace)
@@ -121,6 +127,7 @@ class MujocoTaskEnv(gym.Env):
         self.render_observations = True
 
         self.model, self.data = self._build_simulation()
+        self._obstacle_contacts = ContactCounter(self.model) if self.obstacles else None
         self.show_arm = show_arm
         if not show_arm:
             hide_arm(self.model, *self.hidden_arm)
@@ -147,6 +154,21 @@ class MujocoTaskEnv(gym.Env):
     def _finish_build(self) -> None:
         """Backend set-up that needs the renderer, the object body ids or the spaces (none by default)."""
 
+    def _obstacle_step_start(self) -> None:
+        """Start counting a step's obstacle contacts (also at reset, so that it reports 0)."""
+        if self._obstacle_contacts is not None:
+            self._obstacle_contacts.start_step()
+
+    def _obstacle_substep(self) -> None:
+        """Record the obstacle contacts after one physics substep."""
+        if self._obstacle_contacts is not None:
+            self._obstacle_contacts.observe(self.data)
+
+    @property
+    def obstacle_contacts(self) -> int:
+        """Contacts of the last step between an obstacle and the robot or an object (0 without obstacles)."""
+        return 0 if self._obstacle_contacts is None else self._obstacle_contacts.count
+
     def _check_running(self) -> None:
         """Raise :class:`~gymnasium.error.ResetNeeded` for a step after the episode terminated (as the real robot)."""
         if self._episode_over:
@@ -158,19 +180,9 @@ class MujocoTaskEnv(gym.Env):
 
     def _set_spaces(self, num_objects: int) -> None:
         """The observation and action spaces every backend shares (after ``_reach_low/high``)."""
-        h, w = self.camera.height, self.camera.width
-        obs_spaces: dict[str, spaces.Space] = {
-            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
-            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
-        }
-        if self._rgb:
-            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
-        if self._labels:
-            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, num_objects, (h, w), np.int32)
-        self.observation_space = spaces.Dict(obs_spaces)
-        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
-        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
-        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        labels = num_objects if self._labels else None
+        self.observation_space = observation_space(self.camera.height, self.camera.width, self._rgb, labels)
+        self.action_space = action_space(self._reach_low, self._reach_high)
 
     @property
     def object_names(self) -> tuple[str, ...]:
@@ -290,7 +302,18 @@ class MujocoTaskEnv(gym.Env):
             )
         if not isinstance(check_range, bool | np.bool_):
             raise ValueError(f"reset option {keys.OPT_CHECK_RANGE!r} must be True or False, got {check_range!r}")
-        return self.workspace.sample(self.np_random, fixed=requested, check_range=bool(check_range))
+        if not self.obstacles:
+            return self.workspace.sample(self.np_random, fixed=requested, check_range=bool(check_range))
+        from demogen_gym.generation.obstacles import overlapping_obstacle
+
+        # Sampled objects are kept off the obstacles (requested poses are the caller's).
+        for _ in range(100):
+            poses = self.workspace.sample(self.np_random, fixed=requested, check_range=bool(check_range))
+            free = [n for n in poses if n not in requested]
+            radius = {n: self.workspace.range_of(n).radius for n in free}
+            if all(overlapping_obstacle(self.obstacles, poses[n], radius[n]) is None for n in free):
+                return poses
+        raise WorkspaceError(f"found no placement of {free} clear of the obstacles {self.obstacles} in 100 tries")
 
     def _parse_action(self, action: Any) -> tuple[NDArray[np.float64], bool]:
         """Validate an action; store its orientation and gripper targets.
@@ -298,13 +321,11 @@ class MujocoTaskEnv(gym.Env):
         Returns:
             The EE target position clipped to the reachable box, and whether it was clipped.
         """
-        a = check_action(action)
-        pos = np.clip(a[POS], self._reach_low, self._reach_high)
-        norm = np.linalg.norm(a[QUAT])
-        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
-            self._target_quat = a[QUAT] / norm
-        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
-        return pos, bool(np.any(pos != a[POS]))
+        target = parse_action(action)
+        pos = np.clip(target.position, self._reach_low, self._reach_high)
+        self._target_quat = target.orientation(self._target_quat)
+        self._gripper_command = target.gripper
+        return pos, bool(np.any(pos != target.position))
 
     def render(self) -> NDArray | None:
         if self._renderer is None or self.render_mode is None:

@@ -34,6 +34,7 @@ from demogen_gym.generation.target_configurations import (
     perturb_targets,
     random_targets,
     validate_targets,
+    widen_yaw,
 )
 from demogen_gym.generation.visibility import VISIBILITY_MODES
 from demogen_gym.safe_io import refuse_self_overwrite
@@ -51,6 +52,7 @@ _CONFIG_KEYS = {
     "visibility",
     "settle_steps",
     "skill_lead",
+    "object_yaw",
 }
 
 
@@ -222,6 +224,9 @@ def run_generation(
     sources = sources_from_dataset(ds)
     workspace = workspace_from_dataset(ds, "generation")
     config = dict(args.config or {})
+    validate_config(config)
+    if "object_yaw" in config:  # the orientation extension: targets turn the objects too
+        workspace = widen_yaw(workspace, config["object_yaw"], str(ds.path))
     if "manual_segments" not in config and ds.attrs.get(keys.ATTR_MANUAL_SEGMENTS):
         # A dataset that carries its parse by hand (an imported DemoGen release: its parsing
         # frames) is parsed by it, unless the config says otherwise.
@@ -260,6 +265,9 @@ def run_generation(
         # Every attribute a rerun checks is set before the output appears (a kill at any
         # moment must leave an output that the same command resumes).
         attrs = {name: ds.attrs[name] for name in (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE) if name in ds.attrs}
+        # The generation range the targets were drawn from (widened by object_yaw): what
+        # validation holds the targets to when it resets the sim to them.
+        attrs[keys.ATTR_WORKSPACES] = {**ds.attrs.get(keys.ATTR_WORKSPACES, {}), "generation": workspace.to_list()}
         writer = DemoWriter.create(out, info, overwrite=True, attrs={**attrs, keys.ATTR_GENERATION: identity})
     with writer:
         done = writer.num_episodes
@@ -299,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config",
         default=None,
         help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag, "
-        "visibility, settle_steps, skill_lead",
+        "visibility, settle_steps, skill_lead, object_yaw",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

@@ -46,6 +46,21 @@ def _segments(v: Any) -> bool:
     )
 
 
+def _yaw_pair(v: Any) -> bool:
+    return (
+        isinstance(v, list | tuple)
+        and len(v) == 2
+        and all(_is_number(x) and -180 <= x <= 180 for x in v)
+        and v[0] <= v[1]
+    )
+
+
+def _object_yaw(v: Any) -> bool:
+    if isinstance(v, Mapping):
+        return bool(v) and all(isinstance(k, str) and _yaw_pair(p) for k, p in v.items())
+    return _yaw_pair(v)
+
+
 SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "parse_threshold": (_threshold, "a positive number (m) or a list of them, one per object"),
     "parse_metric": (lambda v: v in ("centre", "nearest"), "'centre' or 'nearest'"),
@@ -57,6 +72,10 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "settle_steps": (_non_negative_int, "a non-negative integer"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
+    "object_yaw": (
+        _object_yaw,
+        "[lo, hi] degrees with -180 <= lo <= hi <= 180, or a table {object = [lo, hi]} of them",
+    ),
 }
 """Per key: a check and what is allowed (the message)."""
 
