@@ -41,6 +41,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import inspect
 import json
@@ -48,8 +49,9 @@ import sys
 import time
 import warnings
 from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +64,9 @@ from tqdm import tqdm
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
 from demogen_gym.cli_args import env_kwargs_arg, non_negative_arg, positive_arg, registered_env_arg, run_command
-from demogen_gym.exceptions import PolicySpecError
+from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
+from demogen_gym.evaluation_protocols import Disturbances, EpisodeProtocol, EvalEpisode, ObstacleCourse, YawOffsets
+from demogen_gym.exceptions import PolicySpecError, ProtocolError
 from demogen_gym.policies import make_expert
 from demogen_gym.safe_io import check_writable, refuse_self_overwrite
 
@@ -76,6 +80,9 @@ __all__ = [
     "load_policy",
     "evaluation_configurations",
     "grid_configurations",
+    "plan_episodes",
+    "EvalEpisode",
+    "EpisodeProtocol",
     "EpisodeResult",
     "EvalReport",
     "evaluate",
@@ -125,6 +132,11 @@ class ActionChunking:
         if hasattr(self.predict, "reset"):
             self.predict.reset()
 
+    def reseed(self, seed: int) -> None:
+        """Reseed the predictor, if it is stochastic (called at every episode start)."""
+        if hasattr(self.predict, "reseed"):
+            self.predict.reseed(seed)
+
     def __call__(self, obs: Any) -> NDArray[np.float32]:
         if not self._queue:
             chunk = np.asarray(self.predict(obs), dtype=np.float32)
@@ -154,6 +166,10 @@ class DP3ChunkPredictor:
         self._torch = torch
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
+    def reseed(self, seed: int) -> None:
+        """Restart the diffusion noise from ``seed``: an episode's actions do not depend on the episodes before it."""
+        self.generator.manual_seed(seed)
+
     def __call__(self, obs: Mapping[str, NDArray[Any]]) -> NDArray[np.float32]:
         torch = self._torch
         batch = {k: torch.from_numpy(np.asarray(obs[k], np.float32))[None] for k in (keys.POINT_CLOUD, keys.AGENT_POS)}
@@ -171,6 +187,10 @@ class RandomPolicy:
 
     def __init__(self, action_space: gym.Space, seed: int | None = None) -> None:
         self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def reseed(self, seed: int) -> None:
+        """Reseed the sampler (called at every episode start)."""
         self.action_space.seed(seed)
 
     def __call__(self, obs: Any) -> Any:
@@ -387,6 +407,9 @@ class EpisodeResult:
         steps: steps run.
         first_success_step: 1-based step of the first success (None if none).
         cell: ``(i, j)`` grid cell (``i`` along x, ``j`` along y) in grid mode, else None.
+        seed: the reset seed (None in reports written before protocols).
+        tags: the episode's tags (e.g. ``{"yaw_offset": 45.0}``).
+        extra: each protocol's record of the episode, by protocol name.
     """
 
     object_poses: dict[str, list[float]]
@@ -394,6 +417,9 @@ class EpisodeResult:
     steps: int
     first_success_step: int | None
     cell: tuple[int, int] | None = None
+    seed: int | None = None
+    tags: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -413,6 +439,9 @@ class EvalReport:
         workspace: the evaluation range (``Workspace.to_list()``), for the picture.
         grid: ``K`` in grid mode, None for random configurations.
         cell_success_rate: in grid mode the ``K x K`` success rates, ``[i][j]`` for cell ``(i, j)``.
+        success_by_tag: ``{tag: {str(value): rate}}`` over the episodes carrying the tag.
+        protocols: each protocol's summary, by protocol name.
+        workers: evaluation workers the episodes were split among.
     """
 
     env_id: str
@@ -427,12 +456,146 @@ class EvalReport:
     workspace: list[dict[str, Any]]
     grid: int | None = None
     cell_success_rate: list[list[float]] | None = None
+    success_by_tag: dict[str, dict[str, float]] = field(default_factory=dict)
+    protocols: dict[str, Any] = field(default_factory=dict)
+    workers: int = 1
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready dict."""
         out = asdict(self)
         out["results"] = [asdict(r) for r in self.results]
         return out
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> EvalReport:
+        """Inverse of :meth:`to_json`; reads reports of earlier versions too (missing fields take their defaults).
+
+        Raises:
+            ValueError: naming the missing field of a dict that is not an evaluation report.
+        """
+        names = {f.name for f in fields(cls)}
+        required = {f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING}
+        missing = sorted(required - set(data))
+        if missing:
+            raise ValueError(f"not an evaluation report: no {missing[0]!r} (fields: {sorted(required)})")
+        results = tuple(
+            EpisodeResult(**{**r, "cell": tuple(r["cell"]) if r.get("cell") is not None else None})
+            for r in data["results"]
+        )
+        return cls(**{**{k: v for k, v in data.items() if k in names}, "results": results})
+
+
+def _success_by_tag(results: Sequence[EpisodeResult]) -> dict[str, dict[str, float]]:
+    """``{tag: {str(value): rate}}``, values in order of first appearance."""
+    groups: dict[str, dict[str, list[bool]]] = {}
+    for r in results:
+        for tag, value in r.tags.items():
+            groups.setdefault(tag, {}).setdefault(str(value), []).append(r.success)
+    return {tag: {v: float(np.mean(s)) for v, s in by.items()} for tag, by in groups.items()}
+
+
+def _make_kwargs(
+    env_kwargs: Mapping[str, Any] | None, max_episode_steps: int | None, protocols: Sequence[EpisodeProtocol]
+) -> dict[str, Any]:
+    """The evaluation env's ``gym.make`` keywords: the caller's, the protocols', the evaluation workspace."""
+    kwargs = dict(env_kwargs or {})
+    if kwargs.get("workspace", "evaluation") != "evaluation":
+        raise ValueError(f"evaluation runs on the 'evaluation' workspace, got workspace={kwargs['workspace']!r}")
+    kwargs["workspace"] = "evaluation"
+    for p in protocols:
+        for key, value in p.env_kwargs().items():
+            if key in kwargs and kwargs[key] != value:
+                raise ValueError(f"protocol {p.name!r} sets gym.make {key}={value!r}, env_kwargs has {kwargs[key]!r}")
+            kwargs[key] = value
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = max_episode_steps
+    return kwargs
+
+
+def _load(policy: str | Policy, env: gym.Env, seed: int, device: str | None) -> LoadedPolicy:
+    """A ``--policy`` string loaded for ``env``, or a callable taken as it is."""
+    if isinstance(policy, str):
+        return load_policy(policy, env, seed, device)
+    return LoadedPolicy(env, policy, "callable", getattr(policy, "__name__", type(policy).__name__))
+
+
+class _EpisodeRunner:
+    """One long-lived evaluation env and policy running planned episodes (in-process, or as a Ray actor).
+
+    An episode depends only on its :class:`EvalEpisode`: the env is reset with its seed, the
+    policy reset and reseeded with it, the protocols' per-episode state cleared. So the
+    results do not depend on which runner ran which episodes.
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        kwargs: Mapping[str, Any],
+        policy: str | Policy,
+        seed: int,
+        device: str | None,
+        protocols: Sequence[EpisodeProtocol],
+    ) -> None:
+        self.base = gym.make(env_id, **kwargs)
+        self.env = self.base
+        loaded = _load(policy, self.base, seed, device)
+        self.env, self.act, self.kind, self.spec = loaded.env, loaded.policy, loaded.kind, loaded.spec
+        self.protocols = list(protocols)
+
+    def close(self) -> None:
+        """Close the env."""
+        self.env.close()
+
+    def run(self, ep: EvalEpisode) -> EpisodeResult:
+        """Run one planned episode to its end."""
+        env, act = self.env, self.act
+        obs, _ = env.reset(seed=ep.seed, options={keys.OPT_OBJECT_POSES: ep.object_poses, **ep.options})
+        if hasattr(act, "reset"):
+            act.reset()
+        if hasattr(act, "reseed"):
+            act.reseed(ep.seed)
+        for p in self.protocols:
+            p.on_reset(env, ep, obs)
+        first, steps = None, 0
+        while True:
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            steps += 1
+            if first is None and info[keys.IS_SUCCESS]:
+                first = steps
+            for p in self.protocols:
+                p.on_step(env, ep, steps, obs, info)
+            if terminated or truncated:
+                break
+        return EpisodeResult(
+            {k: np.asarray(v).tolist() for k, v in ep.object_poses.items()},
+            first is not None,
+            steps,
+            first,
+            ep.cell,
+            ep.seed,
+            dict(ep.tags),
+            {p.name: p.episode_record() for p in self.protocols},
+        )
+
+
+def plan_episodes(
+    env: gym.Env, episodes: int, seed: int, grid: int | None, protocols: Sequence[EpisodeProtocol] = ()
+) -> list[EvalEpisode]:
+    """The run's episodes: the random or grid configurations, rewritten by each protocol in turn.
+
+    Configuration ``i`` resets with ``seed + i``; the protocols' plans are renumbered in order.
+    """
+    if grid is None:
+        cells: list[tuple[int, int] | None] = [None] * episodes
+        configs = evaluation_configurations(env, episodes, seed)
+    else:
+        cells, configs = map(list, zip(*grid_configurations(env, grid), strict=True))
+    plan = [
+        EvalEpisode(i, seed + i, poses, cell=cell) for i, (cell, poses) in enumerate(zip(cells, configs, strict=True))
+    ]
+    for p in protocols:
+        plan = [dataclasses.replace(e, index=i) for i, e in enumerate(p.plan(env, plan))]
+    return plan
 
 
 def evaluate(
@@ -447,6 +610,9 @@ def evaluate(
     heatmap: str | Path | None = None,
     progress: bool = True,
     grid: int | None = None,
+    protocols: Sequence[EpisodeProtocol] = (),
+    workers: int = 1,
+    ray_address: str | None = None,
 ) -> EvalReport:
     """Run ``policy`` for ``episodes`` episodes on the fixed configurations of ``env_id``.
 
@@ -454,8 +620,9 @@ def evaluate(
         env_id: a registered DemoGen id.
         policy: a ``--policy`` string (see :func:`load_policy`) or an ``obs -> action`` callable.
         episodes: number of random configurations (50 by default); with ``grid`` it may only
-            be ``grid ** 2``.
-        seed: seeds the configurations (episode ``i`` resets with ``seed + i``) and the policy.
+            be ``grid ** 2``. Protocols may expand them (``YawOffsets``: one run per offset).
+        seed: seeds the configurations (configuration ``i`` resets with ``seed + i``) and the
+            policy (reseeded with the episode's reset seed at every episode start).
         env_kwargs: extra ``gym.make`` arguments (the workspace is always ``evaluation``).
         max_episode_steps: episode limit (the task's own by default).
         device: torch device for DP3 checkpoints.
@@ -463,13 +630,19 @@ def evaluate(
         heatmap: write the success-per-position picture here.
         progress: show a progress bar.
         grid: evaluate on the uniform ``grid x grid`` grid per object instead of random draws.
+        protocols: episode protocols (:mod:`demogen_gym.evaluation_protocols`), applied in order.
+        workers: run the episodes on this many Ray workers (one env and policy each); the
+            report is the same for any number (but for ``seconds`` and ``workers``).
+        ray_address: join this Ray cluster instead of starting a local one.
 
     Raises:
         PolicySpecError: for an unusable policy string.
         CheckpointError: for an unusable or other-task checkpoint.
+        ProtocolError: for a protocol that does not fit the env.
         ValueError: for ``episodes <= 0``, ``grid <= 0``, ``episodes`` other than
-            ``grid ** 2`` or a non-evaluation workspace.
+            ``grid ** 2``, ``workers <= 0`` or a non-evaluation workspace.
         WorkspaceError: if the objects overlap at a grid cell.
+        DemoGenError: ``workers > 1`` without Ray installed.
     """
     if grid is not None:
         if grid <= 0:
@@ -481,63 +654,67 @@ def evaluate(
         episodes = 50
     if episodes <= 0:
         raise ValueError(f"episodes must be positive, got {episodes}")
-    kwargs = dict(env_kwargs or {})
-    if kwargs.get("workspace", "evaluation") != "evaluation":
-        raise ValueError(f"evaluation runs on the 'evaluation' workspace, got workspace={kwargs['workspace']!r}")
-    kwargs["workspace"] = "evaluation"
-    if max_episode_steps is not None:
-        kwargs["max_episode_steps"] = max_episode_steps
-    base = gym.make(env_id, **kwargs)
-    env = base
-    try:
-        if grid is None:
-            cells: list[tuple[int, int] | None] = [None] * episodes
-            configs = evaluation_configurations(base, episodes, seed)
+    if workers <= 0:
+        raise ValueError(f"workers must be positive, got {workers}")
+    protocols = list(protocols)
+    names = [p.name for p in protocols]
+    if len(set(names)) != len(names):
+        raise ValueError(f"each protocol may be given once, got {names}")
+    kwargs = _make_kwargs(env_kwargs, max_episode_steps, protocols)
+    distributed = uses_ray(workers, ray_address)
+    if distributed:
+        start_ray(workers, ray_address)  # a missing extra is said before any work
+    with ExitStack() as stack:
+        if distributed:
+            # The driver only plans: its env is closed before the workers start theirs.
+            planner = gym.make(env_id, **kwargs)
+            try:
+                plan = plan_episodes(planner, episodes, seed, grid, protocols)
+                limit = planner.spec.max_episode_steps if planner.spec is not None else None
+                workspace = planner.unwrapped.workspace.to_list()
+                # Loaded once here too: a bad policy fails in one line before any worker starts.
+                loaded = _load(policy, planner, seed, device)
+                kind_spec = loaded.kind, loaded.spec
+            finally:
+                planner.close()
+            init = (env_id, kwargs, policy, seed, device, protocols)
+            pool = stack.enter_context(actor_pool(_EpisodeRunner, workers, ray_address, init))
+            t0 = time.perf_counter()
+            # ActorPool.map returns the episodes' results in plan order.
+            results_iter = pool.map(lambda actor, ep: actor.run.remote(ep), plan)
         else:
-            cells, configs = map(list, zip(*grid_configurations(base, grid), strict=True))
-        if isinstance(policy, str):
-            loaded = load_policy(policy, base, seed, device)
-        else:
-            loaded = LoadedPolicy(base, policy, "callable", getattr(policy, "__name__", type(policy).__name__))
-        env, act = loaded.env, loaded.policy
+            runner = _EpisodeRunner(env_id, kwargs, policy, seed, device, protocols)
+            stack.callback(runner.close)
+            plan = plan_episodes(runner.base, episodes, seed, grid, protocols)
+            limit = runner.base.spec.max_episode_steps if runner.base.spec is not None else None
+            workspace = runner.base.unwrapped.workspace.to_list()
+            kind_spec = runner.kind, runner.spec
+            t0 = time.perf_counter()
+            results_iter = (runner.run(ep) for ep in plan)
         results = []
-        bar = tqdm(configs, desc=f"evaluate {loaded.spec} on {env_id}", disable=not progress, unit="ep")
-        t0 = time.perf_counter()
-        for i, poses in enumerate(bar):
-            obs, _ = env.reset(seed=seed + i, options={keys.OPT_OBJECT_POSES: poses})
-            if hasattr(act, "reset"):
-                act.reset()
-            first, steps = None, 0
-            while True:
-                obs, _, terminated, truncated, info = env.step(act(obs))
-                steps += 1
-                if first is None and info[keys.IS_SUCCESS]:
-                    first = steps
-                if terminated or truncated:
-                    break
-            results.append(
-                EpisodeResult(
-                    {k: np.asarray(v).tolist() for k, v in poses.items()}, first is not None, steps, first, cells[i]
-                )
-            )
+        bar = tqdm(results_iter, total=len(plan), desc=f"evaluate {kind_spec[1]} on {env_id}", disable=not progress)
+        for result in bar:
+            results.append(result)
             bar.set_postfix(success=f"{np.mean([r.success for r in results]):.2f}")
         bar.close()
-        out = EvalReport(
-            env_id=env_id,
-            policy=loaded.spec,
-            policy_kind=loaded.kind,
-            episodes=episodes,
-            seed=seed,
-            max_episode_steps=base.spec.max_episode_steps if base.spec is not None else None,
-            success_rate=float(np.mean([r.success for r in results])),
-            seconds=time.perf_counter() - t0,
-            results=tuple(results),
-            workspace=base.unwrapped.workspace.to_list(),
-            grid=grid,
-            cell_success_rate=None if grid is None else _cell_rates(results, grid).tolist(),
-        )
-    finally:
-        env.close()
+        seconds = time.perf_counter() - t0
+    out = EvalReport(
+        env_id=env_id,
+        policy=kind_spec[1],
+        policy_kind=kind_spec[0],
+        episodes=len(plan),
+        seed=seed,
+        max_episode_steps=limit,
+        success_rate=float(np.mean([r.success for r in results])),
+        seconds=seconds,
+        results=tuple(results),
+        workspace=workspace,
+        grid=grid,
+        cell_success_rate=None if grid is None else _cell_rates(results, grid).tolist(),
+        success_by_tag=_success_by_tag(results),
+        protocols={p.name: p.summary(results) for p in protocols},
+        workers=workers,
+    )
     if report is not None:
         Path(report).parent.mkdir(parents=True, exist_ok=True)
         Path(report).write_text(json.dumps(out.to_json(), indent=1))
@@ -655,6 +832,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--env-kwargs", default="{}", help="JSON dict of extra gym.make arguments")
     parser.add_argument("--max-episode-steps", type=int, default=None, help="episode limit (the task's by default)")
     parser.add_argument("--device", default=None, help="torch device for DP3 (CUDA when available)")
+    parser.add_argument(
+        "--yaw-offsets",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="DEG",
+        help="run every configuration once per yaw offset (degrees) of all objects (out of the yaw range)",
+    )
+    parser.add_argument(
+        "--disturb", type=int, default=None, metavar="K", help="move the first object K times per episode (ADR)"
+    )
+    parser.add_argument(
+        "--disturb-radius", type=float, default=None, metavar="M", help="distance of each disturbance (m, 0.05)"
+    )
+    parser.add_argument("--obstacles", default=None, metavar="FILE", help="add these obstacles to the simulation")
+    add_worker_args(parser)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     env_kwargs = env_kwargs_arg(parser, args.env_kwargs)
@@ -665,6 +858,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--grid {args.grid} runs {args.grid**2} episodes; drop --episodes")
     non_negative_arg(parser, "--seed", args.seed)
     positive_arg(parser, "--max-episode-steps", args.max_episode_steps)
+    positive_arg(parser, "--workers", args.workers)
+    if args.disturb_radius is not None and args.disturb is None:
+        parser.error("--disturb-radius needs --disturb K")
+    protocols: list[EpisodeProtocol] = []
+    try:  # the protocols check their arguments: a bad value is a one-line usage error
+        if args.yaw_offsets is not None:
+            protocols.append(YawOffsets(args.yaw_offsets))
+        if args.disturb is not None:
+            radius = {} if args.disturb_radius is None else {"radius": args.disturb_radius}
+            protocols.append(Disturbances(args.disturb, **radius))
+        if args.obstacles is not None:
+            protocols.append(ObstacleCourse(args.obstacles))
+    except ProtocolError as err:
+        parser.error(str(err))
 
     def body() -> int:
         # Checked before the run: a report that cannot be written would lose the whole run.
@@ -684,11 +891,18 @@ def main(argv: list[str] | None = None) -> int:
             args.heatmap,
             not args.no_progress,
             args.grid,
+            protocols,
+            args.workers,
+            args.ray_address,
         )
         print(
             f"{rep.env_id} {rep.policy}: success {rep.success_rate:.1%} of {rep.episodes} episodes "
             f"({rep.seconds:.0f} s)"
         )
+        for tag, rates in rep.success_by_tag.items():
+            print(f"  by {tag}: " + ", ".join(f"{v} {r:.1%}" for v, r in rates.items()))
+        for name, summary in rep.protocols.items():
+            print(f"  {name}: {json.dumps(summary)}")
         return 0
 
     try:

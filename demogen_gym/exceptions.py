@@ -24,6 +24,8 @@ __all__ = [
     "OutputLockedError",
     "SelfOverwriteError",
     "ConfigError",
+    "ProtocolError",
+    "LayoutError",
 ]
 
 
@@ -96,3 +98,11 @@ class SelfOverwriteError(DemoGenError, ValueError):
 
 class ConfigError(GenerationError):
     """A configuration value is not allowed; the message names the key, the value and what is allowed."""
+
+
+class ProtocolError(DemoGenError, ValueError):
+    """An evaluation protocol's argument is not allowed (or the env lacks what it needs); the message names it."""
+
+
+class LayoutError(DemoGenError, ValueError):
+    """An action or proprio layout is malformed, or a vector does not fit it; the message names the part."""

@@ -47,6 +47,7 @@ def make_task_env(
     terminate_on_success: bool = True,
     render_mode: str | None = None,
     show_arm: bool = False,
+    obstacles: str | Sequence[Mapping[str, Any]] | None = None,
 ) -> gym.Env:
     """The unwrapped task env of ``env_id`` (raw depth observations), MetaWorld or robosuite.
 
@@ -67,6 +68,7 @@ def make_task_env(
             terminate_on_success=terminate_on_success,
             render_mode=render_mode,
             show_arm=show_arm,
+            obstacles=obstacles,
         )
     from demogen_gym.envs.metaworld_env import MetaWorldTaskEnv
 
@@ -79,6 +81,7 @@ def make_task_env(
         terminate_on_success=terminate_on_success,
         render_mode=render_mode,
         show_arm=show_arm,
+        obstacles=obstacles,
     )
 
 
@@ -111,6 +114,7 @@ def make_env(
     terminate_on_success: bool = True,
     render_mode: str | None = None,
     show_arm: bool = False,
+    obstacles: str | Sequence[Mapping[str, Any]] | None = None,
 ) -> gym.Env:
     """Entry point of the ``DemoGen/<Task>-v0`` ids, MetaWorld and robosuite.
 
@@ -128,9 +132,14 @@ def make_env(
         render_mode: ``"rgb_array"`` to render camera images.
         show_arm: let the camera see the arm's links behind the wrist (hidden by default:
             see :func:`~demogen_gym.envs.rendering.hide_arm`).
+        obstacles: static obstacles in the scene, a ``.json``/``.toml`` path or a list of
+            shape tables (:mod:`demogen_gym.generation.obstacles`); every step's
+            ``info[keys.INFO_OBSTACLE_CONTACTS]`` counts their contacts.
 
     Returns:
         The wrapped env; ``env.unwrapped`` is the task env.
     """
-    env = make_task_env(task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm)
+    env = make_task_env(
+        task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm, obstacles
+    )
     return point_cloud_stack(env, num_points, crop, dbscan)

@@ -21,7 +21,7 @@ from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import SawyerTask
-from demogen_gym.generation.obstacles import ContactCounter, Shape, add_to_spec, load_obstacles
+from demogen_gym.generation.obstacles import Shape, add_to_spec
 from demogen_gym.pose import (
     TOP_DOWN_QUAT,
     canonical_quat,
@@ -109,7 +109,7 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
     hidden_arm = ("base", "right_l6")
 
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        cls = _metaworld_subclass(self.task, self.camera)
+        cls = _metaworld_subclass(self.task, self.camera, self.obstacles)
         self._mw = cls(width=self.camera.width, height=self.camera.height)
         self._mw._set_task_called = True  # we place objects ourselves, not via set_task
         self._mw._partially_observable = False
@@ -158,6 +158,7 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         self._mw.reset()
         self.task.place(self._mw, poses)
         mujoco.mj_forward(self.model, self.data)
+        self._obstacle_step_start()
         self._gripper_command = -1.0
         self._target_quat = np.asarray(TOP_DOWN_QUAT)
         return self._observe(), self._info(clipped=False)
@@ -168,7 +169,16 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         R = quat_to_matrix(self._target_quat)
         self.data.mocap_pos[0] = pos - R @ self.tcp_offset
         self.data.mocap_quat[0] = self._target_quat
-        self._mw.do_simulation([self._gripper_command, -self._gripper_command], n_frames=self._mw.frame_skip)
+        ctrl = [self._gripper_command, -self._gripper_command]
+        if self._obstacle_contacts is None:
+            self._mw.do_simulation(ctrl, n_frames=self._mw.frame_skip)
+        else:
+            # Substep by substep, to count a touch that is over by the end of the step
+            # (the same physics: mj_step with nstep=n is n single steps).
+            self._obstacle_step_start()
+            for _ in range(self._mw.frame_skip):
+                self._mw.do_simulation(ctrl, n_frames=1)
+                self._obstacle_substep()
         mujoco.mj_forward(self.model, self.data)
         info = self._info(clipped=clipped)
         info[keys.EE_TARGET] = np.concatenate([pos, self._target_quat])
@@ -188,4 +198,5 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
             keys.IS_SUCCESS: self.task.is_success(self._mw, self._gripper_command),
             keys.OBJECT_POSES: self.object_poses(),
             keys.ACTION_CLIPPED: clipped,
+            keys.INFO_OBSTACLE_CONTACTS: self.obstacle_contacts,
         }

@@ -22,6 +22,7 @@ the canonical w >= 0 sign would flip with every small tilt.)
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -35,6 +36,7 @@ from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.registry import ENVS, ids_of_backend, register_envs
 from demogen_gym.envs.rendering import HIDDEN_GROUP, cheapen_visuals
 from demogen_gym.envs.task import Task
+from demogen_gym.generation.obstacles import Shape, add_to_mjcf
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import (
     POS,
@@ -270,8 +272,8 @@ def _controller_config(kp: float) -> dict[str, Any]:
     return cfg
 
 
-def _robosuite_subclass(task: RobosuiteTask, camera: CameraSpec) -> type:
-    """A subclass of the task's robosuite env whose model has our camera and fixed-size objects."""
+def _robosuite_subclass(task: RobosuiteTask, camera: CameraSpec, obstacles: tuple[Shape, ...] = ()) -> type:
+    """A subclass of the task's robosuite env whose model has our camera, fixed-size objects and obstacles."""
     from robosuite.environments.base import REGISTERED_ENVS
 
     base = REGISTERED_ENVS[task.robosuite_env]
@@ -294,6 +296,7 @@ def _robosuite_subclass(task: RobosuiteTask, camera: CameraSpec) -> type:
             for geom in body.iter("geom"):
                 if geom.get("type", "box") == "box":
                     geom.set("size", " ".join([f"{obj.half_size}"] * 3))
+        add_to_mjcf(self.model.worldbody, self.model.asset, obstacles, group=1)  # group 1: rendered
 
     # The metaclass registers every subclass by name; a private name keeps robosuite's own.
     return type(f"_DemoGen{base.__name__}", (base,), {"_load_model": _load_model})
@@ -352,8 +355,11 @@ class _ControlLoop:
             and all(robot._enabled_parts.get(name, False) for name in parts)
         )
 
-    def step(self, action: NDArray[np.float64]) -> None:
-        """Advance the simulation by one control step under ``action`` (arm joint targets, gripper)."""
+    def step(self, action: NDArray[np.float64], after_substep: Callable[[], None] | None = None) -> None:
+        """Advance the simulation by one control step under ``action`` (arm joint targets, gripper).
+
+        ``after_substep`` is called after every physics substep (the obstacle contact count).
+        """
         rs = self._rs
         # Looked up every step: robosuite's reset builds new controllers.
         arm = rs.robots[0].part_controllers[self._arm_name]
@@ -379,6 +385,8 @@ class _ControlLoop:
                 arm.torques = torques
                 data.ctrl[actuators] = np.minimum(np.maximum(torques, low), high)  # np.clip, less its overhead
             mujoco.mj_step2(model, data)
+            if after_substep is not None:
+                after_substep()
         rs.cur_time += rs.control_timestep
 
 
@@ -440,15 +448,18 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         kp: float = 300.0,
         ik_iterations: int = 20,
         show_arm: bool = False,
+        obstacles: str | Sequence[Mapping[str, Any]] | None = None,
     ) -> None:
         self.metadata = {**self.metadata, "render_fps": control_freq}
         self._control_freq = control_freq
         self._kp = kp
         self._ik_iterations = ik_iterations
-        super().__init__(task, workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm)
+        super().__init__(
+            task, workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm, obstacles=obstacles
+        )
 
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        cls = _robosuite_subclass(self.task, self.camera)
+        cls = _robosuite_subclass(self.task, self.camera, self.obstacles)
         # No robosuite cameras or renderers (we render ourselves: the SceneRenderer of the
         # base class is the env's only GL context, freed in its own context whenever the
         # env goes, which robosuite's MjRenderContext.__del__ does not do); no hard reset, so
@@ -536,6 +547,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         self._target_quat = np.asarray(TOP_DOWN_QUAT)
         self._joint_targets = None
         self._gripper_command = -1.0
+        self._obstacle_step_start()
         info = self._info(clipped=False)
         info.update({INFO_IK_ERROR: 0.0, INFO_IK_ORIENTATION_ERROR: 0.0, INFO_IK_REACHED: True})
         return self._observe(), info
@@ -552,9 +564,12 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         self._joint_targets = result.joint_targets
         rs_action = np.concatenate([result.joint_targets, [self._gripper_command]])
         if self._control_loop is not None:
-            self._control_loop.step(rs_action)
+            self._obstacle_step_start()
+            self._control_loop.step(rs_action, after_substep=self._obstacle_substep)
         else:
+            self._obstacle_step_start()  # robosuite's own loop: the contacts at the step's end only
             self._rs.step(rs_action)
+            self._obstacle_substep()
         info = self._info(clipped=clipped)
         info[keys.EE_TARGET] = target
         info[INFO_IK_ERROR] = result.position_error
@@ -576,6 +591,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
             keys.IS_SUCCESS: self.task.is_success(self._rs),
             keys.OBJECT_POSES: self.object_poses(),
             keys.ACTION_CLIPPED: clipped,
+            keys.INFO_OBSTACLE_CONTACTS: self.obstacle_contacts,
         }
 
 

@@ -1,0 +1,172 @@
+"""Obstacle augmentation (#14.2): shapes, the sim's obstacles and contacts, fused clouds, planning clearance."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from demogen_gym import keys
+from demogen_gym.camera import backproject
+from demogen_gym.exceptions import ConfigError
+from demogen_gym.generation.obstacles import (
+    Box,
+    Cone,
+    Cylinder,
+    load_obstacles,
+    obstacles_to_json,
+    overlapping_obstacle,
+    visible_points,
+)
+from demogen_gym.generation.visibility import PinholeCamera
+
+# A wall between PickCube's start pose (0, 0.6, 0.15) and the near half of its workspace.
+WALL = {"type": "box", "low": [-0.06, 0.45, 0.0], "high": [0.06, 0.48, 0.1]}
+SHAPES = [
+    WALL,
+    {"type": "cylinder", "centre": [0.18, 0.62, 0.05], "radius": 0.03, "height": 0.1},
+    {"type": "cone", "base": [-0.18, 0.62, 0.0], "radius": 0.04, "height": 0.1},
+]
+
+
+# --- shapes ---------------------------------------------------------------------------
+@pytest.mark.parametrize("shape", load_obstacles(SHAPES), ids=lambda s: s.kind)
+def test_distance_to_the_solid_matches_open3d_on_its_mesh(shape):
+    """The planner's analytic distance equals open3d's signed distance to the shape's mesh (0 inside)."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(shape.mesh()))
+    centre = np.asarray(shape.mesh().get_center())
+    pts = centre + np.random.default_rng(0).uniform(-0.12, 0.12, (2000, 3))
+    expected = np.maximum(scene.compute_signed_distance(o3d.core.Tensor(pts.astype(np.float32))).numpy(), 0.0)
+    got = shape.distance(pts)
+    # The meshes are polygons (a cone of 32 sides, a cylinder of 64): up to R (1 - cos(pi/n)) apart.
+    assert np.abs(got - expected).max() < 3e-4
+    assert (got == 0).sum() > 20 and (got > 0.05).sum() > 20  # points inside and well outside
+
+
+def test_shapes_load_from_lists_tables_and_files_and_round_trip(tmp_path):
+    shapes = load_obstacles(SHAPES)
+    assert [type(s) for s in shapes] == [Box, Cylinder, Cone]
+    assert load_obstacles(json.loads(obstacles_to_json(shapes))) == shapes
+    (tmp_path / "o.json").write_text(json.dumps(SHAPES))
+    assert load_obstacles(tmp_path / "o.json") == shapes
+    (tmp_path / "o.toml").write_text(
+        "boxes = [{low = [-0.06, 0.45, 0.0], high = [0.06, 0.48, 0.1]}]\n"
+        "cylinders = [{centre = [0.18, 0.62, 0.05], radius = 0.03, height = 0.1}]\n"
+        "cones = [{base = [-0.18, 0.62, 0.0], radius = 0.04, height = 0.1}]\n"
+    )
+    assert load_obstacles(str(tmp_path / "o.toml")) == shapes
+    assert load_obstacles(None) == ()
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ([{"type": "sphere", "centre": [0, 0, 0]}], r"obstacles\[0\] must be a table with type one of"),
+        ([{"type": "cone", "base": [0, 0, 0], "radius": 0.1}], r"obstacles\[0\] \(cone\) must have exactly the keys"),
+        ([{**WALL, "low": [0, 0]}], r"obstacles\[0\].low must be \[x, y, z\]"),
+        ([{"type": "cylinder", "centre": [0, 0, 0], "radius": -1, "height": 1}], r"obstacles\[0\].radius must be a posi"),
+        ([{**WALL, "high": [-0.1, 0.5, 0.1]}], r"box low must be < high on every axis"),
+        ({"boxes": [{"low": [0, 0, 0]}]}, r"obstacles.boxes\[0\] \(box\) must have exactly the keys"),
+        ({"spheres": []}, r"unknown obstacles keys \['spheres'\]"),
+        ("missing.json", r"obstacles file 'missing.json' does not exist"),
+    ],
+)
+def test_bad_shapes_fail_in_one_line_naming_the_entry(spec, message):
+    with pytest.raises(ConfigError, match=message):
+        load_obstacles(spec)
+
+
+def test_bad_obstacle_file_is_named(tmp_path):
+    (tmp_path / "o.json").write_text("[{")
+    with pytest.raises(ConfigError, match=r"o.json' is not valid JSON"):
+        load_obstacles(tmp_path / "o.json")
+    (tmp_path / "o.yaml").write_text("[]")
+    with pytest.raises(ConfigError, match=r"must end in .json or .toml"):
+        load_obstacles(tmp_path / "o.yaml")
+
+
+# --- the simulation -------------------------------------------------------------------
+def _drive(env, target, steps):
+    """Command one EE target (top-down, gripper open) for ``steps``; the EE path and per-step contacts."""
+    obs, info = env.reset(seed=0, options={"object_poses": {"cube": [0.15, 0.38, 0.02, 1, 0, 0, 0]}})
+    assert info[keys.INFO_OBSTACLE_CONTACTS] == 0
+    path, contacts = [], []
+    for _ in range(steps):
+        action = np.concatenate([target, obs["agent_pos"][3:7], [-1.0]])
+        obs, _, _, _, info = env.step(action)
+        path.append(obs["agent_pos"][:3])
+        contacts.append(info[keys.INFO_OBSTACLE_CONTACTS])
+    return np.array(path), np.array(contacts)
+
+
+def test_obstacle_is_a_static_geom_that_blocks_the_hand_and_counts_contacts(make_env):
+    """Driven into the wall the hand stops at it and every step there counts contacts; without it, none."""
+    # A block 6 cm thick (the mocap weld pushes a hand through a thin wall in time).
+    block = {"type": "box", "low": [-0.06, 0.44, 0.0], "high": [0.06, 0.5, 0.1]}
+    into_wall = np.array([0.0, 0.47, 0.05])
+    env = make_env("DemoGen/PickCube-v0", obstacles=[block])
+    path, contacts = _drive(env, into_wall, 50)
+    assert contacts.dtype.kind == "i" and contacts[:3].max() == 0 and contacts[5:].min() >= 1
+    assert path[:, 2].min() > 0.08  # held at the block's top (the open fingers straddle its edge)
+    plain = make_env("DemoGen/PickCube-v0")
+    free_path, free_contacts = _drive(plain, into_wall, 50)
+    assert free_contacts.max() == 0
+    assert free_path[-1, 2] < 0.05  # without the wall the hand goes down through where it stood
+    # A motion clear of the wall never touches it.
+    _, clear = _drive(env, np.array([0.2, 0.6, 0.1]), 30)
+    assert clear.max() == 0
+
+
+def test_obstacle_file_reaches_gym_make_and_its_spec(make_env, tmp_path):
+    path = tmp_path / "obstacles.json"
+    path.write_text(json.dumps(SHAPES))
+    env = make_env("DemoGen/PickCube-v0", obstacles=str(path))
+    assert env.unwrapped.obstacles == load_obstacles(SHAPES)
+    assert env.spec.kwargs["obstacles"] == str(path)
+    assert len(env.unwrapped._obstacle_contacts.geom_ids) == 3
+
+
+def test_reset_keeps_sampled_objects_off_the_obstacles(make_env):
+    # A block over the middle of the cube's range: plain resets put the cube there often.
+    block = {"type": "box", "low": [-0.1, 0.44, 0.0], "high": [0.1, 0.64, 0.05]}
+    env = make_env("DemoGen/PickCube-v0", obstacles=[block])
+    shapes = env.unwrapped.obstacles
+    for seed in range(30):
+        _, info = env.reset(seed=seed)
+        assert overlapping_obstacle(shapes, info[keys.OBJECT_POSES]["cube"], 0.03) is None
+        assert info[keys.INFO_OBSTACLE_CONTACTS] == 0
+
+
+def test_the_camera_sees_what_the_ray_cast_predicts(make_env):
+    """visible_points (one ray per pixel) gives the obstacle pixels the sim renders, at the same density."""
+    env = make_env("DemoGen/PickCube-v0", obstacles=SHAPES)
+    env.reset(seed=0, options={"object_poses": {"cube": [0.15, 0.38, 0.02, 1, 0, 0, 0]}})
+    u = env.unwrapped
+    depth = u._observe()[keys.DEPTH]
+    rendered = backproject(depth, u.camera_intrinsics, u.camera_extrinsics)
+    rendered = rendered[u.task.crop.contains(rendered)]  # the point-cloud pipeline's crop (drops the table)
+    on = np.min([s.distance(rendered) for s in u.obstacles], axis=0) < 0.002
+    camera = PinholeCamera(u.camera_intrinsics, u.camera_extrinsics, u.camera.width, u.camera.height)
+    predicted = visible_points(u.obstacles, camera, u.task.crop)
+    assert abs(len(predicted) - on.sum()) <= 0.05 * on.sum()
+    from scipy.spatial import cKDTree
+
+    assert np.median(cKDTree(rendered[on]).query(predicted)[0]) < 0.002
+
+
+def test_robosuite_lift_adds_the_obstacles_and_counts_contacts(make_env):
+    wall = {"type": "box", "low": [-0.12, -0.06, 0.8], "high": [-0.09, 0.06, 0.9]}
+    env = make_env("DemoGen/RobosuiteLift-v0", obstacles=[wall])
+    obs, info = env.reset(seed=0)
+    assert info[keys.INFO_OBSTACLE_CONTACTS] == 0
+    contacts = []
+    for _ in range(40):
+        action = np.concatenate([[-0.105, 0.0, 0.83], obs["agent_pos"][3:7], [-1.0]])
+        obs, _, _, _, info = env.step(action)
+        contacts.append(info[keys.INFO_OBSTACLE_CONTACTS])
+    assert max(contacts) >= 1
+    assert obs["agent_pos"][2] > 0.9 - 0.01
