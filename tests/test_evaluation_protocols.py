@@ -259,3 +259,20 @@ def test_evaluate_cli_prints_success_per_yaw_offset(capsys):
     )
     out = capsys.readouterr().out
     assert "by yaw_offset: 0.0 " in out and "60.0 " in out
+
+
+def test_obstacle_course_counts_the_robots_contacts_in_the_simulator(tmp_path):
+    # A slab over the whole evaluation range between the arm's start height and the cube: every
+    # descent to the cube touches it; a box in a far corner of the table is never touched.
+    slab, far = tmp_path / "slab.json", tmp_path / "far.json"
+    slab.write_text(json.dumps([{"type": "box", "low": [-0.3, 0.3, 0.07], "high": [0.3, 0.8, 0.09]}]))
+    far.write_text(json.dumps([{"type": "box", "low": [0.4, 0.85, 0.0], "high": [0.45, 0.9, 0.05]}]))
+    reports = {
+        name: evaluate(ENV, "expert", 2, seed=0, max_episode_steps=40, progress=False, protocols=[ObstacleCourse(p)])
+        for name, p in (("slab", slab), ("far", far))
+    }
+    hit, clear = reports["slab"].protocols["obstacles"], reports["far"].protocols["obstacles"]
+    assert hit["contact_fraction"] == 1.0 and hit["mean_contacts"] > 0 and hit["avoided"] == 0
+    assert clear["contact_fraction"] == 0.0 and clear["mean_contacts"] == 0 and clear["avoided"] == 2
+    for r in reports["slab"].results:
+        assert r.extra["obstacles"]["contacts"] >= r.extra["obstacles"]["contact_steps"] > 0
