@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import SawyerTask
 from demogen_gym.generation.obstacles import Shape, add_to_spec
@@ -140,14 +141,14 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         right, left = self.data.body("rightclaw").xpos, self.data.body("leftclaw").xpos
         return float(np.clip(np.linalg.norm(right - left) / 0.1, 0.0, 1.0))
 
-    def privileged_state(self) -> dict[str, Any]:
-        """Simulator state for scripted experts: object poses, EE pose, task extras."""
-        return {
-            keys.OBJECT_POSES: self.object_poses(),
-            keys.STATE_EE_POSE: self.ee_pose(),
-            keys.STATE_GRIPPER_OPENING: self.gripper_opening(),
+    def privileged_state(self) -> PrivilegedState:
+        """Simulator state for scripted experts: object poses, EE pose, the task's fields (its ``state_type``)."""
+        return self.task.state_type(
+            object_poses=self.object_poses(),
+            ee_pose=self.ee_pose(),
+            gripper_opening=self.gripper_opening(),
             **self.task.privileged_state(self._mw),
-        }
+        )
 
     # --- gym API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:

@@ -17,24 +17,20 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
 from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
+from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.envs.task import Task
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
 from demogen_gym.pose import (
-    AGENT_POS_HIGH,
-    AGENT_POS_LOW,
-    GRIPPER,
     POS,
     QUAT,
     TOP_DOWN_QUAT,
     canonical_quat,
-    check_action,
     matrix_to_pose,
     normalize_quat,
     pose_to_matrix,
@@ -184,19 +180,9 @@ class MujocoTaskEnv(gym.Env):
 
     def _set_spaces(self, num_objects: int) -> None:
         """The observation and action spaces every backend shares (after ``_reach_low/high``)."""
-        h, w = self.camera.height, self.camera.width
-        obs_spaces: dict[str, spaces.Space] = {
-            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
-            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (h, w), np.float32),
-        }
-        if self._rgb:
-            obs_spaces[keys.RGB] = spaces.Box(0, 255, (h, w, 3), np.uint8)
-        if self._labels:
-            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, num_objects, (h, w), np.int32)
-        self.observation_space = spaces.Dict(obs_spaces)
-        low = np.concatenate([self._reach_low, -np.ones(5)]).astype(np.float32)
-        high = np.concatenate([self._reach_high, np.ones(5)]).astype(np.float32)
-        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        labels = num_objects if self._labels else None
+        self.observation_space = observation_space(self.camera.height, self.camera.width, self._rgb, labels)
+        self.action_space = action_space(self._reach_low, self._reach_high)
 
     @property
     def object_names(self) -> tuple[str, ...]:
@@ -335,13 +321,11 @@ class MujocoTaskEnv(gym.Env):
         Returns:
             The EE target position clipped to the reachable box, and whether it was clipped.
         """
-        a = check_action(action)
-        pos = np.clip(a[POS], self._reach_low, self._reach_high)
-        norm = np.linalg.norm(a[QUAT])
-        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target
-            self._target_quat = a[QUAT] / norm
-        self._gripper_command = float(np.clip(a[GRIPPER], -1.0, 1.0))
-        return pos, bool(np.any(pos != a[POS]))
+        target = parse_action(action)
+        pos = np.clip(target.position, self._reach_low, self._reach_high)
+        self._target_quat = target.orientation(self._target_quat)
+        self._gripper_command = target.gripper
+        return pos, bool(np.any(pos != target.position))
 
     def render(self) -> NDArray | None:
         if self._renderer is None or self.render_mode is None:

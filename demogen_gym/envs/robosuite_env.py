@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.registry import ENVS, ids_of_backend, register_envs
 from demogen_gym.envs.rendering import HIDDEN_GROUP, cheapen_visuals
 from demogen_gym.envs.task import Task
@@ -520,13 +521,14 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         q1, q2 = self.data.qpos[self._finger_adr]
         return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
 
-    def privileged_state(self) -> dict[str, Any]:
-        """Simulator state for scripted experts: object poses, EE pose, gripper opening."""
-        return {
-            keys.OBJECT_POSES: self.object_poses(),
-            keys.STATE_EE_POSE: self.ee_pose(),
-            keys.STATE_GRIPPER_OPENING: self.gripper_opening(),
-        }
+    def privileged_state(self) -> PrivilegedState:
+        """Simulator state for scripted experts: object poses, EE pose, gripper opening (the task's ``state_type``)."""
+        return self.task.state_type(
+            object_poses=self.object_poses(),
+            ee_pose=self.ee_pose(),
+            gripper_opening=self.gripper_opening(),
+            **self.task.privileged_state(self._rs),
+        )
 
     # --- gym API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.camera import CameraSpec
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.exceptions import WorkspaceError
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import TOP_DOWN_QUAT  # re-exported: it was defined here before pose.py owned it
@@ -63,6 +64,9 @@ class Task(ABC):
             skill segment.
         parse_metric: what ``parse_distance`` is measured to: the object's first-frame
             ``"centre"`` or ``"nearest"`` point.
+        state_type: the :class:`~demogen_gym.envs.privileged_state.PrivilegedState`
+            (sub)class of the env's ``privileged_state()``; its fields beyond the base's are
+            what :meth:`privileged_state` returns.
     """
 
     env_id: ClassVar[str]
@@ -76,6 +80,7 @@ class Task(ABC):
     max_episode_steps: ClassVar[int]
     parse_distance: ClassVar[float] = 0.05
     parse_metric: ClassVar[str] = "centre"
+    state_type: ClassVar[type[PrivilegedState]] = PrivilegedState
 
     def __init__(self) -> None:
         self.check()
@@ -142,7 +147,7 @@ class Task(ABC):
         """
 
     def privileged_state(self, sim: Any) -> dict[str, Any]:
-        """Extra simulator state a scripted expert may read (sites, joints); none by default."""
+        """The task's fields of :attr:`state_type` (sites, joints) read from ``sim``; none by default."""
         return {}
 
 

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.envs.tasks.assembly import AssemblyState
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
 GRASP_Z = 0.012
@@ -42,15 +42,15 @@ class AssemblyExpert(WaypointExpert):
         super().reset()
         self._offset = None
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        handle = np.asarray(state[keys.STATE_RING_HANDLE], dtype=np.float64)
-        peg = state[keys.OBJECT_POSES]["peg"][:3]
+    def plan(self, state: AssemblyState) -> list[Waypoint]:
+        handle = np.asarray(state.ring_handle, dtype=np.float64)
+        peg = state.object_poses["peg"][:3]
         grasp = np.array([handle[0], handle[1], GRASP_Z])
 
-        def over_peg(ring_z: float) -> Callable[[dict[str, Any]], NDArray[np.float64]]:
-            def target(s: dict[str, Any]) -> NDArray[np.float64]:
+        def over_peg(ring_z: float) -> Callable[[AssemblyState], NDArray[np.float64]]:
+            def target(s: AssemblyState) -> NDArray[np.float64]:
                 if self._offset is None:  # first called with the ring lifted in the hand
-                    self._offset = s[keys.STATE_EE_POSE][:3] - s[keys.OBJECT_POSES]["ring"][:3]
+                    self._offset = s.ee_pose[:3] - s.object_poses["ring"][:3]
                 return np.array([peg[0], peg[1], ring_z]) + self._offset
 
             return target

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.pose import TOP_DOWN_QUAT, make_action, quat_angle, quat_slerp
 
 __all__ = ["ScriptedExpert", "Waypoint", "WaypointExpert", "OPEN", "CLOSE"]
@@ -43,7 +43,7 @@ class ScriptedExpert:
     def __call__(self, obs: Any) -> NDArray[np.float32]:
         raise NotImplementedError
 
-    def state(self) -> dict[str, Any]:
+    def state(self) -> PrivilegedState:
         """The env's privileged state (object poses, EE pose, task extras)."""
         return self.env.privileged_state()
 
@@ -62,7 +62,7 @@ class Waypoint:
         quat: EE orientation target (w, x, y, z).
     """
 
-    position: NDArray[np.float64] | Callable[[dict[str, Any]], NDArray[np.float64]]
+    position: NDArray[np.float64] | Callable[[PrivilegedState], NDArray[np.float64]]
     gripper: float
     speed: float = 0.015
     tolerance: float = 0.01
@@ -94,7 +94,7 @@ class WaypointExpert(ScriptedExpert):
         self._target: NDArray[np.float64] | None = None
         self._quat: NDArray[np.float64] | None = None
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
         """Waypoints for the episode, from the privileged state at its first step."""
         raise NotImplementedError
 
@@ -113,7 +113,7 @@ class WaypointExpert(ScriptedExpert):
 
     def __call__(self, obs: Any) -> NDArray[np.float32]:
         state = self.state()
-        ee = state[keys.STATE_EE_POSE][:3]
+        ee = state.ee_pose[:3]
         if not self._plan:
             self._plan = self.plan(state)
             self._target = ee.copy()

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.tasks.box_lid import HANDLE_HEIGHT, LID_ON_BOX_Z
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
@@ -40,18 +40,18 @@ class BoxLidExpert(WaypointExpert):
         super().reset()
         self._offset = None
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        lid = state[keys.OBJECT_POSES]["lid"][:3]
-        box = state[keys.OBJECT_POSES]["box"][:3]
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        lid = state.object_poses["lid"][:3]
+        box = state.object_poses["box"][:3]
         grasp = lid + np.array([0.0, 0.0, HANDLE_HEIGHT - GRASP_BELOW_BAR])
         ee_above_lid = HANDLE_HEIGHT - GRASP_BELOW_BAR  # EE height above top_link once grasped
         carry_z = CARRY_LID_Z + ee_above_lid
         place_z = box[2] + LID_ON_BOX_Z + PLACE_CLEARANCE + ee_above_lid
 
-        def over_box(z: float) -> Callable[[dict[str, Any]], NDArray[np.float64]]:
-            def target(s: dict[str, Any]) -> NDArray[np.float64]:
+        def over_box(z: float) -> Callable[[PrivilegedState], NDArray[np.float64]]:
+            def target(s: PrivilegedState) -> NDArray[np.float64]:
                 if self._offset is None:  # first called with the lid lifted in the hand
-                    self._offset = s[keys.STATE_EE_POSE][:2] - s[keys.OBJECT_POSES]["lid"][:2]
+                    self._offset = s.ee_pose[:2] - s.object_poses["lid"][:2]
                 return np.array([box[0] + self._offset[0], box[1] + self._offset[1], z])
 
             return target

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.tasks.button_small import BUTTON_TOP
 from demogen_gym.policies.base import CLOSE, Waypoint, WaypointExpert
 
@@ -20,8 +18,8 @@ button as pressed only past its nominal 6 cm travel, so the push must lean on th
 class ButtonSmallExpert(WaypointExpert):
     """Closed fingers over the button's centre, then a slow vertical press."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        top = state[keys.OBJECT_POSES]["button"][:3] + np.array([0.0, 0.0, BUTTON_TOP])
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        top = state.object_poses["button"][:3] + np.array([0.0, 0.0, BUTTON_TOP])
         return [
             Waypoint(top + np.array([0.0, 0.0, CLEARANCE]), CLOSE, tolerance=0.015),
             Waypoint(top - np.array([0.0, 0.0, PRESS]), CLOSE, speed=0.008, tolerance=0.01),

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
-from demogen_gym.envs.tasks.drawer_close import HANDLE_RADIUS
+from demogen_gym.envs.tasks.drawer_close import HANDLE_RADIUS, DrawerCloseState
 from demogen_gym.policies.base import CLOSE, Waypoint, WaypointExpert
 
 FINGER_FRONT = 0.023
@@ -25,11 +22,11 @@ OVERSHOOT = 0.005
 class DrawerCloseExpert(WaypointExpert):
     """Closed fingers lowered in front of the handle's bar, then a straight push along +y."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        handle = np.asarray(state[keys.STATE_HANDLE_POS], dtype=np.float64)
+    def plan(self, state: DrawerCloseState) -> list[Waypoint]:
+        handle = np.asarray(state.handle_pos, dtype=np.float64)
         contact_y = handle[1] - HANDLE_RADIUS - FINGER_FRONT
         pre = np.array([handle[0], contact_y - GAP, PUSH_HEIGHT])
-        closed = np.array([handle[0], contact_y + state[keys.STATE_DRAWER_OPENING] + OVERSHOOT, PUSH_HEIGHT])
+        closed = np.array([handle[0], contact_y + state.drawer_opening + OVERSHOOT, PUSH_HEIGHT])
         return [
             Waypoint(np.array([pre[0], pre[1], HOVER_HEIGHT]), CLOSE, tolerance=0.015),
             Waypoint(pre, CLOSE, speed=0.01, tolerance=0.01),

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
-from demogen_gym.envs.tasks.faucet_open import HANDLE_RADIUS
+from demogen_gym.envs.tasks.faucet_open import HANDLE_RADIUS, FaucetOpenState
 from demogen_gym.policies.base import CLOSE, Waypoint, WaypointExpert
 
 LEVER = 0.08
@@ -48,9 +45,9 @@ def _push_point(pivot: np.ndarray, angle: float, clearance: float) -> np.ndarray
 class FaucetOpenExpert(WaypointExpert):
     """Closed fingers lowered beside the handle, then pushed along its arc to about 95 degrees."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        pivot = np.asarray(state[keys.STATE_HANDLE_PIVOT], dtype=np.float64)
-        start = float(state[keys.STATE_HANDLE_ANGLE])
+    def plan(self, state: FaucetOpenState) -> list[Waypoint]:
+        pivot = np.asarray(state.handle_pivot, dtype=np.float64)
+        start = float(state.handle_angle)
         pre = _push_point(pivot, start, GAP)
         waypoints = [
             Waypoint(np.array([pre[0], pre[1], HOVER_HEIGHT]), CLOSE, tolerance=0.015),

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
-from demogen_gym.envs.tasks.handle_press import HANDLE_TRAVEL
+from demogen_gym.envs.tasks.handle_press import HANDLE_TRAVEL, HandlePressState
 from demogen_gym.policies.base import CLOSE, Waypoint, WaypointExpert
 
 LEVER_OFFSET = 0.044
@@ -26,8 +23,8 @@ OVERSHOOT = 0.01
 class HandlePressExpert(WaypointExpert):
     """Closed fingers over the lever just behind its grip, then a slow vertical press through its travel."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        grip = np.asarray(state[keys.STATE_GRIP_TOP], dtype=np.float64)
+    def plan(self, state: HandlePressState) -> list[Waypoint]:
+        grip = np.asarray(state.grip_top, dtype=np.float64)
         lever = grip + np.array([0.0, LEVER_OFFSET, -LEVER_DROP])
         return [
             Waypoint(lever + np.array([0.0, 0.0, CLEARANCE]), CLOSE, tolerance=0.015),

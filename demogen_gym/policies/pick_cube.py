@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
 
 class PickCubeExpert(WaypointExpert):
     """Top-down grasp of the cube's centre, then a 12 cm lift."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        cube = state[keys.OBJECT_POSES]["cube"][:3]
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        cube = state.object_poses["cube"][:3]
         above = cube + np.array([0.0, 0.0, 0.10])
         grasp = cube.copy()
         # Loose tolerances: towards the far edge of the range the arm creeps the last

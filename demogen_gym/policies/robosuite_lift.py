@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
 __all__ = ["RobosuiteLiftExpert"]
@@ -15,8 +13,8 @@ __all__ = ["RobosuiteLiftExpert"]
 class RobosuiteLiftExpert(WaypointExpert):
     """Top-down grasp of the cube's centre with the Panda, then a 15 cm lift."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        cube = state[keys.OBJECT_POSES]["cube"][:3]
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        cube = state.object_poses["cube"][:3]
         above = cube + np.array([0.0, 0.0, 0.10])
         return [
             Waypoint(above, OPEN, tolerance=0.01),

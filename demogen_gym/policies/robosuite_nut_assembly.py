@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.robosuite_env import NUT_HANDLE_OFFSET, NUT_REST_Z, PEG_TOP
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 from demogen_gym.pose import POS, QUAT, TOP_DOWN_QUAT, quat_multiply, quat_to_matrix, quat_to_yaw, yaw_quat
@@ -35,9 +34,9 @@ class RobosuiteNutAssemblyExpert(WaypointExpert):
     still threaded (the hole leaves 6.75 mm each side).
     """
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        nut = state[keys.OBJECT_POSES]["nut"]
-        peg = state[keys.OBJECT_POSES]["peg"][POS]
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        nut = state.object_poses["nut"]
+        peg = state.object_poses["peg"][POS]
         handle = nut[POS] + quat_to_matrix(nut[QUAT]) @ np.array([NUT_HANDLE_OFFSET, 0.0, 0.0])
         handle[2] = NUT_REST_Z
         # Fingers close across the handle: the gripper turns with the nut's yaw.
@@ -46,12 +45,12 @@ class RobosuiteNutAssemblyExpert(WaypointExpert):
         # Over the peg the ring must be square to it: turn by the yaw left over modulo 90°.
         place_quat = tuple(quat_multiply(yaw_quat(nut_yaw - _square_yaw(nut_yaw)), TOP_DOWN_QUAT))
 
-        def over_peg(z: float) -> Callable[[dict[str, Any]], NDArray[np.float64]]:
+        def over_peg(z: float) -> Callable[[PrivilegedState], NDArray[np.float64]]:
             """A waypoint position: the EE where the nut's measured centre is over the peg, at height z."""
 
-            def position(s: dict[str, Any]) -> NDArray[np.float64]:
-                ee = s[keys.STATE_EE_POSE][POS]
-                centre = s[keys.OBJECT_POSES]["nut"][POS]
+            def position(s: PrivilegedState) -> NDArray[np.float64]:
+                ee = s.ee_pose[POS]
+                centre = s.object_poses["nut"][POS]
                 return np.array([ee[0] + peg[0] - centre[0], ee[1] + peg[1] - centre[1], z])
 
             return position

@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.robosuite_env import CUBE_A_HALF, CUBE_B_HALF
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
@@ -16,9 +14,9 @@ __all__ = ["RobosuiteStackExpert"]
 class RobosuiteStackExpert(WaypointExpert):
     """Top-down grasp of cube A's centre, carried 10 cm above the table onto cube B and released."""
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        a = state[keys.OBJECT_POSES]["cube_a"][:3]
-        b = state[keys.OBJECT_POSES]["cube_b"][:3]
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        a = state.object_poses["cube_a"][:3]
+        b = state.object_poses["cube_b"][:3]
         up = np.array([0.0, 0.0, 0.10])
         # Cube A's centre when it rests on B, plus 5 mm so that it is dropped, not pressed in.
         on_b = b + np.array([0.0, 0.0, CUBE_B_HALF + CUBE_A_HALF + 0.005])

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.tasks.pick_cube import CUBE_HALF
 from demogen_gym.policies.base import CLOSE, OPEN, Waypoint, WaypointExpert
 
@@ -33,21 +33,21 @@ class StackCubeExpert(WaypointExpert):
     between the fingers during the grasp.
     """
 
-    def plan(self, state: dict[str, Any]) -> list[Waypoint]:
-        red = state[keys.OBJECT_POSES]["red_cube"][:3].copy()
+    def plan(self, state: PrivilegedState) -> list[Waypoint]:
+        red = state.object_poses["red_cube"][:3].copy()
         up = np.array([0.0, 0.0, 1.0])
 
         def over_green(height: float) -> Any:
             """EE target putting the held red cube's centre ``height`` above the green cube's centre."""
 
-            def target(s: dict[str, Any]) -> NDArray[np.float64]:
-                poses = s[keys.OBJECT_POSES]
-                held = s[keys.STATE_EE_POSE][:3] - poses["red_cube"][:3]  # cube centre to EE, fixed while held
+            def target(s: PrivilegedState) -> NDArray[np.float64]:
+                poses = s.object_poses
+                held = s.ee_pose[:3] - poses["red_cube"][:3]  # cube centre to EE, fixed while held
                 return poses["green_cube"][:3] + height * up + held
 
             return target
 
-        def carry(s: dict[str, Any]) -> NDArray[np.float64]:
+        def carry(s: PrivilegedState) -> NDArray[np.float64]:
             goal = over_green(0.0)(s)
             goal[2] = CARRY_Z
             return goal
@@ -61,5 +61,5 @@ class StackCubeExpert(WaypointExpert):
             Waypoint(carry, CLOSE, tolerance=0.01),
             Waypoint(over_green(place_height), CLOSE, speed=0.006, tolerance=0.008, hold=3),
             Waypoint(over_green(place_height), OPEN, hold=8, tolerance=0.02),
-            Waypoint(lambda s: np.array([*s[keys.STATE_EE_POSE][:2], RETREAT_Z]), OPEN, speed=0.01, tolerance=0.02),
+            Waypoint(lambda s: np.array([*s.ee_pose[:2], RETREAT_Z]), OPEN, speed=0.01, tolerance=0.02),
         ]

@@ -11,6 +11,7 @@ test: the ring's centre within 2 cm of the peg's axis and below the peg's top.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ from metaworld.envs.sawyer_assembly_peg_v3 import SawyerNutAssemblyEnvV3
 from numpy.typing import NDArray
 
 from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.workspace import ObjectRange, Workspace
 
@@ -33,6 +35,19 @@ PEG_TOP_Z = 0.10
 """MetaWorld's success target: the peg's top; the ring's centre must go below it."""
 RING_RADIUS, PEG_RADIUS = 0.07, 0.02
 """Footprint radii: the ring's outer edge (its handle points away from the peg) and the peg's."""
+
+
+@dataclass(frozen=True, eq=False)
+class AssemblyState(PrivilegedState):
+    """Assembly's privileged state: the ring's handle and the peg's top.
+
+    Attributes:
+        ring_handle: world position of the ring's handle.
+        peg_top: MetaWorld's success target on top of the peg.
+    """
+
+    ring_handle: NDArray[np.float64]
+    peg_top: NDArray[np.float64]
 
 
 class Assembly(SawyerTask):
@@ -56,6 +71,7 @@ class Assembly(SawyerTask):
     """
 
     env_id = "DemoGen/Assembly-v0"
+    state_type = AssemblyState
     metaworld_env = SawyerNutAssemblyEnvV3
     objects = {
         "peg": ObjectBodies("peg", ("peg",)),

@@ -8,12 +8,15 @@ range. Success is MetaWorld's: the drawer is open by at most about 3 cm.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from metaworld.envs.sawyer_drawer_close_v3 import SawyerDrawerCloseEnvV3
+from numpy.typing import NDArray
 
 from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.workspace import ObjectRange, Workspace
 
@@ -27,10 +30,24 @@ HANDLE_RADIUS = 0.009
 _CENTER = (0.0, 0.76)
 
 
+@dataclass(frozen=True, eq=False)
+class DrawerCloseState(PrivilegedState):
+    """DrawerClose's privileged state: the handle and how far the drawer is open.
+
+    Attributes:
+        handle_pos: world position of the handle bar's centre.
+        drawer_opening: how far the drawer is pulled out (m; 0 is shut).
+    """
+
+    handle_pos: NDArray[np.float64]
+    drawer_opening: float
+
+
 class DrawerClose(SawyerTask):
     """Close the drawer. One object: ``drawer``; ranges 15 x 15 cm (eval), 20 x 20 cm (gen)."""
 
     env_id = "DemoGen/DrawerClose-v0"
+    state_type = DrawerCloseState
     metaworld_env = SawyerDrawerCloseEnvV3
     objects = {"drawer": ObjectBodies("drawer", ("drawer",))}
     evaluation = Workspace((ObjectRange("drawer", _CENTER, (0.15, 0.15), 0.0, radius=0.12),))

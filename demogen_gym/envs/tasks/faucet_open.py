@@ -10,12 +10,15 @@ about 80 degrees or more (its stop is at 90).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from metaworld.envs.sawyer_faucet_open_v3 import SawyerFaucetOpenEnvV3
+from numpy.typing import NDArray
 
 from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.workspace import ObjectRange, Workspace
 
@@ -27,10 +30,24 @@ HANDLE_RADIUS = 0.017
 _CENTER = (0.0, 0.64)
 
 
+@dataclass(frozen=True, eq=False)
+class FaucetOpenState(PrivilegedState):
+    """FaucetOpen's privileged state: the handle's hinge and angle.
+
+    Attributes:
+        handle_pivot: world position of the handle's hinge.
+        handle_angle: the handle's joint angle (rad).
+    """
+
+    handle_pivot: NDArray[np.float64]
+    handle_angle: float
+
+
 class FaucetOpen(SawyerTask):
     """Open the faucet. One object: ``faucet``; ranges 30 x 30 cm (eval), 40 x 40 cm (gen)."""
 
     env_id = "DemoGen/FaucetOpen-v0"
+    state_type = FaucetOpenState
     metaworld_env = SawyerFaucetOpenEnvV3
     objects = {"faucet": ObjectBodies("faucetBase", ("faucetBase",))}
     evaluation = Workspace((ObjectRange("faucet", _CENTER, (0.30, 0.30), 0.0, radius=0.05),))

@@ -9,12 +9,15 @@ fully pressed height, i.e. the lever is pressed down by about 8 of its 10 cm.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from metaworld.envs.sawyer_handle_press_v3 import SawyerHandlePressEnvV3
+from numpy.typing import NDArray
 
 from demogen_gym import keys
+from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.workspace import ObjectRange, Workspace
 
@@ -27,10 +30,24 @@ HANDLE_TRAVEL = 0.1
 _CENTER = (0.0, 0.665)
 
 
+@dataclass(frozen=True, eq=False)
+class HandlePressState(PrivilegedState):
+    """HandlePress's privileged state: the lever's grip and how far it is pressed.
+
+    Attributes:
+        grip_top: world position of the top of the lever's grip.
+        handle_pressed: how far the lever is pressed down (m).
+    """
+
+    grip_top: NDArray[np.float64]
+    handle_pressed: float
+
+
 class HandlePress(SawyerTask):
     """Press the handle down. One object: ``toaster``; 20 x 30 cm (eval), 25 x 40 cm (gen)."""
 
     env_id = "DemoGen/HandlePress-v0"
+    state_type = HandlePressState
     metaworld_env = SawyerHandlePressEnvV3
     objects = {"toaster": ObjectBodies("box", ("box",))}
     evaluation = Workspace((ObjectRange("toaster", _CENTER, (0.20, 0.30), 0.0, radius=0.12),))
