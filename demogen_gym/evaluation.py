@@ -549,7 +549,9 @@ class _EpisodeRunner:
     def run(self, ep: EvalEpisode) -> EpisodeResult:
         """Run one planned episode to its end."""
         env, act = self.env, self.act
-        obs, _ = env.reset(seed=ep.seed, options={keys.OPT_OBJECT_POSES: ep.object_poses, **ep.options})
+        # Copies: the env may normalise the poses in place, and Ray hands over read-only arrays.
+        poses = {k: np.array(v, dtype=np.float64) for k, v in ep.object_poses.items()}
+        obs, _ = env.reset(seed=ep.seed, options={keys.OPT_OBJECT_POSES: poses, **ep.options})
         if hasattr(act, "reset"):
             act.reset()
         if hasattr(act, "reseed"):
