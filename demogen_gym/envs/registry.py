@@ -56,6 +56,7 @@ BACKENDS: dict[str, Backend] = {
     "metaworld": Backend("metaworld", ("metaworld", "mujoco"), "metaworld"),
     # mink: the robosuite envs drive the arm with their own IK (demogen_gym.ik).
     "robosuite": Backend("robosuite", ("robosuite", "mink", "mujoco"), "robosuite"),
+    "gymnasium_robotics": Backend("gymnasium_robotics", ("gymnasium_robotics", "mujoco"), "robotics"),
 }
 
 
@@ -113,6 +114,15 @@ ENVS: dict[str, EnvEntry] = {
         _sim("RobosuiteLift", "robosuite_lift", "robosuite", 120),
         _sim("RobosuiteStack", "robosuite_stack", "robosuite", 200),
         _sim("RobosuiteNutAssembly", "robosuite_nut_assembly", "robosuite", 250),
+        # The Adroit hand (31-D actions: hand-base pose + 24 joint targets); its own entry point.
+        EnvEntry(
+            "DemoGen/AdroitRelocate-v0",
+            "demogen_gym.envs.adroit_env:make_adroit_env",
+            "gymnasium_robotics",
+            "demogen_gym.envs.adroit_env:AdroitRelocate",
+            "demogen_gym.policies.adroit_relocate:AdroitRelocateExpert",
+            250,
+        ),
         # Episodes end when their recorded steps run out: no step limit.
         EnvEntry(keys.SYNTHETIC_ENV_ID, "demogen_gym.envs.synthetic_env:SyntheticDemoEnv"),
         # No step limit either; pass ``max_episode_steps`` to ``gym.make``.
