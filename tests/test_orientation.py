@@ -138,3 +138,31 @@ def test_generate_with_object_yaw_turns_the_targets_and_validation_replays_them(
         spaces["generation"] = [{k: v for k, v in o.items() if k != "yaw_limit"} for o in spaces["generation"]]
         root.attrs[keys.ATTR_WORKSPACES] = spaces
         run_generation(GenerateArgs(str(old), 2, config={"object_yaw": [-90, 90]}), tmp_path / "o.zarr", progress=False)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "joint", "done", "undone"),
+    [
+        # FaucetOpen: success once the handle is turned open (its target turns with the faucet).
+        ("DemoGen/FaucetOpen-v0", "knob_Joint_1", np.pi / 2, 0.0),
+        # DrawerClose: success once the drawer is shut (the reset leaves it pulled out).
+        ("DemoGen/DrawerClose-v0", "goal_slidey", 0.0, -0.15),
+    ],
+)
+def test_turned_fixed_objects_keep_their_success_test(env_id, joint, done, undone):
+    env = gym.make(env_id).unwrapped
+    try:
+        env.render_observations = False
+        obj = env.workspace.objects[0]
+        for yaw in (obj.yaw_limit[0], 0.0, obj.yaw_limit[1]):
+            pose = obj.pose(*obj.center, yaw)
+            _, info = env.reset(seed=0, options={keys.OPT_OBJECT_POSES: {obj.name: pose}, keys.OPT_CHECK_RANGE: False})
+            assert abs(obj.yaw_of(info[keys.OBJECT_POSES][obj.name][3:]) - yaw) < 1e-6
+            mw = env._mw
+            for value, expected in ((undone, False), (done, True)):
+                qpos = mw.data.qpos.copy()
+                qpos[mw.model.joint(joint).qposadr[0]] = value
+                mw.set_state(qpos, mw.data.qvel * 0)
+                assert env.task.is_success(mw, -1.0) is expected, (yaw, value)
+    finally:
+        env.close()

@@ -35,6 +35,10 @@ PEG_TOP_Z = 0.10
 """MetaWorld's success target: the peg's top; the ring's centre must go below it."""
 RING_RADIUS, PEG_RADIUS = 0.07, 0.02
 """Footprint radii: the ring's outer edge (its handle points away from the peg) and the peg's."""
+RING_YAW_LIMIT = (-np.pi / 6, np.pi / 6)
+"""How far the ring may be turned (it is a free body): its 13 cm handle then still points away
+from the peg, its end swung at most 6.5 cm sideways. The round peg has no yaw to speak of (a
+turn changes nothing), so its range stays at 0."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,13 +84,29 @@ class Assembly(SawyerTask):
     evaluation = Workspace(
         (
             ObjectRange("peg", (-0.31, 0.60), (0.10, 0.30), PEG_REST_Z, radius=PEG_RADIUS),
-            ObjectRange("ring", (0.05, 0.60), (0.10, 0.30), RING_REST_Z, nominal_quat=RING_QUAT, radius=RING_RADIUS),
+            ObjectRange(
+                "ring",
+                (0.05, 0.60),
+                (0.10, 0.30),
+                RING_REST_Z,
+                nominal_quat=RING_QUAT,
+                radius=RING_RADIUS,
+                yaw_limit=RING_YAW_LIMIT,
+            ),
         )
     )
     generation = Workspace(
         (
             ObjectRange("peg", (-0.31, 0.60), (0.15, 0.40), PEG_REST_Z, radius=PEG_RADIUS),
-            ObjectRange("ring", (0.05, 0.60), (0.15, 0.40), RING_REST_Z, nominal_quat=RING_QUAT, radius=RING_RADIUS),
+            ObjectRange(
+                "ring",
+                (0.05, 0.60),
+                (0.15, 0.40),
+                RING_REST_Z,
+                nominal_quat=RING_QUAT,
+                radius=RING_RADIUS,
+                yaw_limit=RING_YAW_LIMIT,
+            ),
         )
     )
     hand_init = (0.0, 0.6, 0.3)

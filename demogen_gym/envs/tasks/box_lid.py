@@ -46,7 +46,11 @@ TARGET_HEIGHT = 0.133
 PLACED_TOLERANCE = 0.005
 """The lid counts as placed once it is within this of lying on the box."""
 LID_HALF, BOX_HALF = 0.115, 0.10
-"""Half widths of the lid and the box (both square in x-y)."""
+"""Half widths of the lid and the box (both square in x-y).
+
+Neither object can be turned here (their yaw ranges and limits stay at 0): side by side at
+least 22.5 cm apart in x, a lid turned by 5 degrees or a box by 6 already brings a corner
+(half diagonals 16.3 and 14.1 cm) within reach of the other's edge."""
 
 
 class BoxLidEnvV3(SawyerBoxCloseEnvV3):

@@ -18,6 +18,7 @@ import numpy as np
 from metaworld.envs.sawyer_button_press_topdown_v3 import SawyerButtonPressTopdownEnvV3
 
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.envs.tasks.turning import turn_fixed_body
 from demogen_gym.workspace import ObjectRange, Workspace
 
 BUTTON_SCALE = 0.5
@@ -32,6 +33,10 @@ BUTTON_TOP = 0.193
 _CENTER = (0.0, 0.58)
 BOX_QUAT = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
 """Orientation of the box body in MetaWorld's scene (-90 degrees about x): its pose's nominal."""
+BUTTON_YAW_LIMIT = (-np.pi / 4, np.pi / 4)
+"""How far the box may be turned: the button sits on the box's vertical axis, so a turn moves
+only the housing, whose 24 cm square repeats every 90 degrees; past +-45 degrees it only
+repeats what a smaller turn shows."""
 
 
 class ButtonSmall(SawyerTask):
@@ -40,8 +45,12 @@ class ButtonSmall(SawyerTask):
     env_id = "DemoGen/ButtonSmall-v0"
     metaworld_env = SawyerButtonPressTopdownEnvV3
     objects = {"button": ObjectBodies("box", ("box",))}
-    evaluation = Workspace((ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, BOX_QUAT, radius=0.12),))
-    generation = Workspace((ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, BOX_QUAT, radius=0.12),))
+    evaluation = Workspace(
+        (ObjectRange("button", _CENTER, (0.40, 0.40), BOX_Z, BOX_QUAT, radius=0.12, yaw_limit=BUTTON_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("button", _CENTER, (0.48, 0.48), BOX_Z, BOX_QUAT, radius=0.12, yaw_limit=BUTTON_YAW_LIMIT),)
+    )
     # Start above the button's top (z = 0.31), wherever the box is.
     hand_init = (0.0, 0.5, 0.4)
     # The box comes as close as y = 0.34 to the robot.
@@ -64,3 +73,7 @@ class ButtonSmall(SawyerTask):
 
     def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         return np.asarray(poses["button"][:3], dtype=np.float64)
+
+    def place(self, mw, poses) -> None:
+        # MetaWorld's success compares heights only: the turn needs no correction.
+        turn_fixed_body(mw, "box", poses["button"][3:], BOX_QUAT)

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.envs.tasks.turning import turn_fixed_body
 from demogen_gym.workspace import ObjectRange, Workspace
 
 HANDLE_OFFSET = np.array([0.0, -0.15, 0.0])
@@ -28,6 +29,10 @@ HANDLE_RADIUS = 0.009
 # The case is 20 cm deep: at y <= 0.86 + 0.1 its back clears the table's far retaining
 # wall (y = 0.98), and at y >= 0.66 the open drawer's handle stays reachable in front.
 _CENTER = (0.0, 0.76)
+DRAWER_YAW_LIMIT = (-np.pi / 6, np.pi / 6)
+"""How far the nightstand may be turned: the drawer opens along its own axis, and beyond 30
+degrees the open drawer's handle swings out past 8 cm sideways, where the top-down hand
+pushing it along that axis starts to meet the drawer's side wall."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,8 +55,12 @@ class DrawerClose(SawyerTask):
     state_type = DrawerCloseState
     metaworld_env = SawyerDrawerCloseEnvV3
     objects = {"drawer": ObjectBodies("drawer", ("drawer",))}
-    evaluation = Workspace((ObjectRange("drawer", _CENTER, (0.15, 0.15), 0.0, radius=0.12),))
-    generation = Workspace((ObjectRange("drawer", _CENTER, (0.20, 0.20), 0.0, radius=0.12),))
+    evaluation = Workspace(
+        (ObjectRange("drawer", _CENTER, (0.15, 0.15), 0.0, radius=0.12, yaw_limit=DRAWER_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("drawer", _CENTER, (0.20, 0.20), 0.0, radius=0.12, yaw_limit=DRAWER_YAW_LIMIT),)
+    )
     # The hand starts above the open drawer's walls (their top is at z = 0.15) and in front
     # of it, farther from the nightstand than the handle is, so that the parse below finds
     # no contact before the push.
@@ -67,6 +76,11 @@ class DrawerClose(SawyerTask):
 
     def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         return np.asarray(poses["drawer"][:3], dtype=np.float64)
+
+    def place(self, mw: Any, poses: dict[str, np.ndarray]) -> None:
+        # MetaWorld's success compares the drawer's centre, offset in the world frame, with
+        # its closed position offset alike: the offsets cancel, and the turn needs no correction.
+        turn_fixed_body(mw, "drawer", poses["drawer"][3:], (1.0, 0.0, 0.0, 0.0))
 
     def privileged_state(self, mw: Any) -> dict[str, Any]:
         """The handle bar's centre (``handle_pos``) and the drawer's opening (``drawer_opening``, m)."""

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.envs.tasks.turning import turn_fixed_body
 from demogen_gym.workspace import ObjectRange, Workspace
 
 HANDLE_RADIUS = 0.017
@@ -28,6 +29,11 @@ HANDLE_RADIUS = 0.017
 # The closed handle reaches 19 cm towards the robot: at y >= 0.44 it clears the table's
 # near retaining wall (y = 0.22), and at y <= 0.84 the arm still tracks the push well.
 _CENTER = (0.0, 0.64)
+FAUCET_YAW_LIMIT = (-np.pi / 6, np.pi / 6)
+"""How far the faucet may be turned: its closed handle points at the robot; turned 30 degrees
+either way it still points into the arm's side of the table and is pushed from in front."""
+_SUCCESS_POINT_OFFSET = np.array([-0.04, 0.0, 0.03])
+"""MetaWorld's success point: this world-frame offset from the handle's end site."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,8 +56,12 @@ class FaucetOpen(SawyerTask):
     state_type = FaucetOpenState
     metaworld_env = SawyerFaucetOpenEnvV3
     objects = {"faucet": ObjectBodies("faucetBase", ("faucetBase",))}
-    evaluation = Workspace((ObjectRange("faucet", _CENTER, (0.30, 0.30), 0.0, radius=0.05),))
-    generation = Workspace((ObjectRange("faucet", _CENTER, (0.40, 0.40), 0.0, radius=0.05),))
+    evaluation = Workspace(
+        (ObjectRange("faucet", _CENTER, (0.30, 0.30), 0.0, radius=0.05, yaw_limit=FAUCET_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("faucet", _CENTER, (0.40, 0.40), 0.0, radius=0.05, yaw_limit=FAUCET_YAW_LIMIT),)
+    )
     # Start well above the faucet (its top is at z = 0.145) and in front of it.
     hand_init = (0.0, 0.45, 0.4)
     # With the faucet at y = 0.44 the EE starts the push at y = 0.36.
@@ -65,6 +75,14 @@ class FaucetOpen(SawyerTask):
 
     def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         return np.asarray(poses["faucet"][:3], dtype=np.float64)
+
+    def place(self, mw: Any, poses: dict[str, np.ndarray]) -> None:
+        R = turn_fixed_body(mw, "faucetBase", poses["faucet"][3:], (1.0, 0.0, 0.0, 0.0))
+        # MetaWorld's open target is the handle's open end at yaw 0 (plus the success point's
+        # world-frame offset): the end turns with the faucet, the offset does not.
+        base = np.asarray(poses["faucet"][:3], dtype=np.float64)
+        w = _SUCCESS_POINT_OFFSET
+        mw._target_pos = base + R @ (mw._target_pos - base - w) + w
 
     def privileged_state(self, mw: Any) -> dict[str, Any]:
         """The handle's pivot (``handle_pivot``) and its angle (``handle_angle``, rad, 0 = closed)."""

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from demogen_gym import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
+from demogen_gym.envs.tasks.turning import turn_fixed_body
 from demogen_gym.workspace import ObjectRange, Workspace
 
 HANDLE_TRAVEL = 0.1
@@ -28,6 +29,9 @@ HANDLE_TRAVEL = 0.1
 # toaster is 35 cm deep: y in [0.465, 0.865] keeps it between the table's retaining walls
 # (y = 0.22 and 0.98) for the whole 40 cm generation range.
 _CENTER = (0.0, 0.665)
+TOASTER_YAW_LIMIT = (-np.pi / 6, np.pi / 6)
+"""How far the toaster may be turned: its lever sticks out 24 cm in front; turned 30 degrees the
+grip moves 12 cm sideways and stays over the table in front of the box, pressed from above."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,8 +54,12 @@ class HandlePress(SawyerTask):
     state_type = HandlePressState
     metaworld_env = SawyerHandlePressEnvV3
     objects = {"toaster": ObjectBodies("box", ("box",))}
-    evaluation = Workspace((ObjectRange("toaster", _CENTER, (0.20, 0.30), 0.0, radius=0.12),))
-    generation = Workspace((ObjectRange("toaster", _CENTER, (0.25, 0.40), 0.0, radius=0.12),))
+    evaluation = Workspace(
+        (ObjectRange("toaster", _CENTER, (0.20, 0.30), 0.0, radius=0.12, yaw_limit=TOASTER_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("toaster", _CENTER, (0.25, 0.40), 0.0, radius=0.12, yaw_limit=TOASTER_YAW_LIMIT),)
+    )
     # Start high above the toaster (its top is at z = 0.22, the grip's at 0.17).
     hand_init = (0.0, 0.4, 0.45)
     # The lever is pressed as close as y = 0.29 to the robot.
@@ -65,6 +73,10 @@ class HandlePress(SawyerTask):
 
     def rand_vec(self, poses: dict[str, np.ndarray]) -> np.ndarray:
         return np.asarray(poses["toaster"][:3], dtype=np.float64)
+
+    def place(self, mw: Any, poses: dict[str, np.ndarray]) -> None:
+        # MetaWorld's success compares the grip's height with the pressed one: no correction.
+        turn_fixed_body(mw, "box", poses["toaster"][3:], (1.0, 0.0, 0.0, 0.0))
 
     def privileged_state(self, mw: Any) -> dict[str, Any]:
         """The top of the lever's grip (``grip_top``) and how far it is pressed (``handle_pressed``, m)."""

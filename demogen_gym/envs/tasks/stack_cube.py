@@ -48,10 +48,15 @@ _GREEN_CENTER = (0.08, 0.60)
 _RADIUS = 0.04
 
 
+# Free cubes may be turned any way (their yaw is their free joint's qpos). The 8 cm
+# rejection above holds in every direction, so a turned hand's open finger misses too.
+_CUBE_YAW_LIMIT = (-np.pi, np.pi)
+
+
 def _ranges(size: float) -> tuple[ObjectRange, ObjectRange]:
     return (
-        ObjectRange("red_cube", _RED_CENTER, (size, size), CUBE_HALF, radius=_RADIUS),
-        ObjectRange("green_cube", _GREEN_CENTER, (size, size), CUBE_HALF, radius=_RADIUS),
+        ObjectRange("red_cube", _RED_CENTER, (size, size), CUBE_HALF, radius=_RADIUS, yaw_limit=_CUBE_YAW_LIMIT),
+        ObjectRange("green_cube", _GREEN_CENTER, (size, size), CUBE_HALF, radius=_RADIUS, yaw_limit=_CUBE_YAW_LIMIT),
     )
 
 
