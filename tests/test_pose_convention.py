@@ -128,8 +128,8 @@ def test_real_env_passes_the_convention_through_unchanged(backend):
         real = RealRobotEnv(
             driver,
             object_names=sim.object_names,
-            workspace_low=low,
-            workspace_high=high,
+            safety_low=low,
+            safety_high=high,
             image_size=(sim.camera.height, sim.camera.width),
         )
         real.reset(seed=0)

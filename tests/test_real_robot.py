@@ -11,6 +11,7 @@ from demogen_gym import keys
 from demogen_gym.collect import record_episode
 from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
 from demogen_gym.envs.factory import make_task_env, point_cloud_stack
+from demogen_gym.envs.object_labels import check_boxes, labels_from_boxes, labels_from_masks
 from demogen_gym.envs.real_robot import (
     INFO_DRIVER_ERROR,
     MAX_DEPTH,
@@ -25,7 +26,9 @@ from demogen_gym.envs.real_robot import (
     register_real_robot_env,
 )
 from demogen_gym.envs.replay_driver import ReplayDriver, load_recording
+from demogen_gym.envs.spaces import action_space, observation_space
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MissingKeyError, UnknownObjectError
+from demogen_gym.pointcloud import Bounds
 from demogen_gym.sim_recording import record_sim_episode
 from tests.conftest import check_env_without_warnings
 
@@ -164,9 +167,7 @@ def test_out_of_workspace_targets_are_refused_and_nothing_is_sent(recording):
     for axis, value in ((0, high[0] + 0.01), (2, env.action_space.low[2] - 0.001)):
         bad = hold.copy()
         bad[axis] = value
-        with pytest.raises(
-            SafetyError, match=rf"{'xyz'[axis]} = .* outside the workspace box low \[.*nothing was sent"
-        ):
+        with pytest.raises(SafetyError, match=rf"{'xyz'[axis]} = .* outside the safety box low \[.*nothing was sent"):
             env.step(bad)
     far = hold.copy()
     far[1] += 0.08  # inside the box, but farther than max_translation from the EE
@@ -310,6 +311,63 @@ def test_driver_strings_build_the_driver(recording):
         make_real_robot_env(ReplayDriver(recording), **kwargs)
     with pytest.raises(TypeError, match=r"not a RobotDriver: it lacks \['read_frame'"):
         RealRobotEnv(object(), **{k: v for k, v in recording.env_kwargs().items() if k != "crop"})
+
+
+def test_the_real_env_has_the_sim_envs_spaces(recording):
+    sim = make_task_env(ENV_ID, rgb=True, labels=True)
+    try:
+        real = _real(recording, boxes=_cube_box(recording), rgb=True)
+        width, height = recording.image_size
+        assert real.observation_space == sim.observation_space == observation_space(height, width, True, 1)
+        assert real.action_space == sim.action_space == action_space(real.safety_box.low, real.safety_box.high)
+    finally:
+        sim.close()
+
+
+def test_the_safety_box_keeps_its_deprecated_names(recording):
+    kw = {k: v for k, v in recording.env_kwargs().items() if k not in ("crop", "safety_low", "safety_high")}
+    low, high = recording.env_kwargs()["safety_low"], recording.env_kwargs()["safety_high"]
+    with pytest.warns(DeprecationWarning) as caught:
+        old = RealRobotEnv(ReplayDriver(recording), workspace_low=low, workspace_high=high, **kw)
+    assert sorted(str(w.message) for w in caught) == [
+        "workspace_high is deprecated, use safety_high",
+        "workspace_low is deprecated, use safety_low",
+    ]
+    assert old.safety_box == Bounds(low, high) and old.action_space == _real(recording).action_space
+    with pytest.warns(DeprecationWarning, match="use safety_box"):
+        assert old.workspace == old.safety_box
+    with pytest.raises(TypeError, match="not both"):
+        RealRobotEnv(ReplayDriver(recording), safety_low=low, workspace_low=low, safety_high=high, **kw)
+    with pytest.raises(TypeError, match=r"needs \['safety_high'\]"):
+        RealRobotEnv(ReplayDriver(recording), safety_low=low, **kw)
+
+
+def test_labels_from_masks_and_boxes_alone():
+    names = ("cube", "plate")
+    a = np.zeros((2, 3), bool)
+    a[0, :2] = True
+    b = np.zeros((2, 3), bool)
+    b[0, 1:] = True
+    np.testing.assert_array_equal(labels_from_masks({"cube": a, "plate": b}, names, (3, 2)), [[1, 2, 2], [0, 0, 0]])
+    with pytest.raises(UnknownObjectError, match="masks: unknown object 'cup'"):
+        labels_from_masks({"cube": a, "plate": b, "cup": a}, names, (3, 2))
+    with pytest.raises(ValueError, match=r"boxes: missing for objects \['plate'\]"):
+        check_boxes({"cube": ([0, 0, 0], [1, 1, 1])}, names)
+    with pytest.raises(ValueError, match="box of 'cube' must be a Bounds"):
+        check_boxes({"cube": [0, 0, 0], "plate": ([0, 0, 0], [1, 1, 1])}, names)
+    # A camera at the origin looking down +z: the 2 x 2 image sees four points at z = 1.
+    K = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+    boxes = check_boxes({"cube": ([-1, -1, 0.5], [0, 0, 1.5]), "plate": ([0, 0, 0.5], [1, 1, 1.5])}, names)
+    labels = labels_from_boxes(np.ones((2, 2), np.float32), K, np.eye(4), boxes, names)
+    np.testing.assert_array_equal(labels, [[1, 0], [0, 2]])
+
+
+def test_the_split_modules_are_the_ones_re_exported():
+    from demogen_gym.envs import object_labels, real_robot, robot_driver
+
+    assert real_robot.RobotDriver is robot_driver.RobotDriver and real_robot.RGBDFrame is robot_driver.RGBDFrame
+    assert real_robot.ObjectBoxes is object_labels.ObjectBoxes
+    assert all(hasattr(real_robot, name) for name in real_robot.__all__)
 
 
 def test_collection_runs_unchanged_on_the_real_env(recording, sim_clouds, tmp_path):

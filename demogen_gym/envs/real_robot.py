@@ -1,16 +1,21 @@
 """A real arm with a fixed RGB-D camera as a Gymnasium env with the sim envs' spaces.
 
-:class:`RealRobotEnv` talks to the hardware through a :class:`RobotDriver` (five methods,
-written once per arm; see ``docs/real_robot.md``) and serves the same raw observation as
-the sim task env (:class:`~demogen_gym.envs.metaworld_env.MetaWorldTaskEnv`): ``agent_pos``
-and the depth image (plus ``rgb`` and the first frame's ``segmentation``), so the same
-point-cloud wrappers, policies and recording code run on both. :func:`make_real_robot_env`
-adds the paper's real-world observation pipeline (crop to the workspace, DBSCAN outlier
-removal, FPS to 1024 points).
+:class:`RealRobotEnv` talks to the hardware through a
+:class:`~demogen_gym.envs.robot_driver.RobotDriver` (five methods, written once per arm;
+see ``docs/real_robot.md``) and serves the same raw observation as the sim task env
+(:class:`~demogen_gym.envs.metaworld_env.MetaWorldTaskEnv`): ``agent_pos`` and the depth
+image (plus ``rgb`` and the first frame's ``segmentation``), with the same spaces
+(:mod:`demogen_gym.envs.spaces`), so the same point-cloud wrappers, policies and recording
+code run on both. :func:`make_real_robot_env` adds the paper's real-world observation
+pipeline (crop, DBSCAN outlier removal, FPS to 1024 points).
+
+The module is split by concern: the driver protocol and its records live in
+:mod:`demogen_gym.envs.robot_driver`, the first-frame labelling (masks or boxes -> labels)
+in :mod:`demogen_gym.envs.object_labels`; their public names are re-exported here.
 
 What differs from the sim, on purpose:
 
-* Safety: a target outside the configured workspace box (or farther than
+* Safety: a target outside the configured safety box (or farther than
   ``max_translation`` from the measured EE) is refused with :class:`SafetyError` and
   nothing is sent, where the sim clips. Any failure while the robot moves stops it.
 * A :class:`DriverError` during :meth:`RealRobotEnv.step` stops the robot and ends the
@@ -29,7 +34,7 @@ What differs from the sim, on purpose:
 Example:
     >>> from demogen_gym.envs.replay_driver import ReplayDriver, load_recording
     >>> recording = load_recording("pick_cube.npz")  # doctest: +SKIP
-    >>> env = make_real_robot_env(ReplayDriver(recording.path), **recording.env_kwargs())  # doctest: +SKIP
+    >>> env = make_real_robot_env(ReplayDriver(recording), **recording.env_kwargs())  # doctest: +SKIP
     >>> obs, info = env.reset(seed=0, options={"masks": {"cube": cube_mask}})  # doctest: +SKIP
     >>> obs["point_cloud"].shape  # doctest: +SKIP
     (1024, 3)
@@ -37,34 +42,31 @@ Example:
 
 from __future__ import annotations
 
-import importlib
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, backproject
+from demogen_gym.camera import MAX_DEPTH
 from demogen_gym.envs.factory import point_cloud_stack
+from demogen_gym.envs.object_labels import (
+    ObjectBoxes,
+    ObjectMasks,
+    check_boxes,
+    labels_from_boxes,
+    labels_from_masks,
+)
 from demogen_gym.envs.registry import register_envs
+from demogen_gym.envs.robot_driver import RGBDFrame, RobotDriver, RobotState, check_driver, resolve_driver
+from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
 from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import (
-    AGENT_POS_HIGH,
-    AGENT_POS_LOW,
-    GRIPPER,
-    POS,
-    POSE_DIM,
-    QUAT,
-    canonical_quat,
-    check_action,
-)
+from demogen_gym.pose import AGENT_POS_HIGH, POS, POSE_DIM, QUAT, canonical_quat
 
 __all__ = [
     "REAL_ROBOT_ENV_ID",
@@ -73,6 +75,8 @@ __all__ = [
     "RGBDFrame",
     "RobotState",
     "RobotDriver",
+    "ObjectMasks",
+    "ObjectBoxes",
     "RealRobotEnv",
     "StopOnFault",
     "make_real_robot_env",
@@ -96,89 +100,19 @@ _QUAT_NORM_TOL = 1e-3
 # Frames must carry the camera the env was built with; calibration files round-trip
 # through text, so allow that much.
 _CAMERA_TOL = 1e-6
-# Targets within this of the workspace box count as inside: float32 actions cannot hit a
+# Targets within this of the safety box count as inside: float32 actions cannot hit a
 # float64 bound exactly, and 1 um is far below any arm's repeatability.
 _BOUNDS_SLACK = 1e-6
 
 
-@dataclass(frozen=True)
-class RGBDFrame:
-    """One camera frame, as a driver reports it.
-
-    Attributes:
-        rgb: ``(H, W, 3)`` uint8 colour image, registered to the depth image.
-        depth: ``(H, W)`` float32 depth along the optical axis in metres; 0, NaN or inf
-            where the sensor has no reading.
-        intrinsics: 3x3 pinhole K of the depth image (pixels).
-        extrinsics: 4x4 world-from-camera transform, OpenCV axes (x right, y down, z forward).
-        timestamp: capture time (s, any fixed origin).
-    """
-
-    rgb: NDArray[np.uint8]
-    depth: NDArray[np.float32]
-    intrinsics: NDArray[np.float64]
-    extrinsics: NDArray[np.float64]
-    timestamp: float
-
-
-@dataclass(frozen=True)
-class RobotState:
-    """The arm's measured state, as a driver reports it.
-
-    Attributes:
-        ee_pose: EE pose 7-vector ``(x, y, z, qw, qx, qy, qz)`` in the world frame, metres,
-            unit quaternion scalar first (see :mod:`demogen_gym.pose`).
-        gripper_opening: 0 closed .. 1 fully open.
-    """
-
-    ee_pose: NDArray[np.float64]
-    gripper_opening: float
-
-
-@runtime_checkable
-class RobotDriver(Protocol):
-    """What :class:`RealRobotEnv` needs from an arm + camera (see ``docs/real_robot.md``).
-
-    Every method may raise :class:`DriverError`; any other exception is treated as a bug and
-    re-raised (after stopping the robot).
-    """
-
-    def read_frame(self) -> RGBDFrame:
-        """The latest camera frame (taken after the last :meth:`send_target` settled)."""
-        ...
-
-    def read_state(self) -> RobotState:
-        """The arm's current measured EE pose and gripper opening."""
-        ...
-
-    def send_target(self, ee_pose: NDArray[np.float64], gripper: float) -> None:
-        """Command an absolute EE target (7-vector, world frame) and gripper (-1 open .. +1 close).
-
-        Returns after one control period, so that the next reads see its effect.
-        """
-        ...
-
-    def stop(self) -> None:
-        """Halt all motion now (hold position). Must be safe to call at any time, repeatedly."""
-        ...
-
-    def reset(self) -> None:
-        """Bring the robot to its start configuration (move home, wait for the operator)."""
-        ...
-
-
-ObjectMasks = Mapping[str, ArrayLike]
-ObjectBoxes = Mapping[str, Bounds | tuple[Sequence[float], Sequence[float]]]
-
-
-def _bounds(value: Any, what: str) -> Bounds:
-    if isinstance(value, Bounds):
-        return value
-    try:
-        low, high = value
-        return Bounds(tuple(float(x) for x in low), tuple(float(x) for x in high))
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{what} must be a Bounds or a (low xyz, high xyz) pair, got {value!r} ({err})") from None
+def _renamed(new: Any, old: Any, new_name: str, old_name: str) -> Any:
+    """The value of a keyword renamed from ``old_name`` to ``new_name`` (the old one still works, with a warning)."""
+    if old is None:
+        return new
+    if new is not None:
+        raise TypeError(f"give {new_name} or its deprecated name {old_name}, not both")
+    warnings.warn(f"{old_name} is deprecated, use {new_name}", DeprecationWarning, stacklevel=3)
+    return old
 
 
 class RealRobotEnv(gym.Env):
@@ -190,7 +124,7 @@ class RealRobotEnv(gym.Env):
     ``(H, W, 3)`` uint8; with labels also ``segmentation`` ``(H, W)`` int32 (k for
     ``object_names[k - 1]``, first frame only, zeros afterwards).
 
-    Action: ``Box(8,)`` float32 — absolute EE target position (bounds = the workspace
+    Action: ``Box(8,)`` float32 — absolute EE target position (bounds = the safety
     box), quaternion (normalised; all zeros keeps the previous orientation target), gripper
     command in [-1, 1] (+1 closes; clipped).
 
@@ -202,10 +136,10 @@ class RealRobotEnv(gym.Env):
     Args:
         driver: the hardware (or a :class:`~demogen_gym.envs.replay_driver.ReplayDriver`).
         object_names: the task's objects, in label order.
-        workspace_low: lowest x, y, z an EE target may have (m, world frame).
-        workspace_high: highest x, y, z an EE target may have.
+        safety_low: lowest x, y, z an EE target may have (m, world frame); required.
+        safety_high: highest x, y, z an EE target may have; required.
         image_size: ``(width, height)`` of the camera images (as ``camera_resolution`` in
-            datasets).
+            datasets); required.
         masks_fn: ``frame -> {name: (H, W) bool}``, called on each episode's first frame
             (e.g. a segmenter, or a GUI where the operator clicks the objects).
         boxes: ``{name: (low, high)}`` world boxes; the first frame's points inside get the
@@ -218,9 +152,14 @@ class RealRobotEnv(gym.Env):
         success_fn: ``(frame, state) -> bool`` success test of each step's state.
         pose_fn: ``(frame, state) -> {name: 7-vector}`` object pose estimator.
         max_translation: refuse targets farther than this (m) from the measured EE
-            position; None allows any target inside the workspace box.
+            position; None allows any target inside the safety box.
         terminate_on_success: end the episode at the first successful step.
         render_mode: ``"rgb_array"`` or ``"depth_array"``: :meth:`render` returns the last frame.
+        workspace_low: deprecated name of ``safety_low``.
+        workspace_high: deprecated name of ``safety_high``.
+
+    Attributes:
+        safety_box: the :class:`~demogen_gym.pointcloud.Bounds` EE targets must lie in.
 
     Raises:
         TypeError: ``driver`` lacks a method of the protocol.
@@ -234,9 +173,9 @@ class RealRobotEnv(gym.Env):
         self,
         driver: RobotDriver,
         object_names: Sequence[str],
-        workspace_low: Sequence[float],
-        workspace_high: Sequence[float],
-        image_size: tuple[int, int],
+        safety_low: Sequence[float] | None = None,
+        safety_high: Sequence[float] | None = None,
+        image_size: tuple[int, int] | None = None,
         masks_fn: Callable[[RGBDFrame], ObjectMasks] | None = None,
         boxes: ObjectBoxes | None = None,
         labels: bool | None = None,
@@ -248,12 +187,19 @@ class RealRobotEnv(gym.Env):
         max_translation: float | None = None,
         terminate_on_success: bool = True,
         render_mode: str | None = None,
+        workspace_low: Sequence[float] | None = None,
+        workspace_high: Sequence[float] | None = None,
     ) -> None:
-        if not isinstance(driver, RobotDriver):
-            missing = [
-                m for m in ("read_frame", "read_state", "send_target", "stop", "reset") if not hasattr(driver, m)
-            ]
-            raise TypeError(f"driver {type(driver).__name__} is not a RobotDriver: it lacks {missing}")
+        check_driver(driver)
+        safety_low = _renamed(safety_low, workspace_low, "safety_low", "workspace_low")
+        safety_high = _renamed(safety_high, workspace_high, "safety_high", "workspace_high")
+        absent = [
+            n
+            for n, v in (("safety_low", safety_low), ("safety_high", safety_high), ("image_size", image_size))
+            if v is None
+        ]
+        if absent:
+            raise TypeError(f"RealRobotEnv needs {absent}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         names = tuple(object_names)
@@ -264,7 +210,7 @@ class RealRobotEnv(gym.Env):
         width, height = (int(v) for v in image_size)
         if width <= 0 or height <= 0:
             raise ValueError(f"image_size must be a positive (width, height), got {image_size}")
-        self.workspace = Bounds(tuple(map(float, workspace_low)), tuple(map(float, workspace_high)))
+        self.safety_box = Bounds(tuple(map(float, safety_low)), tuple(map(float, safety_high)))
         if max_translation is not None and max_translation <= 0:
             raise ValueError(f"max_translation must be positive or None, got {max_translation}")
 
@@ -272,7 +218,7 @@ class RealRobotEnv(gym.Env):
         self._object_names = names
         self.image_size = (width, height)
         self.masks_fn = masks_fn
-        self.boxes = self._check_boxes(boxes) if boxes is not None else None
+        self.boxes = check_boxes(boxes, names) if boxes is not None else None
         self._labels = (masks_fn is not None or boxes is not None) if labels is None else bool(labels)
         if not self._labels and (masks_fn is not None or boxes is not None):
             raise ValueError("labels=False, but masks_fn or boxes was given")
@@ -295,19 +241,8 @@ class RealRobotEnv(gym.Env):
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
             raise ValueError(f"extrinsics rotation is not a proper rotation matrix: {R.tolist()}")
 
-        k = len(names)
-        obs_spaces: dict[str, spaces.Space] = {
-            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
-            keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (height, width), np.float32),
-        }
-        if rgb:
-            obs_spaces[keys.RGB] = spaces.Box(0, 255, (height, width, 3), np.uint8)
-        if self._labels:
-            obs_spaces[keys.SEGMENTATION] = spaces.Box(0, k, (height, width), np.int32)
-        self.observation_space = spaces.Dict(obs_spaces)
-        low = np.concatenate([self.workspace.low, -np.ones(5)]).astype(np.float32)
-        high = np.concatenate([self.workspace.high, np.ones(5)]).astype(np.float32)
-        self.action_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = observation_space(height, width, rgb, len(names) if self._labels else None)
+        self.action_space = action_space(self.safety_box.low, self.safety_box.high)
 
         self._frame: RGBDFrame | None = None
         self._obs: dict[str, NDArray] | None = None
@@ -317,6 +252,12 @@ class RealRobotEnv(gym.Env):
         self._closed = False
 
     # --- public properties ---------------------------------------------------------
+    @property
+    def workspace(self) -> Bounds:
+        """Deprecated name of :attr:`safety_box` ("workspace" names the sim's object ranges)."""
+        warnings.warn("RealRobotEnv.workspace is deprecated, use safety_box", DeprecationWarning, stacklevel=2)
+        return self.safety_box
+
     @property
     def object_names(self) -> tuple[str, ...]:
         """The task's objects; point label k is ``object_names[k - 1]``."""
@@ -368,8 +309,8 @@ class RealRobotEnv(gym.Env):
             raise ValueError(f"this env was built without labels; {OPT_MASKS!r}/{OPT_BOXES!r} need labels=True")
         # Everything the caller gave is checked before the robot moves.
         given_poses = self._check_poses(poses) if poses is not None else None
-        given_labels = self._labels_from_masks(masks) if masks is not None else None
-        boxes = self._check_boxes(boxes) if boxes is not None else self.boxes
+        given_labels = labels_from_masks(masks, self._object_names, self.image_size) if masks is not None else None
+        boxes = check_boxes(boxes, self._object_names) if boxes is not None else self.boxes
         if self._labels and given_labels is None and boxes is None and self.masks_fn is None:
             raise ValueError(
                 f"this env labels the first frame but has no masks_fn or boxes: pass options={{{OPT_MASKS!r}: ...}} "
@@ -383,10 +324,10 @@ class RealRobotEnv(gym.Env):
             obs = self._observe(frame, state, first=True)
             if self._labels:
                 if given_labels is None and boxes is None:
-                    given_labels = self._labels_from_masks(self.masks_fn(frame))
-                obs[keys.SEGMENTATION] = (
-                    given_labels if given_labels is not None else self._labels_from_boxes(obs, boxes)
-                )
+                    given_labels = labels_from_masks(self.masks_fn(frame), self._object_names, self.image_size)
+                if given_labels is None:
+                    given_labels = labels_from_boxes(obs[keys.DEPTH], self._K, self._T, boxes, self._object_names)
+                obs[keys.SEGMENTATION] = given_labels
             self._object_poses = given_poses if given_poses is not None else self._estimate_poses(frame, state)
             info = self._info(frame, state)
         except BaseException:
@@ -403,7 +344,7 @@ class RealRobotEnv(gym.Env):
 
         Raises:
             InvalidPoseError: the action is malformed (nothing is sent).
-            SafetyError: the target is outside the workspace box or too far (nothing is sent).
+            SafetyError: the target is outside the safety box or too far (nothing is sent).
             ResetNeeded: no episode is running (never reset, or ended by a driver error).
         """
         if self._needs_reset or self._obs is None:
@@ -466,15 +407,15 @@ class RealRobotEnv(gym.Env):
         return None
 
     def _check_action(self, action: Any) -> tuple[NDArray[np.float64], float]:
-        a = check_action(action)
-        pos = a[POS]
+        target = parse_action(action)
+        pos = target.position
         low = self.action_space.low[POS].astype(np.float64) - _BOUNDS_SLACK
         high = self.action_space.high[POS].astype(np.float64) + _BOUNDS_SLACK
         if np.any(pos < low) or np.any(pos > high):
             axes = [f"{'xyz'[i]} = {pos[i]:.4f}" for i in range(3) if not low[i] <= pos[i] <= high[i]]
             raise SafetyError(
-                f"target position {pos.round(4).tolist()} refused: {', '.join(axes)} outside the workspace box "
-                f"low {list(self.workspace.low)}, high {list(self.workspace.high)}; nothing was sent to the robot"
+                f"target position {pos.round(4).tolist()} refused: {', '.join(axes)} outside the safety box "
+                f"low {list(self.safety_box.low)}, high {list(self.safety_box.high)}; nothing was sent to the robot"
             )
         if self.max_translation is not None:
             current = self._obs[keys.AGENT_POS][POS].astype(np.float64)
@@ -485,11 +426,8 @@ class RealRobotEnv(gym.Env):
                     f"{current.round(4).tolist()}, more than max_translation = {self.max_translation} m; "
                     "nothing was sent to the robot"
                 )
-        q = a[QUAT]
-        norm = np.linalg.norm(q)
-        if norm > 1e-6:  # a zero quaternion keeps the previous orientation target, as in the sim
-            self._target_quat = q / norm
-        return np.concatenate([pos, self._target_quat]), float(np.clip(a[GRIPPER], -1.0, 1.0))
+        self._target_quat = target.orientation(self._target_quat)  # all zeros keeps it, as in the sim
+        return np.concatenate([pos, self._target_quat]), target.gripper
 
     def _observe(self, frame: RGBDFrame, state: RobotState, first: bool) -> dict[str, NDArray]:
         """The observation of one frame and state; raises DriverError on malformed driver data."""
@@ -564,45 +502,6 @@ class RealRobotEnv(gym.Env):
         # Encoders over- and undershoot their calibrated range slightly; the space is [0, 1].
         return np.concatenate([pose, [np.clip(opening, 0.0, 1.0)]]).astype(np.float32)
 
-    def _check_boxes(self, boxes: Any) -> dict[str, Bounds]:
-        if not isinstance(boxes, Mapping):
-            raise ValueError(f"boxes must map object names to (low, high) boxes, got {type(boxes).__name__}")
-        self._check_names(boxes, "boxes")
-        return {name: _bounds(boxes[name], f"box of {name!r}") for name in self._object_names}
-
-    def _check_names(self, given: Mapping[str, Any], what: str) -> None:
-        unknown = sorted(set(given) - set(self._object_names))
-        if unknown:
-            raise UnknownObjectError(
-                f"{what}: unknown object {unknown[0]!r}; object_names are {list(self._object_names)}"
-            )
-        missing = [n for n in self._object_names if n not in given]
-        if missing:
-            raise ValueError(f"{what}: missing for objects {missing}; every object needs one")
-
-    def _labels_from_masks(self, masks: Any) -> NDArray[np.int32]:
-        if not isinstance(masks, Mapping):
-            raise ValueError(f"masks must map object names to (H, W) bool arrays, got {type(masks).__name__}")
-        self._check_names(masks, "masks")
-        width, height = self.image_size
-        labels = np.zeros((height, width), np.int32)
-        for k, name in enumerate(self._object_names, start=1):
-            mask = np.asarray(masks[name])
-            if mask.shape != (height, width):
-                raise ValueError(f"mask of {name!r} is {mask.shape}, expected the image's (H, W) = {(height, width)}")
-            labels[mask.astype(bool)] = k
-        return labels
-
-    def _labels_from_boxes(self, obs: dict[str, NDArray], boxes: dict[str, Bounds]) -> NDArray[np.int32]:
-        # Pixels without a surface back-project MAX_DEPTH away, outside any table-top box, and
-        # BackprojectDepth masks them anyway: no validity test is needed here.
-        depth = obs[keys.DEPTH]
-        points = backproject(depth, self._K, self._T)
-        labels = np.zeros(depth.size, np.int32)
-        for k, name in enumerate(self._object_names, start=1):
-            labels[boxes[name].contains(points)] = k
-        return labels.reshape(depth.shape)
-
     def _check_poses(self, poses: Any) -> dict[str, NDArray[np.float64]]:
         if not isinstance(poses, Mapping):
             raise ValueError(f"{keys.OPT_OBJECT_POSES} must map object names to 7-vectors, got {type(poses).__name__}")
@@ -638,22 +537,6 @@ class RealRobotEnv(gym.Env):
     def _copy(obs: dict[str, NDArray]) -> dict[str, NDArray]:
         # A returned observation must not alias the env's copy (the error path returns it again).
         return {k: v.copy() for k, v in obs.items()}
-
-
-def _resolve_driver(driver: RobotDriver | str, driver_kwargs: Mapping[str, Any] | None) -> RobotDriver:
-    """A driver instance, or one built by calling the ``"module:factory"`` it names."""
-    if not isinstance(driver, str):
-        if driver_kwargs:
-            raise ValueError("driver_kwargs are only used with a 'module:factory' driver string")
-        return driver
-    module, sep, attr = driver.partition(":")
-    if not sep or not module or not attr:
-        raise ValueError(f"driver string must be 'module:factory', got {driver!r}")
-    try:
-        factory = getattr(importlib.import_module(module), attr)
-    except (ImportError, AttributeError) as err:
-        raise ValueError(f"cannot load driver factory {driver!r}: {err}") from err
-    return factory(**dict(driver_kwargs or {}))
 
 
 class StopOnFault(gym.Wrapper):
@@ -714,89 +597,47 @@ class StopOnFault(gym.Wrapper):
 
 def make_real_robot_env(
     driver: RobotDriver | str,
-    object_names: Sequence[str],
-    workspace_low: Sequence[float],
-    workspace_high: Sequence[float],
-    image_size: tuple[int, int],
+    *,
     driver_kwargs: Mapping[str, Any] | None = None,
     num_points: int = 1024,
     crop: tuple[Sequence[float], Sequence[float]] | None = None,
     dbscan: bool = True,
-    rgb: bool = False,
-    masks_fn: Callable[[RGBDFrame], ObjectMasks] | None = None,
-    boxes: ObjectBoxes | None = None,
-    labels: bool | None = None,
-    intrinsics: ArrayLike | None = None,
-    extrinsics: ArrayLike | None = None,
-    success_fn: Callable[[RGBDFrame, RobotState], bool] | None = None,
-    pose_fn: Callable[[RGBDFrame, RobotState], Mapping[str, ArrayLike]] | None = None,
-    max_translation: float | None = None,
-    terminate_on_success: bool = True,
-    render_mode: str | None = None,
+    **env_kwargs: Any,
 ) -> gym.Env:
     """A :class:`RealRobotEnv` with the paper's real-world point-cloud pipeline.
 
     Depth → world-frame cloud → crop → DBSCAN outlier removal → FPS to ``num_points``
-    (the paper's real-world setting: 1024 points, DBSCAN on). The entry point of
-    ``DemoGen/RealRobot-v0``; the other arguments are :class:`RealRobotEnv`'s.
+    (the paper's real-world setting: 1024 points, DBSCAN on), with :class:`StopOnFault`
+    outermost. The entry point of ``DemoGen/RealRobot-v0``.
 
     Args:
-        driver: a :class:`RobotDriver`, or ``"module:factory"`` naming a callable that
-            returns one (called with ``driver_kwargs``) — a string keeps ``env.spec.kwargs``
-            JSON-serialisable, so datasets can record how the env was built.
-        object_names: see :class:`RealRobotEnv`.
-        workspace_low: see :class:`RealRobotEnv`.
-        workspace_high: see :class:`RealRobotEnv`.
-        image_size: ``(width, height)``.
+        driver: a :class:`~demogen_gym.envs.robot_driver.RobotDriver`, or ``"module:factory"``
+            naming a callable that returns one (called with ``driver_kwargs``) — a string
+            keeps ``env.spec.kwargs`` JSON-serialisable, so datasets can record how the env
+            was built.
         driver_kwargs: keyword arguments of the driver factory.
         num_points: points per observation after FPS.
-        crop: ``(low, high)`` point-cloud crop (m); the workspace box by default. Set its low
+        crop: ``(low, high)`` point-cloud crop (m); the safety box by default. Set its low
             z just above the table so that the table is removed.
         dbscan: remove outliers (flying pixels, sensor noise) with DBSCAN.
-        rgb: see :class:`RealRobotEnv`.
-        masks_fn: see :class:`RealRobotEnv`.
-        boxes: see :class:`RealRobotEnv`.
-        labels: see :class:`RealRobotEnv`.
-        intrinsics: see :class:`RealRobotEnv`.
-        extrinsics: see :class:`RealRobotEnv`.
-        success_fn: see :class:`RealRobotEnv`.
-        pose_fn: see :class:`RealRobotEnv`.
-        max_translation: see :class:`RealRobotEnv`.
-        terminate_on_success: see :class:`RealRobotEnv`.
-        render_mode: see :class:`RealRobotEnv`.
+        **env_kwargs: :class:`RealRobotEnv`'s keyword arguments (``object_names``,
+            ``safety_low``, ``safety_high``, ``image_size``, ...).
 
     Returns:
         The wrapped env; ``env.unwrapped`` is the :class:`RealRobotEnv`.
     """
-    env = RealRobotEnv(
-        _resolve_driver(driver, driver_kwargs),
-        object_names,
-        workspace_low,
-        workspace_high,
-        image_size,
-        masks_fn=masks_fn,
-        boxes=boxes,
-        labels=labels,
-        rgb=rgb,
-        intrinsics=intrinsics,
-        extrinsics=extrinsics,
-        success_fn=success_fn,
-        pose_fn=pose_fn,
-        max_translation=max_translation,
-        terminate_on_success=terminate_on_success,
-        render_mode=render_mode,
-    )
+    env = RealRobotEnv(resolve_driver(driver, driver_kwargs), **env_kwargs)
     # Passed explicitly: point_cloud_stack's default is the sim task's crop, which a real env has not.
     if crop is None:
-        crop = (env.workspace.low, env.workspace.high)
+        crop = (env.safety_box.low, env.safety_box.high)
     return StopOnFault(point_cloud_stack(env, num_points=num_points, crop=crop, dbscan=dbscan))
 
 
 def register_real_robot_env() -> None:
     """Register ``DemoGen/RealRobot-v0`` with Gymnasium (a no-op if it already is).
 
-    ``gym.make("DemoGen/RealRobot-v0", driver=..., object_names=..., workspace_low=...,
-    workspace_high=..., image_size=...)`` then calls :func:`make_real_robot_env`. The id
+    ``gym.make("DemoGen/RealRobot-v0", driver=..., object_names=..., safety_low=...,
+    safety_high=..., image_size=...)`` then calls :func:`make_real_robot_env`. The id
     has no step limit; pass ``max_episode_steps`` to ``gym.make``.
     """
     register_envs((REAL_ROBOT_ENV_ID,))

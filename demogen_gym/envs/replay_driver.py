@@ -94,13 +94,13 @@ class Recording:
     def env_kwargs(self) -> dict[str, Any]:
         """The :func:`~demogen_gym.envs.real_robot.make_real_robot_env` arguments matching the sim task.
 
-        The workspace box is the sim's reachable box (so the recorded actions are inside
+        The safety box is the sim's reachable box (so the recorded actions are inside
         it) and the crop the sim task's.
         """
         return {
             "object_names": self.object_names,
-            "workspace_low": tuple(self.workspace_low.tolist()),
-            "workspace_high": tuple(self.workspace_high.tolist()),
+            "safety_low": tuple(self.workspace_low.tolist()),
+            "safety_high": tuple(self.workspace_high.tolist()),
             "image_size": self.image_size,
             "crop": (tuple(self.crop_low.tolist()), tuple(self.crop_high.tolist())),
         }
