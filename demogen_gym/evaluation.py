@@ -19,17 +19,12 @@ either
   budget. The same index keeps disjoint ranges apart; an overlapping cell is an error.
   The report gives each episode its cell and the success rate per cell.
 
-What a learned policy needs beyond the bare loop is expressed in Gymnasium terms: its
-observation history is gymnasium's :class:`~gymnasium.wrappers.FrameStackObservation`
-around the env, and its action chunking is :class:`ActionChunking`, an adapter that turns a
-chunk predictor into an ``obs -> action`` callable (DP3 predicts 4 actions and executes 3).
-
-``--policy`` forms:
-
-* ``path/to/ckpt.pt`` — a DP3 checkpoint (:mod:`demogen_gym.policies.dp3.checkpoint`);
-* ``module:factory`` — ``factory(env)`` returns an ``obs -> action`` callable;
-* ``sb3:ALGO:path.zip`` — a stable-baselines3 model (``ALGO.load``, ``predict``, deterministic);
-* ``expert`` — the task's scripted expert; ``random`` — uniform random actions.
+The policies — their adapters (observation history, action chunking) and the ``--policy``
+forms (a DP3 checkpoint, ``module:factory``, ``sb3:ALGO:path.zip``, ``expert``, ``random``) —
+are loaded by :mod:`demogen_gym.policies.loading` (re-exported here); episode protocols
+(yaw offsets, disturbances, obstacles) by :mod:`demogen_gym.evaluation_protocols`; the
+success map is drawn by :func:`demogen_gym.visualize.plot_success_map`. This module keeps
+the configurations, the loop (in-process or on Ray workers), the report and the CLI.
 
 Example:
     >>> from demogen_gym.evaluation import evaluate
@@ -42,14 +37,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
-import inspect
 import json
 import sys
 import time
-import warnings
-from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
@@ -57,7 +48,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.wrappers import FlattenObservation, FrameStackObservation
 from numpy.typing import NDArray
 from tqdm import tqdm
 
@@ -67,8 +57,18 @@ from demogen_gym.cli_args import env_kwargs_arg, non_negative_arg, positive_arg,
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.evaluation_protocols import Disturbances, EpisodeProtocol, EvalEpisode, ObstacleCourse, YawOffsets
 from demogen_gym.exceptions import PolicySpecError, ProtocolError
-from demogen_gym.policies import make_expert
+from demogen_gym.policies.loading import (
+    POLICY_FORMS,
+    ActionChunking,
+    DP3ChunkPredictor,
+    LoadedPolicy,
+    Policy,
+    RandomPolicy,
+    load_policy,
+    random_policy,
+)
 from demogen_gym.safe_io import check_writable, refuse_self_overwrite
+from demogen_gym.visualize import plot_success_map
 
 __all__ = [
     "PolicySpecError",
@@ -86,285 +86,14 @@ __all__ = [
     "EpisodeResult",
     "EvalReport",
     "evaluate",
+    "POLICY_FORMS",
+    "Policy",
     "plot_success_map",
     "main",
 ]
 
-Policy = Callable[[Any], Any]
-"""``obs -> action``, optionally with a ``reset()`` called at each episode start."""
 
-_POLICY_FORMS = (
-    "a DP3 checkpoint path ending in '.pt', 'module:factory' (factory(env) -> obs->action callable), "
-    "'sb3:ALGO:path.zip' (a stable-baselines3 model), 'expert' or 'random'"
-)
-# gym.make keywords that change what a policy observes: a checkpoint trained with other
-# values sees other observations.
-_OBS_KWARGS = ("num_points", "rgb", "dbscan", "crop", "camera")
-
-
-# --- adapters -------------------------------------------------------------------------
-class ActionChunking:
-    """Turns a chunk predictor into an ``obs -> action`` callable (receding-horizon execution).
-
-    When its queue is empty it calls ``predict(obs)`` for a chunk of ``H`` actions and
-    queues ``chunk[start : start + n_action_steps]``; each call returns the next queued
-    action, so the predictor runs once per ``n_action_steps`` env steps. For DP3
-    (``H = 4``, ``To = 2``) ``start = To - 1 = 1`` drops the action aligned with the
-    previous frame and executes the 3 after it.
-
-    Args:
-        predict: ``obs -> (H, Da)`` array; may have a ``reset()``.
-        n_action_steps: actions executed per chunk.
-        start: index of the first executed action in a chunk.
-    """
-
-    def __init__(self, predict: Callable[[Any], Any], n_action_steps: int, start: int = 0) -> None:
-        if n_action_steps <= 0 or start < 0:
-            raise ValueError(f"need n_action_steps > 0 and start >= 0, got {n_action_steps}, {start}")
-        self.predict = predict
-        self.n_action_steps = n_action_steps
-        self.start = start
-        self._queue: deque[NDArray[np.float32]] = deque()
-
-    def reset(self) -> None:
-        """Drop queued actions (and reset the predictor)."""
-        self._queue.clear()
-        if hasattr(self.predict, "reset"):
-            self.predict.reset()
-
-    def reseed(self, seed: int) -> None:
-        """Reseed the predictor, if it is stochastic (called at every episode start)."""
-        if hasattr(self.predict, "reseed"):
-            self.predict.reseed(seed)
-
-    def __call__(self, obs: Any) -> NDArray[np.float32]:
-        if not self._queue:
-            chunk = np.asarray(self.predict(obs), dtype=np.float32)
-            executed = chunk[self.start : self.start + self.n_action_steps]
-            if chunk.ndim != 2 or len(executed) != self.n_action_steps:
-                raise ValueError(
-                    f"predictor returned a chunk of shape {chunk.shape}; need (H, Da) with "
-                    f"H >= start + n_action_steps = {self.start + self.n_action_steps}"
-                )
-            self._queue.extend(executed)
-        return self._queue.popleft()
-
-
-class DP3ChunkPredictor:
-    """``stacked obs -> (H, Da)`` with a DP3 policy: batches the ``(To, ...)`` history to ``B = 1``.
-
-    Args:
-        policy: a :class:`~demogen_gym.policies.dp3.DP3Policy` in eval mode.
-        seed: seeds the diffusion noise (one generator for the whole evaluation, so a
-            rerun with the same seed takes the same actions).
-    """
-
-    def __init__(self, policy: Any, seed: int = 0) -> None:
-        import torch
-
-        self.policy = policy
-        self._torch = torch
-        self.generator = torch.Generator(device="cpu").manual_seed(seed)
-
-    def reseed(self, seed: int) -> None:
-        """Restart the diffusion noise from ``seed``: an episode's actions do not depend on the episodes before it."""
-        self.generator.manual_seed(seed)
-
-    def __call__(self, obs: Mapping[str, NDArray[Any]]) -> NDArray[np.float32]:
-        torch = self._torch
-        batch = {k: torch.from_numpy(np.asarray(obs[k], np.float32))[None] for k in (keys.POINT_CLOUD, keys.AGENT_POS)}
-        out = self.policy.predict_action(batch, generator=self.generator)
-        return out["action_pred"][0].cpu().numpy()
-
-
-class RandomPolicy:
-    """Uniform random actions from the env's action space (a lower-bound baseline).
-
-    Args:
-        action_space: the env's action space.
-        seed: seeds the space's sampler.
-    """
-
-    def __init__(self, action_space: gym.Space, seed: int | None = None) -> None:
-        self.action_space = action_space
-        self.action_space.seed(seed)
-
-    def reseed(self, seed: int) -> None:
-        """Reseed the sampler (called at every episode start)."""
-        self.action_space.seed(seed)
-
-    def __call__(self, obs: Any) -> Any:
-        return self.action_space.sample()
-
-
-def random_policy(env: gym.Env, seed: int | None = 0) -> RandomPolicy:
-    """``module:factory`` form of the random baseline (``demogen_gym.evaluation:random_policy``)."""
-    return RandomPolicy(env.action_space, seed)
-
-
-# --- policy loading ----------------------------------------------------------------
-@dataclass
-class LoadedPolicy:
-    """A policy and the env it acts in (the evaluation env, wrapped as the policy needs).
-
-    Attributes:
-        env: the env to run the loop on.
-        policy: ``obs -> action`` callable.
-        kind: ``dp3``, ``factory``, ``sb3``, ``expert`` or ``random``.
-        spec: the ``--policy`` string.
-    """
-
-    env: gym.Env
-    policy: Policy
-    kind: str
-    spec: str
-
-
-def _env_id(env: gym.Env) -> str | None:
-    return env.spec.id if env.spec is not None else None
-
-
-def _obs_settings(kwargs: Mapping[str, Any]) -> dict[str, Any]:
-    """The observation-defining ``gym.make`` arguments, defaults filled in (JSON-normalised, as stored in datasets)."""
-    from demogen_gym.envs.factory import make_env
-
-    defaults = inspect.signature(make_env).parameters
-    return {k: json.loads(json.dumps(kwargs.get(k, defaults[k].default), default=str)) for k in _OBS_KWARGS}
-
-
-def _load_dp3(path: str, env: gym.Env, seed: int, device: str | None) -> LoadedPolicy:
-    from demogen_gym.policies.dp3.checkpoint import load_checkpoint
-
-    ckpt = load_checkpoint(path, device=device, env_id=_env_id(env))
-    cfg = ckpt.config
-    space = env.observation_space
-    if (
-        not isinstance(space, gym.spaces.Dict)
-        or keys.POINT_CLOUD not in space.spaces
-        or keys.AGENT_POS not in space.spaces
-    ):
-        raise PolicySpecError(
-            f"{path}: DP3 needs '{keys.POINT_CLOUD}' and '{keys.AGENT_POS}' observations, env has {space}"
-        )
-    pc_shape = space[keys.POINT_CLOUD].shape
-    if pc_shape[-1] != cfg.point_dim or space[keys.AGENT_POS].shape != (cfg.agent_pos_dim,):
-        raise PolicySpecError(
-            f"{path}: checkpoint expects point_cloud (N, {cfg.point_dim}) and agent_pos ({cfg.agent_pos_dim},), "
-            f"the env gives {pc_shape} and {space[keys.AGENT_POS].shape} (see the checkpoint's env_kwargs "
-            f"{dict(ckpt.env_kwargs)})"
-        )
-    trained, evaluated = _obs_settings(ckpt.env_kwargs), _obs_settings(env.spec.kwargs if env.spec is not None else {})
-    differ = {k: (trained[k], evaluated[k]) for k in _OBS_KWARGS if trained[k] != evaluated[k]}
-    if differ:
-        warnings.warn(f"{path}: trained with other observation settings (trained, evaluated): {differ}", stacklevel=3)
-    stacked = FrameStackObservation(env, cfg.n_obs_steps, padding_type="reset")
-    predictor = ActionChunking(DP3ChunkPredictor(ckpt.policy, seed), cfg.n_action_steps, start=cfg.n_obs_steps - 1)
-    return LoadedPolicy(stacked, predictor, "dp3", path)
-
-
-def _load_sb3(spec: str, env: gym.Env) -> LoadedPolicy:
-    parts = spec.split(":", 2)
-    if len(parts) != 3 or not parts[1] or not parts[2]:
-        raise PolicySpecError(
-            f"--policy {spec!r}: a stable-baselines3 model is 'sb3:ALGO:path.zip', e.g. 'sb3:PPO:runs/ppo.zip'"
-        )
-    _, algo, path = parts
-    try:
-        import stable_baselines3 as sb3
-    except ModuleNotFoundError:
-        raise PolicySpecError(
-            f"--policy {spec!r}: stable-baselines3 is not installed (pip install demogen-gym[policy])"
-        ) from None
-    known = sorted(n for n in ("A2C", "DDPG", "DQN", "PPO", "SAC", "TD3") if hasattr(sb3, n))
-    if algo not in known:
-        raise PolicySpecError(
-            f"--policy {spec!r}: unknown stable-baselines3 algorithm {algo!r}; expected one of {known}"
-        )
-    if not Path(path).is_file():
-        raise PolicySpecError(f"--policy {spec!r}: no such model file {path!r}")
-    try:
-        model = getattr(sb3, algo).load(path, device="cpu")
-    except Exception as err:
-        raise PolicySpecError(f"--policy {spec!r}: {algo}.load failed ({type(err).__name__}: {err})") from None
-    if model.observation_space != env.observation_space:
-        flat = FlattenObservation(env)
-        # A model trained on the flattened observation runs behind a flattening wrapper.
-        if (
-            isinstance(model.observation_space, gym.spaces.Box)
-            and model.observation_space.shape == flat.observation_space.shape
-        ):
-            env = flat
-        else:
-            raise PolicySpecError(
-                f"--policy {spec!r}: the model was trained on observations {model.observation_space}, "
-                f"but {_env_id(env)!r} gives {env.observation_space} (a model of another task?)"
-            )
-    if model.action_space.shape != env.action_space.shape:
-        raise PolicySpecError(
-            f"--policy {spec!r}: the model's actions are {model.action_space}, "
-            f"{_env_id(env)!r} expects {env.action_space}"
-        )
-
-    def act(obs: Any) -> Any:
-        return model.predict(obs, deterministic=True)[0]
-
-    return LoadedPolicy(env, act, "sb3", spec)
-
-
-def _load_factory(spec: str, env: gym.Env) -> LoadedPolicy:
-    module_name, _, name = spec.partition(":")
-    if not module_name or not name:
-        raise PolicySpecError(f"--policy {spec!r}: expected {_POLICY_FORMS}")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as err:
-        raise PolicySpecError(f"--policy {spec!r}: cannot import module {module_name!r} ({err})") from None
-    factory = getattr(module, name, None)
-    if not callable(factory):
-        raise PolicySpecError(
-            f"--policy {spec!r}: module {module_name!r} has no callable {name!r} (factory(env) -> policy)"
-        )
-    policy = factory(env)
-    if not callable(policy):
-        raise PolicySpecError(
-            f"--policy {spec!r}: {name}(env) returned {type(policy).__name__}, not an obs->action callable"
-        )
-    return LoadedPolicy(env, policy, "factory", spec)
-
-
-def load_policy(spec: str, env: gym.Env, seed: int = 0, device: str | None = None) -> LoadedPolicy:
-    """Build the policy named by ``spec`` for ``env`` (see the module docstring for the forms).
-
-    Args:
-        spec: the ``--policy`` string.
-        env: the evaluation env (unwrapped by the stack of ``gym.make`` only).
-        seed: seeds stochastic policies (DP3's noise, the random baseline).
-        device: torch device for a DP3 checkpoint.
-
-    Raises:
-        PolicySpecError: for a string of no known form, a missing file or module, or a
-            model whose observations or actions do not fit the env.
-        CheckpointError: for a checkpoint that is unreadable or of another task.
-    """
-    if spec == "expert":
-        try:
-            return LoadedPolicy(env, make_expert(env), "expert", spec)
-        except ValueError as err:
-            raise PolicySpecError(f"--policy 'expert': {err}") from None
-    if spec == "random":
-        return LoadedPolicy(env, random_policy(env, seed), "random", spec)
-    if spec.startswith("sb3:"):
-        return _load_sb3(spec, env)
-    if spec.endswith(".pt"):
-        return _load_dp3(spec, env, seed, device)
-    if spec.endswith(".zip"):
-        raise PolicySpecError(f"--policy {spec!r}: for a stable-baselines3 model write 'sb3:ALGO:{spec}'")
-    if ":" in spec:
-        return _load_factory(spec, env)
-    raise PolicySpecError(f"--policy {spec!r}: expected {_POLICY_FORMS}")
-
-
-# --- evaluation ---------------------------------------------------------------------
+# --- configurations -----------------------------------------------------------------------
 def evaluation_configurations(env: gym.Env, episodes: int, seed: int) -> list[dict[str, NDArray[np.float64]]]:
     """The fixed object configurations: ``episodes`` draws from the env's workspace with ``default_rng(seed)``."""
     rng = np.random.default_rng(seed)
@@ -736,94 +465,13 @@ def _cell_rates(results: Any, k: int) -> NDArray[np.float64]:
         return hits / runs
 
 
-def _cell_edges(low: float, high: float, k: int) -> NDArray[np.float64]:
-    """Edges of ``k`` cells centred on ``linspace(low, high, k)`` (the grid points), half a step past each end."""
-    if k == 1 or high <= low:
-        half = max((high - low) / 2, 0.01)  # a zero-width range still gets a visible cell
-        mid = (low + high) / 2
-        return np.array([mid - half, mid + half]) if k == 1 else np.linspace(mid - half, mid + half, k + 1)
-    step = (high - low) / (k - 1)
-    return np.linspace(low - step / 2, high + step / 2, k + 1)
-
-
-def plot_success_map(report: EvalReport, out: str | Path) -> Any:
-    """Success per object position, one panel per object, written to ``out`` (PNG).
-
-    In grid mode each panel colours the object's ``K x K`` cells by success rate (red 0 to
-    green 1, the rate written in the cell); with random configurations each panel scatters
-    the object's x-y per episode, green for success and red for failure. The dashed
-    rectangle is the evaluation range.
-
-    Returns:
-        The (closed) matplotlib figure: ``len(fig.axes)`` panels plus one colour bar in grid mode.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    objects = report.workspace
-    fig, axes = plt.subplots(1, len(objects), figsize=(4.5 * len(objects) + (1 if report.grid else 0), 4.8))
-    axes = np.atleast_1d(axes)
-    ok = np.array([r.success for r in report.results])
-    mesh = None
-    for ax, obj in zip(axes, objects, strict=True):
-        name = obj["name"]
-        (cx, cy), (sx, sy) = obj["center"], obj["size"]
-        lo, hi = np.array([cx - sx / 2, cy - sy / 2]), np.array([cx + sx / 2, cy + sy / 2])
-        if report.grid:
-            k = report.grid
-            rates = np.asarray(report.cell_success_rate, float)
-            xe, ye = _cell_edges(lo[0], hi[0], k), _cell_edges(lo[1], hi[1], k)
-            # pcolormesh wants rows along y: the [i, j] (x, y) table transposed.
-            mesh = ax.pcolormesh(xe, ye, rates.T, cmap="RdYlGn", vmin=0.0, vmax=1.0, edgecolors="white")
-            # Rates are written in cells wide enough to hold them (a 1-cm-wide range would overprint).
-            labelled = min(np.diff(xe).min(), np.diff(ye).min()) >= 0.03
-            for i in range(k if labelled else 0):
-                for j in range(k):
-                    label = "-" if np.isnan(rates[i, j]) else f"{rates[i, j]:.0%}"
-                    ax.text(
-                        (xe[i] + xe[i + 1]) / 2, (ye[j] + ye[j + 1]) / 2, label, ha="center", va="center", fontsize=7
-                    )
-            view_lo, view_hi = np.array([xe[0], ye[0]]), np.array([xe[-1], ye[-1]])
-        else:
-            xy = np.array([r.object_poses[name][:2] for r in report.results])
-            ax.scatter(xy[~ok, 0], xy[~ok, 1], c="tab:red", marker="x", s=40, label=f"failure ({(~ok).sum()})")
-            ax.scatter(xy[ok, 0], xy[ok, 1], c="tab:green", marker="o", s=40, label=f"success ({ok.sum()})")
-            view_lo, view_hi = lo, hi
-        ax.add_patch(Rectangle(tuple(lo), sx, sy, fill=False, ls="--", color="grey", label="evaluation range"))
-        margin = 0.05
-        ax.set_xlim(view_lo[0] - margin, view_hi[0] + margin)
-        ax.set_ylim(view_lo[1] - margin, view_hi[1] + margin)
-        ax.set_xlabel(f"{name} x (m)")
-        ax.set_ylabel(f"{name} y (m)")
-        ax.set_aspect("equal")
-        ax.set_title(name, fontsize=9)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=7)  # below: never over a point
-    mode = f"{report.grid} x {report.grid} grid" if report.grid else "random configurations"
-    fig.suptitle(
-        f"{report.env_id} - {report.policy}: success {report.success_rate:.0%} of {report.episodes} ({mode})",
-        fontsize=9,
-    )
-    if mesh is not None:
-        fig.colorbar(mesh, ax=list(axes), label="success rate", shrink=0.8)
-    else:
-        fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    return fig
-
-
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``evaluate.py --env ID --policy SPEC [--episodes N | --grid K] --report R.json --heatmap P``."""
     parser = argparse.ArgumentParser(
         description="Evaluate a policy in the Gym loop on fixed evaluation configurations."
     )
     parser.add_argument("--env", required=True, help="env id, e.g. DemoGen/PickCube-v0")
-    parser.add_argument("--policy", required=True, help=f"one of: {_POLICY_FORMS}")
+    parser.add_argument("--policy", required=True, help=f"one of: {POLICY_FORMS}")
     parser.add_argument("--episodes", type=int, default=None, help="random configurations (50 by default)")
     parser.add_argument(
         "--grid", type=int, default=None, help="evaluate on a uniform K x K grid per object (K*K episodes) instead"

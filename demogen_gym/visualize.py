@@ -1,4 +1,7 @@
-"""Pictures of demonstrations: point clouds at key frames, coloured by label, with the EE path.
+"""Pictures of demonstrations and of evaluation reports.
+
+Demonstrations: point clouds at key frames, coloured by label, with the EE path. Evaluation
+reports: success per object position (:func:`plot_success_map`).
 
 Example:
     >>> from demogen_gym.visualize import plot_episode
@@ -9,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 
@@ -23,7 +27,10 @@ from demogen_gym.exceptions import DemoGenError  # noqa: E402
 from demogen_gym.pose import GRIPPER  # noqa: E402
 from demogen_gym.safe_io import refuse_self_overwrite  # noqa: E402
 
-__all__ = ["plot_episode", "plot_generation", "key_frames", "label_colours", "main"]
+if TYPE_CHECKING:
+    from demogen_gym.evaluation import EvalReport
+
+__all__ = ["plot_episode", "plot_generation", "plot_success_map", "key_frames", "label_colours", "main"]
 
 _ROBOT_COLOUR = (0.55, 0.55, 0.55)
 _OBJECT_COLOURS = plt.get_cmap("tab10").colors
@@ -199,6 +206,84 @@ def plot_generation(
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+# --- evaluation reports -----------------------------------------------------------
+def _cell_edges(low: float, high: float, k: int) -> NDArray[np.float64]:
+    """Edges of ``k`` cells centred on ``linspace(low, high, k)`` (the grid points), half a step past each end."""
+    if k == 1 or high <= low:
+        half = max((high - low) / 2, 0.01)  # a zero-width range still gets a visible cell
+        mid = (low + high) / 2
+        return np.array([mid - half, mid + half]) if k == 1 else np.linspace(mid - half, mid + half, k + 1)
+    step = (high - low) / (k - 1)
+    return np.linspace(low - step / 2, high + step / 2, k + 1)
+
+
+def plot_success_map(report: EvalReport, out: str | Path) -> Any:
+    """Success per object position, one panel per object, written to ``out`` (PNG).
+
+    In grid mode each panel colours the object's ``K x K`` cells by success rate (red 0 to
+    green 1, the rate written in the cell); with random configurations each panel scatters
+    the object's x-y per episode, green for success and red for failure. The dashed
+    rectangle is the evaluation range.
+
+    Returns:
+        The (closed) matplotlib figure: ``len(fig.axes)`` panels plus one colour bar in grid mode.
+    """
+    from matplotlib.patches import Rectangle
+
+    objects = report.workspace
+    fig, axes = plt.subplots(1, len(objects), figsize=(4.5 * len(objects) + (1 if report.grid else 0), 4.8))
+    axes = np.atleast_1d(axes)
+    ok = np.array([r.success for r in report.results])
+    mesh = None
+    for ax, obj in zip(axes, objects, strict=True):
+        name = obj["name"]
+        (cx, cy), (sx, sy) = obj["center"], obj["size"]
+        lo, hi = np.array([cx - sx / 2, cy - sy / 2]), np.array([cx + sx / 2, cy + sy / 2])
+        if report.grid:
+            k = report.grid
+            rates = np.asarray(report.cell_success_rate, float)
+            xe, ye = _cell_edges(lo[0], hi[0], k), _cell_edges(lo[1], hi[1], k)
+            # pcolormesh wants rows along y: the [i, j] (x, y) table transposed.
+            mesh = ax.pcolormesh(xe, ye, rates.T, cmap="RdYlGn", vmin=0.0, vmax=1.0, edgecolors="white")
+            # Rates are written in cells wide enough to hold them (a 1-cm-wide range would overprint).
+            labelled = min(np.diff(xe).min(), np.diff(ye).min()) >= 0.03
+            for i in range(k if labelled else 0):
+                for j in range(k):
+                    label = "-" if np.isnan(rates[i, j]) else f"{rates[i, j]:.0%}"
+                    ax.text(
+                        (xe[i] + xe[i + 1]) / 2, (ye[j] + ye[j + 1]) / 2, label, ha="center", va="center", fontsize=7
+                    )
+            view_lo, view_hi = np.array([xe[0], ye[0]]), np.array([xe[-1], ye[-1]])
+        else:
+            xy = np.array([r.object_poses[name][:2] for r in report.results])
+            ax.scatter(xy[~ok, 0], xy[~ok, 1], c="tab:red", marker="x", s=40, label=f"failure ({(~ok).sum()})")
+            ax.scatter(xy[ok, 0], xy[ok, 1], c="tab:green", marker="o", s=40, label=f"success ({ok.sum()})")
+            view_lo, view_hi = lo, hi
+        ax.add_patch(Rectangle(tuple(lo), sx, sy, fill=False, ls="--", color="grey", label="evaluation range"))
+        margin = 0.05
+        ax.set_xlim(view_lo[0] - margin, view_hi[0] + margin)
+        ax.set_ylim(view_lo[1] - margin, view_hi[1] + margin)
+        ax.set_xlabel(f"{name} x (m)")
+        ax.set_ylabel(f"{name} y (m)")
+        ax.set_aspect("equal")
+        ax.set_title(name, fontsize=9)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=7)  # below: never over a point
+    mode = f"{report.grid} x {report.grid} grid" if report.grid else "random configurations"
+    fig.suptitle(
+        f"{report.env_id} - {report.policy}: success {report.success_rate:.0%} of {report.episodes} ({mode})",
+        fontsize=9,
+    )
+    if mesh is not None:
+        fig.colorbar(mesh, ax=list(axes), label="success rate", shrink=0.8)
+    else:
+        fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return fig
 
 
 def main(argv: list[str] | None = None) -> int:
