@@ -127,6 +127,12 @@ class _EpisodeValidator:
         alt_eps = {name: other.episode(i) for name, other in self.others.items()}
         target = ep.extras[keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]]
         stages = ep.step_extras.get(keys.DATA_OBJECT_STAGES.split("/", 1)[1])
+        # ADR demos: each stored disturbance is re-created in the sim (frame f is the first
+        # observation showing the object moved: it moves after observation f - 1 is taken).
+        moves: dict[int, list[tuple[str, NDArray[np.float64]]]] = defaultdict(list)
+        disturbances = ep.extras.get(keys.META_DISTURBANCES.split("/", 1)[1], np.zeros((0, 10)))
+        for row in disturbances:
+            moves[int(row[1]) - 1].append((names[int(row[2])], np.asarray(row[3:10], np.float64)))
         # The sampling floor's draws are seeded per episode: a report does not depend on how
         # the episodes were split among workers.
         rng = np.random.default_rng([0, i])
@@ -165,6 +171,8 @@ class _EpisodeValidator:
                 chamfers.append(row["synthetic"])
                 rows.append((_stage_key(None if stages is None else stages[t], names), row))
             previous = current
+            for name, pose in moves.get(t, ()):
+                base.move_object(name, pose)
             obs, _, _, _, info = env.step(ep.action[min(t, ep.length - 1)])
             success = success or bool(info[keys.IS_SUCCESS])
         episode = {
@@ -172,6 +180,7 @@ class _EpisodeValidator:
             "success": success,
             "steps": ep.length,
             "chamfer_mean": float(np.mean(chamfers)) if chamfers else None,
+            "disturbances": len(disturbances),
         }
         return {"episode": episode, "rows": rows}
 
@@ -290,6 +299,8 @@ def validate_dataset(
         "episodes": len(per_episode),
         "successes": wins,
         "success_rate": wins / max(len(per_episode), 1),
+        "disturbed_episodes": sum(e["disturbances"] > 0 for e in per_episode),
+        "disturbed_successes": sum(e["success"] for e in per_episode if e["disturbances"] > 0),
         "chamfer_m": stage_table,
         "per_episode": per_episode,
         "kept": str(keep_successful) if keep_successful else None,

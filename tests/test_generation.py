@@ -667,7 +667,10 @@ def test_generation_is_deterministic(src):
     targets = random_targets(WORKSPACE, 3, seed=7)
     _assert_same_demos(generate(source, targets), generate(source, targets))
     cfg = GenerationConfig(
-        obstacles=Obstacles(boxes=(BoxObstacle((-0.01, 0.5, 0.0), (0.01, 0.7, 0.2)),), clearance=0.02)
+        # An empty body: the EE point only (these targets put the fingers within 2 cm of the wall).
+        obstacles=Obstacles(
+            boxes=(BoxObstacle((-0.01, 0.5, 0.0), (0.01, 0.7, 0.2)),), clearance=0.02, body=np.zeros((0, 3))
+        )
     )
     first = generate(source, targets, cfg)
     _assert_same_demos(first, generate(source, targets, cfg))
@@ -853,7 +856,10 @@ def test_generate_plans_each_target_with_its_own_seed(src):
     source, _, _ = src
     targets = random_targets(WORKSPACE, 3, seed=7)
     cfg = GenerationConfig(
-        seed=5, obstacles=Obstacles(boxes=(BoxObstacle((-0.01, 0.5, 0.0), (0.01, 0.7, 0.2)),), clearance=0.02)
+        seed=5,
+        obstacles=Obstacles(
+            boxes=(BoxObstacle((-0.01, 0.5, 0.0), (0.01, 0.7, 0.2)),), clearance=0.02, body=np.zeros((0, 3))
+        ),
     )
     parsed = parse_source(source, cfg)
     demos = generate(source, targets, cfg)

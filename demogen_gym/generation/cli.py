@@ -11,7 +11,7 @@ import argparse
 import json
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from demogen_gym.cli_args import non_negative_arg, positive_arg, run_command
 from demogen_gym.dataset import BufferedCommits, DatasetInfo, DemoWriter, load_dataset
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.exceptions import DatasetError
+from demogen_gym.generation.adr import adr_config_from_table
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.motion_planning import BoxObstacle, Obstacles
@@ -53,6 +54,7 @@ _CONFIG_KEYS = {
     "settle_steps",
     "skill_lead",
     "object_yaw",
+    "adr",
 }
 
 
@@ -237,6 +239,8 @@ def run_generation(
         args.seed,
         str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
     )
+    if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
+        cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     parsed = [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
@@ -307,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config",
         default=None,
         help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag, "
-        "visibility, settle_steps, skill_lead, object_yaw",
+        "visibility, settle_steps, skill_lead, object_yaw, adr",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

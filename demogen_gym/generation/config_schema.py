@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from demogen_gym.exceptions import ConfigError
+from demogen_gym.generation.adr import ADR_KEYS, adr_config_from_table
 from demogen_gym.generation.visibility import VISIBILITY_MODES
 
 __all__ = ["SCHEMA", "validate_config"]
@@ -76,6 +77,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
         _object_yaw,
         "[lo, hi] degrees with -180 <= lo <= hi <= 180, or a table {object = [lo, hi]} of them",
     ),
+    "adr": (lambda v: isinstance(v, Mapping), f"a table with keys {list(ADR_KEYS)}"),
 }
 """Per key: a check and what is allowed (the message)."""
 
@@ -127,3 +129,5 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
             raise _fail(key, value, allowed)
     if "obstacles" in cfg:
         _validate_obstacles(cfg["obstacles"])
+    if "adr" in cfg:
+        adr_config_from_table(cfg["adr"])  # every [adr] key and value, named in its message

@@ -83,7 +83,15 @@ def workspace_from_dataset(ds: DemoDataset, which: str = "generation") -> Worksp
 
 
 def episode_from_generated(demo: GeneratedDemo, first_frame_labels: np.ndarray, seed: int = -1) -> Episode:
-    """A generated demo as an :class:`~demogen_gym.dataset.Episode` for writing."""
+    """A generated demo as an :class:`~demogen_gym.dataset.Episode` for writing.
+
+    An ADR demo's disturbances go to ``meta/disturbances`` as ``(n, 10)`` rows per episode,
+    ``[episode, frame, object, pose]`` with ``seed`` as the episode (generate.py's index).
+    """
+    extras = {}
+    if demo.disturbances is not None:
+        rows = np.asarray(demo.disturbances, np.float64)
+        extras[keys.META_DISTURBANCES.split("/", 1)[1]] = np.concatenate([np.full((len(rows), 1), seed), rows], 1)
     return Episode(
         point_cloud=demo.point_clouds,
         agent_pos=demo.agent_pos,
@@ -94,6 +102,7 @@ def episode_from_generated(demo: GeneratedDemo, first_frame_labels: np.ndarray, 
         extras={
             keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]: demo.target_poses,
             keys.META_SOURCE_INDEX.split("/", 1)[1]: np.int64(demo.source_index),
+            **extras,
         },
         step_extras={} if demo.stages is None else {keys.DATA_OBJECT_STAGES.split("/", 1)[1]: demo.stages},
     )

@@ -54,6 +54,8 @@ if TYPE_CHECKING:
     import mujoco
     import open3d as o3d
 
+    from demogen_gym.workspace import Workspace
+
 __all__ = [
     "Box",
     "Cylinder",
@@ -63,6 +65,8 @@ __all__ = [
     "OBSTACLE_GEOM_PREFIX",
     "OBSTACLE_RGBA",
     "add_to_mjcf",
+    "clear_targets",
+    "env_crop",
     "add_to_spec",
     "fuse_obstacle_points",
     "load_obstacles",
@@ -283,6 +287,60 @@ def overlapping_obstacle(shapes: Sequence[Shape], position: ArrayLike, radius: f
         if s.distance(p)[0] < radius:
             return i
     return None
+
+
+def clear_targets(
+    targets: ArrayLike, workspace: Workspace, shapes: Sequence[Shape], margin: float, seed: int
+) -> NDArray[np.float64]:
+    """``targets`` ``(M, K, 7)`` with every configuration that puts an object near an obstacle resampled.
+
+    An object is near when a shape comes within its footprint radius plus ``margin`` of its
+    centre (:func:`overlapping_obstacle`). Replacements are drawn from ``workspace`` by a
+    generator seeded by ``seed`` and the target's index, so the kept targets and their
+    indices stay those of the run without obstacles.
+
+    Raises:
+        ConfigError: when 1000 draws find no clear configuration (the obstacles cover the range).
+    """
+    out = np.array(targets, float)
+    names = workspace.names
+    radius = [workspace.range_of(n).radius + margin for n in names]
+
+    def clear(config: NDArray[np.float64]) -> bool:
+        return all(overlapping_obstacle(shapes, config[k], radius[k]) is None for k in range(len(names)))
+
+    for i, config in enumerate(out):
+        if clear(config):
+            continue
+        rng = np.random.default_rng([seed, i, 0x0B57])
+        for _ in range(1000):
+            poses = workspace.sample(rng)
+            candidate = np.stack([poses[n] for n in names])
+            if clear(candidate):
+                out[i] = candidate
+                break
+        else:
+            raise ConfigError(
+                f"no configuration of {list(names)} keeps {margin} m plus the footprint clear of the obstacles "
+                f"{[s.to_dict() for s in shapes]} in 1000 draws"
+            )
+    return out
+
+
+def env_crop(env_id: str, env_kwargs: Mapping[str, Any]) -> Bounds | None:
+    """The point-cloud crop of a dataset's env (its ``crop`` kwarg or its task's), None if unknown here."""
+    crop = env_kwargs.get("crop")
+    if crop is not None:
+        return Bounds(tuple(crop[0]), tuple(crop[1]))
+    from demogen_gym.envs.registry import ENVS, resolve
+
+    entry = ENVS.get(env_id)
+    if entry is None or entry.task is None:
+        return None
+    try:
+        return resolve(entry.task).crop
+    except ImportError:  # the task's simulator is not installed: no crop known
+        return None
 
 
 def obstacles_to_json(shapes: Sequence[Shape]) -> str:

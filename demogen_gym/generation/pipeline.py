@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.generation.action_adaptation import adapt_actions, adapt_actions_batch, batchable, object_transforms
+from demogen_gym.generation.adr import AdrConfig, disturb_demo
 from demogen_gym.generation.motion_planning import Obstacles
 from demogen_gym.generation.observation_synthesis import (
     SourceAnalysis,
@@ -79,6 +80,8 @@ class GenerationConfig:
             the parse follows the observed EE, and the commands that bring the trailing arm
             into the skill come earlier. None takes the source's tracking lag, 0 starts at
             the parse's boundary (the paper).
+        adr: disturbance resistance (:mod:`~.adr`): every demo of :func:`generate_batch` is
+            disturbed this way; None generates plain demos.
     """
 
     parse_threshold: float | tuple[float, ...] = 0.05
@@ -92,6 +95,7 @@ class GenerationConfig:
     visibility: str = "none"
     settle_steps: int = 10
     skill_lead: int | None = None
+    adr: AdrConfig | None = None
 
     def __post_init__(self) -> None:
         if self.visibility not in VISIBILITY_MODES:
@@ -275,11 +279,26 @@ def generate_batch(
                     demos[m] = demo
         for m, demo in enumerate(demos):
             i = lo + m
-            yield (
-                demo
-                if demo is not None
-                else generate_one(parsed[nearest[m]], targets[i], replace(config, seed=target_seed(config.seed, i)))
-            )
+            one = replace(config, seed=target_seed(config.seed, i), adr=None)
+            demo = demo if demo is not None else generate_one(parsed[nearest[m]], targets[i], one)
+            yield demo if config.adr is None else _disturbed(parsed[nearest[m]], demo, one, config.adr)
+
+
+def _disturbed(parsed: ParsedSource, demo: GeneratedDemo, config: GenerationConfig, adr: AdrConfig) -> GeneratedDemo:
+    """``demo`` disturbed by :func:`~.adr.disturb_demo`, its draws seeded by the target's planner seed."""
+    source = parsed.source
+    return disturb_demo(
+        source,
+        parsed.segments,
+        parsed.analysis,
+        demo,
+        lambda target: generate_one(parsed, target, config),
+        adr,
+        np.random.default_rng([config.seed, 0xAD7]),
+        settle=config.settle_steps,
+        lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
+        camera=source.camera if config.visibility == "camera" else None,
+    )
 
 
 def generate(

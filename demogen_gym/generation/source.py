@@ -108,6 +108,8 @@ class GeneratedDemo:
         segments: the output frame ranges of each segment (same kinds/objects as the parse).
         stages: ``(T', K)`` per frame and object: 0 to-do, 1 doing, 2 done.
         source_frame: ``(T',)`` the source frame each frame was made from.
+        disturbances: ADR demos (:mod:`~.adr`): ``(D, 9)`` rows ``[frame, object index, x, y,
+            z, qw, qx, qy, qz]``, the object's new pose from that frame on; None otherwise.
     """
 
     actions: NDArray[np.float32]
@@ -118,6 +120,7 @@ class GeneratedDemo:
     segments: tuple[Segment, ...] = field(default=())
     stages: NDArray[np.int8] | None = None
     source_frame: NDArray[np.int64] | None = None
+    disturbances: NDArray[np.float64] | None = None
 
     @property
     def length(self) -> int:
