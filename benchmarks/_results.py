@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import re
 import subprocess
@@ -12,16 +13,19 @@ RESULTS = Path(__file__).with_name("RESULTS.md")
 HEADER = "# Benchmark results\n\nEach section is written by the script named in it; rerun that command to reproduce.\n"
 
 
+def commit() -> str:
+    """The checkout's short commit hash, or ``"?"`` outside a git checkout."""
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=RESULTS.parent)
+    return out.stdout.strip() or "?"
+
+
 def machine() -> str:
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):
         cpu = platform.processor() or "unknown CPU"
-    import os
-
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     when = time.strftime("%Y-%m-%d")
-    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, commit {commit or '?'}, {when}"
+    return f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, commit {commit()}, {when}"
 
 
 def write_section(name: str, command: str, body: str, path: Path = RESULTS) -> None:

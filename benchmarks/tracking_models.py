@@ -21,10 +21,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _results import write_section  # noqa: E402
-
+if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
+from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402

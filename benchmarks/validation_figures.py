@@ -22,21 +22,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _results import write_section  # noqa: E402
-
+if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
+from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS  # noqa: E402
 from demogen_gym.envs.tasks import TASKS, task_class  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.safe_io import write_text_atomic  # noqa: E402
 from demogen_gym.validation import validate_dataset  # noqa: E402
 
 RESULTS_DIR = Path(__file__).parent / "results" / "validation"
@@ -57,12 +57,6 @@ def _num_demos(env_id: str, scale: float) -> int:
 
 def _result_path(env_id: str) -> Path:
     return RESULTS_DIR / (env_id.split("/")[-1] + ".json")
-
-
-def _commit() -> str:
-    cmd = ["git", "rev-parse", "--short", "HEAD"]
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=Path(__file__).parent)
-    return out.stdout.strip() or "?"
 
 
 def measure(env_id: str, scale: float, chamfer_every: int) -> dict[str, Any]:
@@ -89,16 +83,9 @@ def measure(env_id: str, scale: float, chamfer_every: int) -> dict[str, Any]:
         "chamfer_m": report["chamfer_m"],
         "generation_seconds": seconds,
         "seconds": time.perf_counter() - t0,
-        "commit": _commit(),
+        "commit": commit(),
         "machine_cores": os.cpu_count(),
     }
-
-
-def _write_atomic(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 def _mm(v: float | None) -> str:
@@ -205,7 +192,7 @@ def main() -> None:
                 continue
             result = measure(env_id, args.scale, args.chamfer_every)
             if args.scale == 1.0:  # only full runs are kept as the task's figures
-                _write_atomic(_result_path(env_id), result)
+                write_text_atomic(_result_path(env_id), json.dumps(result, indent=1))
             a = result["chamfer_m"]["all"]
             print(
                 f"{env_id}: {result['successes']}/{result['demos']} open-loop; Chamfer plain {_mm(a['synthetic'])} "
