@@ -103,6 +103,9 @@ class _EpisodeValidator:
         kwargs.pop("workspace", None)
         if dbscan:
             raise DemoGenError("validation of datasets recorded with dbscan=True is not supported yet")
+        self.obstacles = ds.attrs.get(keys.ATTR_OBSTACLES)
+        if self.obstacles:  # demos planned around obstacles are replayed with them in the sim
+            kwargs["obstacles"] = self.obstacles
         # Any backend: the registered id builds the task env; only its raw (depth) env is used,
         # wrapped without the sampler so that the noise floor can draw twice from one render.
         self.base = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs).unwrapped
@@ -148,7 +151,7 @@ class _EpisodeValidator:
             self.workspace.validate(poses)  # held to the stored range; the env checks them only for being physical
             options[keys.OPT_CHECK_RANGE] = False
         obs, info = env.reset(seed=i, options=options)
-        success, chamfers, previous, rows = False, [], None, []
+        success, chamfers, previous, rows, contacts = False, [], None, [], 0
         for t in range(ep.length + self.extra_steps):
             # Render only what is compared (the next observation is the one read at the
             # top of the following iteration).
@@ -175,11 +178,13 @@ class _EpisodeValidator:
                 base.move_object(name, pose)
             obs, _, _, _, info = env.step(ep.action[min(t, ep.length - 1)])
             success = success or bool(info[keys.IS_SUCCESS])
+            contacts += int(info.get(keys.INFO_OBSTACLE_CONTACTS, 0))
         episode = {
             "episode": i,
             "success": success,
             "steps": ep.length,
             "chamfer_mean": float(np.mean(chamfers)) if chamfers else None,
+            "obstacle_contacts": contacts,
             "disturbances": len(disturbances),
         }
         return {"episode": episode, "rows": rows}
@@ -302,6 +307,10 @@ def validate_dataset(
         "disturbed_episodes": sum(e["disturbances"] > 0 for e in per_episode),
         "disturbed_successes": sum(e["success"] for e in per_episode if e["disturbances"] > 0),
         "chamfer_m": stage_table,
+        "obstacles": ds.attrs.get(keys.ATTR_OBSTACLES) or None,
+        # Step-contacts of the robot or an object with an obstacle, summed over the replays.
+        "obstacle_contacts": sum(e["obstacle_contacts"] for e in per_episode),
+        "episodes_with_obstacle_contacts": sum(e["obstacle_contacts"] > 0 for e in per_episode),
         "per_episode": per_episode,
         "kept": str(keep_successful) if keep_successful else None,
     }
@@ -313,6 +322,11 @@ def summary(report: dict[str, Any]) -> str:
         f"{report['env_id']}: {report['successes']}/{report['episodes']} generated demos succeed open-loop "
         f"({100 * report['success_rate']:.1f} %)"
     ]
+    if report.get("obstacles"):
+        lines.append(
+            f"  obstacle contacts: {report['obstacle_contacts']} (in {report['episodes_with_obstacle_contacts']}/"
+            f"{report['episodes']} episodes), replayed with {len(report['obstacles'])} obstacle(s)"
+        )
     for stage, row in report["chamfer_m"].items():
         sampling = "n/a (crop <= sampled points)" if row["sampling_floor"] is None else _mm(row["sampling_floor"])
         lines.append(

@@ -26,7 +26,8 @@ from demogen_gym.exceptions import DatasetError
 from demogen_gym.generation.adr import adr_config_from_table
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset, workspace_from_dataset
-from demogen_gym.generation.motion_planning import BoxObstacle, Obstacles
+from demogen_gym.generation.motion_planning import Obstacles
+from demogen_gym.generation.obstacles import clear_targets, env_crop, load_obstacles, shapes_from_table
 from demogen_gym.generation.parsing import describe_segments
 from demogen_gym.generation.pipeline import BATCH_TARGETS, GenerationConfig, ParsedSource, generate_batch, parse_source
 from demogen_gym.generation.source import GeneratedDemo, GenerationError
@@ -101,6 +102,16 @@ def load_config(path: str | Path) -> dict[str, Any]:
     return cfg
 
 
+HAND_MARGIN = 0.04
+"""How far (m) beyond an object's footprint the open fingers reach around it: targets keep
+this plus the clearance from every obstacle (:func:`~.obstacles.clear_targets`)."""
+
+
+def config_shapes(table: dict[str, Any]) -> tuple[Any, ...]:
+    """The shapes of the config's ``[obstacles]`` table: its boxes, cylinders, cones and ``file``."""
+    return shapes_from_table(table) + load_obstacles(table.get("file"))
+
+
 def _settle_steps(cfg: dict[str, Any]) -> int:
     """The config's ``settle_steps``: a non-negative integer (the default when absent)."""
     value = cfg.get("settle_steps", GenerationConfig.settle_steps)
@@ -136,8 +147,9 @@ def _generation_config(
         o = cfg["obstacles"]
         obstacles = Obstacles(
             points=np.asarray(o["points"], float) if o.get("points") else None,
-            boxes=tuple(BoxObstacle(tuple(b["low"]), tuple(b["high"])) for b in o.get("boxes", [])),
+            boxes=config_shapes(o),
             clearance=float(o.get("clearance", 0.03)),
+            insert_points=bool(o.get("insert_points", False)),
         )
     threshold = cfg.get("parse_threshold", default_threshold)
     manual = cfg.get("manual_segments")
@@ -166,7 +178,13 @@ def make_targets(args: GenerateArgs, workspace: Any) -> np.ndarray:
         raise GenerationError(f"mode must be 'grid' or 'random', got {args.mode!r}")
     if args.perturb:
         targets = perturb_targets(targets, workspace, float((args.config or {}).get("perturb_offset", 0.015)))
-    return validate_targets(targets[: args.n], workspace)
+    targets = validate_targets(targets[: args.n], workspace)
+    obstacles = (args.config or {}).get("obstacles")
+    if obstacles and config_shapes(obstacles):
+        # Objects on or beside an obstacle cannot be grasped clear of it: draw those again.
+        margin = float(obstacles.get("clearance", 0.03)) + HAND_MARGIN
+        targets = clear_targets(targets, workspace, config_shapes(obstacles), margin, args.seed)
+    return targets
 
 
 class _GenerationWorker:
@@ -241,6 +259,8 @@ def run_generation(
     )
     if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
+    if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
+        cfg = replace(cfg, obstacles=replace(cfg.obstacles, crop=env_crop(ds.info.env_id, ds.info.env_kwargs)))
     parsed = [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
@@ -272,6 +292,8 @@ def run_generation(
         # The generation range the targets were drawn from (widened by object_yaw): what
         # validation holds the targets to when it resets the sim to them.
         attrs[keys.ATTR_WORKSPACES] = {**ds.attrs.get(keys.ATTR_WORKSPACES, {}), "generation": workspace.to_list()}
+        if cfg.obstacles is not None and cfg.obstacles.boxes:  # validation replays with them in the sim
+            attrs[keys.ATTR_OBSTACLES] = [s.to_dict() for s in cfg.obstacles.boxes]
         writer = DemoWriter.create(out, info, overwrite=True, attrs={**attrs, keys.ATTR_GENERATION: identity})
     with writer:
         done = writer.num_episodes

@@ -14,6 +14,7 @@ from typing import Any
 
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.adr import ADR_KEYS, adr_config_from_table
+from demogen_gym.generation.obstacles import load_obstacles, shapes_from_table
 from demogen_gym.generation.visibility import VISIBILITY_MODES
 
 __all__ = ["SCHEMA", "validate_config"]
@@ -62,12 +63,14 @@ def _object_yaw(v: Any) -> bool:
     return _yaw_pair(v)
 
 
+_OBSTACLE_KEYS = ("points", "boxes", "cylinders", "cones", "file", "clearance", "insert_points")
+
 SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "parse_threshold": (_threshold, "a positive number (m) or a list of them, one per object"),
     "parse_metric": (lambda v: v in ("centre", "nearest"), "'centre' or 'nearest'"),
     "manual_segments": (_segments, "a list of [start, end] frame pairs with 0 <= start < end"),
     "motion_length": (lambda v: v in ("source", "speed"), "'source' or 'speed'"),
-    "obstacles": (lambda v: isinstance(v, dict), "a table with points, boxes and clearance"),
+    "obstacles": (lambda v: isinstance(v, dict), f"a table with keys {list(_OBSTACLE_KEYS)}"),
     "perturb_offset": (lambda v: _is_number(v) and v >= 0, "a non-negative number (m)"),
     "tracking_lag": (lambda v: v is None or _non_negative_int(v), "a non-negative integer (steps) or null"),
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
@@ -80,9 +83,6 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "adr": (lambda v: isinstance(v, Mapping), f"a table with keys {list(ADR_KEYS)}"),
 }
 """Per key: a check and what is allowed (the message)."""
-
-_OBSTACLE_KEYS = ("points", "boxes", "clearance")
-
 
 def _fail(key: str, value: Any, allowed: str) -> ConfigError:
     return ConfigError(f"{key} must be {allowed}, got {value!r}")
@@ -110,6 +110,14 @@ def _validate_obstacles(o: Mapping[str, Any]) -> None:
     clearance = o.get("clearance", 0.03)
     if not (_is_number(clearance) and clearance >= 0):
         raise _fail("obstacles.clearance", clearance, "a non-negative number (m)")
+    if not isinstance(o.get("insert_points", False), bool):
+        raise _fail("obstacles.insert_points", o["insert_points"], "true or false")
+    # Cylinders and cones (and a shapes file) are checked by the module that reads them.
+    shapes_from_table({k: o[k] for k in ("cylinders", "cones") if k in o})
+    if "file" in o:
+        if not isinstance(o["file"], str):
+            raise _fail("obstacles.file", o["file"], "the path of a .json or .toml shapes file")
+        load_obstacles(o["file"])
 
 
 def validate_config(cfg: Mapping[str, Any]) -> None:

@@ -26,13 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.generation.action_adaptation import adapt_actions, adapt_actions_batch, batchable, object_transforms
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
-from demogen_gym.generation.motion_planning import Obstacles
+from demogen_gym.generation.motion_planning import Obstacles, source_body_points
 from demogen_gym.generation.observation_synthesis import (
     SourceAnalysis,
     analyse_source,
     synthesize_observations,
     synthesize_observations_batch,
 )
+from demogen_gym.generation.obstacles import fuse_obstacle_points, visible_points
 from demogen_gym.generation.parsing import parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
@@ -140,6 +141,10 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
     target = np.asarray(target, float)
     if target.shape != source.object_poses.shape:
         raise GenerationError(f"target must be (K={len(source.object_names)}, 7), got {target.shape}")
+    obstacles = config.obstacles
+    if obstacles is not None and obstacles.body is None:
+        # The planner keeps the hand and the grasped objects clear, not only the EE point.
+        obstacles = replace(obstacles, body=source_body_points(source, parsed.segments, parsed.analysis.lag))
     transforms = object_transforms(source.object_poses, target)
     # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
     transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
@@ -148,7 +153,7 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         parsed.segments,
         transforms,
         config.motion_length,
-        config.obstacles,
+        obstacles,
         config.planning_bounds,
         config.seed,
         source_matrices=parsed.analysis.ee_source,
@@ -166,6 +171,8 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         segments=adapted.segments,
         camera=source.camera if config.visibility == "camera" else None,
     )
+    if obstacles is not None and obstacles.insert_points and obstacles.boxes:
+        clouds = fuse_obstacle_points(clouds, _obstacle_view(source, obstacles), source.camera)
     return GeneratedDemo(
         actions=adapted.actions.astype(np.float32),
         agent_pos=agent,
@@ -176,6 +183,16 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         stages=stages,
         source_frame=adapted.source_frame,
     )
+
+
+def _obstacle_view(source: SourceDemo, obstacles: Obstacles) -> NDArray[np.float32]:
+    """The obstacles' points as the source's camera sees them (what ``insert_points`` fuses)."""
+    if source.camera is None:
+        raise GenerationError(
+            f"obstacles.insert_points needs the source's camera, and source episode {source.index} has none "
+            "(its dataset stores no valid camera intrinsics/extrinsics/resolution)"
+        )
+    return visible_points(obstacles.boxes, source.camera, obstacles.crop)
 
 
 def target_seed(seed: int, index: int) -> int:
