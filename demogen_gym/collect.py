@@ -21,6 +21,7 @@ from demogen_gym import keys
 from demogen_gym.cli_args import env_kwargs_arg, non_negative_arg, positive_arg, registered_env_arg, run_command
 from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError, DemoGenError
+from demogen_gym.layout import SINGLE_ARM
 from demogen_gym.policies import make_expert
 from demogen_gym.safe_io import refuse_self_overwrite
 
@@ -154,6 +155,9 @@ def collect(
                 camera_intrinsics=base.camera_intrinsics,
                 camera_extrinsics=base.camera_extrinsics,
                 camera_resolution=(base.camera.width, base.camera.height),
+                # An env whose actions / proprio are not the 8-D single-arm layout says so.
+                action_layout=getattr(base, "action_layout", SINGLE_ARM),
+                agent_pos_layout=getattr(base, "agent_pos_layout", SINGLE_ARM),
             )
             # What generation needs from the task, so that it runs without the simulator; set
             # before the dataset appears, so that a resumed run always finds them.

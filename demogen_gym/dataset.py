@@ -8,8 +8,8 @@ DemoGen needs). ``T`` is the total number of steps, ``E`` of episodes, ``N`` poi
 key                                shape           meaning
 =================================  ==============  =========================================
 ``data/point_cloud``               (T, N, 3|6)     observation clouds, world frame
-``data/agent_pos``                 (T, 8)          EE pose + gripper opening
-``data/action``                    (T, 8)          absolute EE-pose actions
+``data/agent_pos``                 (T, Dp)         proprio, e.g. EE pose + gripper opening
+``data/action``                    (T, Da)         absolute actions, e.g. EE pose + gripper
 ``data/point_labels`` (optional)   (T, N)          per-point object labels
 ``meta/episode_ends``              (E,)            exclusive end index of each episode
 ``meta/initial_object_poses``      (E, K, 7)       object poses at reset
@@ -20,7 +20,9 @@ key                                shape           meaning
 =================================  ==============  =========================================
 
 Root attributes: ``env_id``, ``env_kwargs``, ``object_names``, ``camera_resolution``,
-``episodes_tried``, ``demogen_format_version``. Extra per-episode arrays (e.g. a generated
+``episodes_tried``, ``demogen_format_version``, ``action_layout`` and ``agent_pos_layout``
+(the parts of ``Da`` / ``Dp``, :mod:`demogen_gym.layout`; a dataset without them is
+``SINGLE_ARM``, 8-D). Extra per-episode arrays (e.g. a generated
 episode's target configuration) go under ``meta/`` with a leading axis of ``E``.
 
 Integrity: every chunk is compressed (blosc) and then checksummed (Fletcher-32), both as
@@ -69,8 +71,9 @@ import zarr
 from numpy.typing import NDArray
 
 from demogen_gym import keys
-from demogen_gym.exceptions import DatasetError, DemoGenError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, POSE_DIM
+from demogen_gym.exceptions import DatasetError, DemoGenError, LayoutError, MalformedDatasetError, MissingKeyError
+from demogen_gym.layout import SINGLE_ARM, Layout, layout_from_attr
+from demogen_gym.pose import POSE_DIM
 from demogen_gym.safe_io import OutputLock
 
 __all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "BufferedCommits", "load_dataset"]
@@ -120,9 +123,10 @@ class Episode:
         pc = np.asarray(self.point_cloud)
         if pc.ndim != 3 or pc.shape[0] != t or pc.shape[2] not in (3, 6):
             raise ValueError(f"point_cloud must be (T={t}, N, 3|6), got {pc.shape}")
-        for name, arr, dim in (("agent_pos", self.agent_pos, AGENT_POS_DIM), ("action", self.action, ACTION_DIM)):
-            if np.shape(arr) != (t, dim):
-                raise ValueError(f"{name} must be (T={t}, {dim}), got {np.shape(arr)}")
+        # Their width is the dataset's layout's (checked by the writer and the loader).
+        for name, arr in (("agent_pos", self.agent_pos), ("action", self.action)):
+            if np.ndim(arr) != 2 or len(arr) != t:
+                raise ValueError(f"{name} must be (T={t}, D), got {np.shape(arr)}")
         if np.ndim(self.initial_object_poses) != 2 or np.shape(self.initial_object_poses)[1] != POSE_DIM:
             raise ValueError(f"initial_object_poses must be (K, 7), got {np.shape(self.initial_object_poses)}")
         if np.shape(self.first_frame_labels) != (pc.shape[1],):
@@ -148,6 +152,8 @@ class DatasetInfo:
         camera_extrinsics: 4x4 world-from-camera (OpenCV axes).
         camera_resolution: (width, height).
         episodes_tried: episodes run to collect the stored ones (None if unknown).
+        action_layout: the parts of each action (:mod:`demogen_gym.layout`).
+        agent_pos_layout: the parts of each ``agent_pos``.
     """
 
     env_id: str
@@ -157,8 +163,13 @@ class DatasetInfo:
     camera_extrinsics: NDArray[np.float64]
     camera_resolution: tuple[int, int]
     episodes_tried: int | None = None
+    action_layout: Layout = SINGLE_ARM
+    agent_pos_layout: Layout = SINGLE_ARM
 
     def __post_init__(self) -> None:
+        for name in ("action_layout", "agent_pos_layout"):
+            if not isinstance(getattr(self, name), Layout):
+                raise ValueError(f"DatasetInfo.{name} must be a demogen_gym.layout.Layout, got {getattr(self, name)!r}")
         if np.shape(self.camera_intrinsics) != (3, 3):
             raise ValueError(f"camera_intrinsics must be 3x3, got {np.shape(self.camera_intrinsics)}")
         if np.shape(self.camera_extrinsics) != (4, 4):
@@ -270,6 +281,8 @@ class DemoWriter:
                     keys.ATTR_OBJECT_NAMES: list(info.object_names),
                     keys.ATTR_CAMERA_RESOLUTION: [int(v) for v in info.camera_resolution],
                     keys.ATTR_EPISODES_TRIED: info.episodes_tried,
+                    keys.ATTR_ACTION_LAYOUT: info.action_layout.to_dict(),
+                    keys.ATTR_AGENT_POS_LAYOUT: info.agent_pos_layout.to_dict(),
                     **dict(attrs or {}),
                     keys.ATTR_COMMITTED_EPISODES: 0,
                 }
@@ -350,6 +363,14 @@ class DemoWriter:
             return
         n_eps = self.num_episodes
         start = self._ends[-1] if n_eps else 0
+        for attr, name in ((keys.ATTR_AGENT_POS_LAYOUT, "agent_pos"), (keys.ATTR_ACTION_LAYOUT, "action")):
+            layout = layout_from_attr(self._group.attrs.get(attr), f"{self.path}: root attribute {attr!r}")
+            for episode in episodes:
+                if np.shape(getattr(episode, name))[1] != layout.dim:
+                    raise DatasetError(
+                        f"{self.path}: episode {name} has {np.shape(getattr(episode, name))[1]} entries per step, "
+                        f"but the dataset's {attr} {layout.name!r} has {layout.dim}"
+                    )
         steps: dict[str, list[NDArray[Any]]] = {}
         per_episode: dict[str, list[NDArray[Any]]] = {}
         for episode in episodes:
@@ -767,9 +788,14 @@ def _load(path: Path, repair: bool) -> DemoDataset:
     pc = data[keys.DATA_POINT_CLOUD]
     if pc.ndim != 3 or pc.shape[2] not in (3, 6):
         raise MalformedDatasetError(f"{path}: key {keys.DATA_POINT_CLOUD!r} must be (T, N, 3|6), got {pc.shape}")
-    for key, dim in ((keys.DATA_AGENT_POS, AGENT_POS_DIM), (keys.DATA_ACTION, ACTION_DIM)):
+    layouts = _layouts(attrs, path)
+    for key, attr in ((keys.DATA_AGENT_POS, keys.ATTR_AGENT_POS_LAYOUT), (keys.DATA_ACTION, keys.ATTR_ACTION_LAYOUT)):
+        dim = layouts[attr].dim
         if data[key].ndim != 2 or data[key].shape[1] != dim:
-            raise MalformedDatasetError(f"{path}: key {key!r} must be (T, {dim}), got {data[key].shape}")
+            raise MalformedDatasetError(
+                f"{path}: key {key!r} must be (T, {dim}) for its layout {attr!r} = {layouts[attr].name!r}, "
+                f"got {data[key].shape}"
+            )
 
     k = len(attrs[keys.ATTR_OBJECT_NAMES])
     meta: dict[str, NDArray[Any]] = {}
@@ -802,7 +828,19 @@ def _load(path: Path, repair: bool) -> DemoDataset:
     return DemoDataset(path=path, info=info, data=data, meta=meta, episode_ends=ends.astype(np.int64), attrs=attrs)
 
 
+def _layouts(attrs: Mapping[str, Any], path: Path) -> dict[str, Layout]:
+    """The action and proprio layouts stored as root attributes (``SINGLE_ARM`` where absent: older datasets)."""
+    out = {}
+    for attr in (keys.ATTR_ACTION_LAYOUT, keys.ATTR_AGENT_POS_LAYOUT):
+        try:
+            out[attr] = layout_from_attr(attrs.get(attr), f"{path}: root attribute {attr!r}")
+        except LayoutError as err:
+            raise MalformedDatasetError(str(err)) from None
+    return out
+
+
 def _info(group: zarr.Group, attrs: Mapping[str, Any], path: Path) -> DatasetInfo:
+    layouts = _layouts(attrs, path)
     camera = {}
     for key, shape in ((keys.META_CAMERA_INTRINSICS, (3, 3)), (keys.META_CAMERA_EXTRINSICS, (4, 4))):
         camera[key] = _read(group, key, path)
@@ -816,4 +854,6 @@ def _info(group: zarr.Group, attrs: Mapping[str, Any], path: Path) -> DatasetInf
         camera_extrinsics=camera[keys.META_CAMERA_EXTRINSICS],
         camera_resolution=tuple(attrs.get(keys.ATTR_CAMERA_RESOLUTION) or (0, 0)),
         episodes_tried=attrs.get(keys.ATTR_EPISODES_TRIED),
+        action_layout=layouts[keys.ATTR_ACTION_LAYOUT],
+        agent_pos_layout=layouts[keys.ATTR_AGENT_POS_LAYOUT],
     )

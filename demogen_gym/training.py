@@ -108,6 +108,12 @@ class SequenceDataset(torch.utils.data.Dataset):
                     f"datasets of different tasks: {first.path} is {first.info.env_id!r}, "
                     f"{ds.path} is {ds.info.env_id!r}"
                 )
+            for name in ("action_layout", "agent_pos_layout"):
+                if getattr(ds.info, name) != getattr(first.info, name):
+                    raise DatasetError(
+                        f"datasets of different {name}s: {first.path} has {getattr(first.info, name).name!r}, "
+                        f"{ds.path} has {getattr(ds.info, name).name!r}"
+                    )
             a, b = first.data[keys.DATA_POINT_CLOUD].shape[1:], ds.data[keys.DATA_POINT_CLOUD].shape[1:]
             if a != b:
                 raise DatasetError(f"point clouds of different shapes: {first.path} has {a}, {ds.path} has {b}")
@@ -289,6 +295,16 @@ def train(
     if point_dim != cfg.point_dim:
         # The stored channels decide; use_pc_color decides what the encoder reads.
         cfg = cfg.replace(point_dim=point_dim)
+    # The dataset's layouts decide the widths and which channels are quaternions (a
+    # single-arm dataset leaves the config as it was: its defaults are SINGLE_ARM's).
+    layouts = (loaded[0].info.action_layout, loaded[0].info.agent_pos_layout)
+    if cfg.layouts != layouts:
+        cfg = cfg.replace(
+            action_layout=layouts[0],
+            action_dim=layouts[0].dim,
+            agent_pos_layout=layouts[1],
+            agent_pos_dim=layouts[1].dim,
+        )
     dev = resolve_device(device)
     out = Path(out)
     lock = OutputLock(out).acquire()  # one training per run folder (the same ckpt.pt)

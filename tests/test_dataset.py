@@ -163,10 +163,14 @@ def test_killed_writer_loses_nothing(tmp_path):
     np.testing.assert_array_equal(ds.episode(1).action, make_episode(6, 1).action)
 
 
-def test_episode_validates_shapes():
+def test_episode_validates_shapes(tmp_path):
     ep = make_episode(3, 0)
-    with pytest.raises(ValueError, match=r"agent_pos must be \(T=3, 8\)"):
-        Episode(ep.point_cloud, ep.agent_pos[:, :7], ep.action, ep.initial_object_poses, ep.first_frame_labels)
+    with pytest.raises(ValueError, match=r"agent_pos must be \(T=3, D\)"):
+        Episode(ep.point_cloud, ep.agent_pos[:2], ep.action, ep.initial_object_poses, ep.first_frame_labels)
+    # The width is the dataset's layout's: the writer refuses a 7-wide proprio for SINGLE_ARM.
+    narrow = Episode(ep.point_cloud, ep.agent_pos[:, :7], ep.action, ep.initial_object_poses, ep.first_frame_labels)
+    with pytest.raises(DatasetError, match=r"agent_pos has 7 entries per step, but .* 'single_arm' has 8"):
+        write(tmp_path / "d.zarr", [narrow])
     assert ep.length == 3
     assert keys.DATA_ACTION == "data/action"
 

@@ -45,7 +45,8 @@ from demogen_gym import keys
 from demogen_gym.dataset import DatasetInfo, DemoDataset, load_dataset
 from demogen_gym.envs.registry import backend_missing, register_envs
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, QUAT, check_action
+from demogen_gym.layout import SINGLE_ARM, Layout
+from demogen_gym.pose import check_action
 
 __all__ = [
     "SyntheticDemoEnv",
@@ -139,18 +140,20 @@ def _widened_box(
     )
 
 
-def _agent_pos_space(agent_pos: NDArray[Any]) -> spaces.Box:
-    """Return the fixed ``agent_pos`` Box every backend uses (``pose.AGENT_POS_LOW/HIGH``)."""
-    return spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32)
+def _agent_pos_space(layout: Layout) -> spaces.Box:
+    """The ``agent_pos`` Box of the dataset's proprio layout (for ``SINGLE_ARM``: every backend's fixed bounds)."""
+    low, high = layout.bounds()
+    return spaces.Box(low, high, dtype=np.float32)
 
 
 def _data_spaces(ds: DemoDataset) -> tuple[spaces.Dict, spaces.Box]:
     """Derive the spaces from the data, for when the task env cannot be built.
 
     ``point_cloud``: xyz over the recorded range widened by the margin, rgb in [0, 1];
-    ``agent_pos``: the task envs' fixed bounds; ``point_labels`` (when the kwargs asked for
-    labels): 0..K; the action: the recorded range widened by the margin and covering
-    [-1, 1] in the quaternion and gripper entries, where the task envs' bounds lie.
+    ``agent_pos``: the bounds of its layout (the task envs' fixed bounds); ``point_labels``
+    (when the kwargs asked for labels): 0..K; the action: the recorded range widened by the
+    margin and covering [-1, 1] in the quaternion and gripper entries of its layout, where
+    the task envs' bounds lie.
     """
     cloud = ds.data[keys.DATA_POINT_CLOUD]
     n, cols = cloud.shape[1:]
@@ -161,13 +164,14 @@ def _data_spaces(ds: DemoDataset) -> tuple[spaces.Dict, spaces.Box]:
         high = np.concatenate([high, np.ones((n, 3), np.float32)], axis=1)
     obs: dict[str, spaces.Space] = {
         keys.POINT_CLOUD: spaces.Box(low, high, dtype=np.float32),
-        keys.AGENT_POS: _agent_pos_space(ds.data[keys.DATA_AGENT_POS]),
+        keys.AGENT_POS: _agent_pos_space(ds.info.agent_pos_layout),
     }
     if ds.info.env_kwargs.get(keys.POINT_LABELS):
         obs[keys.POINT_LABELS] = spaces.Box(0, len(ds.info.object_names), (n,), np.int32)
     # The quaternion and gripper entries of the task envs' action Box are [-1, 1].
-    cover_low, cover_high = np.full(ACTION_DIM, np.inf), np.full(ACTION_DIM, -np.inf)
-    for part in (QUAT, GRIPPER):
+    layout = ds.info.action_layout
+    cover_low, cover_high = np.full(layout.dim, np.inf), np.full(layout.dim, -np.inf)
+    for part in (layout.quaternion_columns, layout.columns(("gripper",))):
         cover_low[part], cover_high[part] = -1.0, 1.0
     action = _widened_box(ds.data[keys.DATA_ACTION], cover_low, cover_high)
     return spaces.Dict(obs), action
@@ -286,6 +290,13 @@ class SyntheticDemoEnv(gym.Env):
         if keys.POINT_LABELS in obs_space.spaces and not labelled:
             obs_space = spaces.Dict({k: v for k, v in obs_space.spaces.items() if k != keys.POINT_LABELS})
         _check_data_fits(ds, obs_space, ds.info.env_id)
+        layout = ds.info.action_layout
+        if action_space.shape != (layout.dim,):
+            raise MalformedDatasetError(
+                f"{ds.path}: root attribute {keys.ATTR_ACTION_LAYOUT!r} = {layout.name!r} has {layout.dim} entries, "
+                f"but {ds.info.env_id} acts with {action_space.shape}"
+            )
+        self._layout = layout
         self.observation_space = obs_space
         self.action_space = action_space
 
@@ -351,7 +362,10 @@ class SyntheticDemoEnv(gym.Env):
                 f"episode {self._episode} terminated after its {self._length} recorded steps; "
                 "call env.reset() before env.step()"
             )
-        a = check_action(action)
+        if self._layout == SINGLE_ARM:
+            a = check_action(action)  # the task envs' own check and message
+        else:
+            a = self._layout.check(np.asarray(action, dtype=np.float64).reshape(-1), "action")
         expert = self._actions[self._start + self._t]
         # 0.0 - d rather than -d: the expert's own action scores +0.0, not -0.0.
         reward = 0.0 - float(np.linalg.norm(a - expert.astype(np.float64)))

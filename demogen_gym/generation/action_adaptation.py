@@ -6,6 +6,12 @@ keeps its pose relative to the object exactly. Motion segments are re-planned be
 last pose of the previous skill (or the start pose) and the first pose of the next, by
 SE(3) interpolation or RRT-Connect when obstacles are given. Gripper commands are kept.
 
+Which entries are the EE pose and which are copied is the action's
+:class:`~demogen_gym.layout.Layout`: its ``ee_pose`` part is adapted, every other part
+(a gripper, a hand's finger joints) is copied from the source frame each output frame
+comes from, as the gripper always was. Layouts of one arm are supported here (per-arm
+adaptation of a bimanual layout is generation's next step).
+
 Two timing rules make the re-planned motions executable by an arm that trails its targets
 (both off in :func:`adapt_actions` by default, on in :class:`~.pipeline.GenerationConfig`):
 
@@ -28,6 +34,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.exceptions import GenerationError
 from demogen_gym.generation.motion_planning import (
     Obstacles,
     interpolate_pose_vectors,
@@ -35,9 +42,8 @@ from demogen_gym.generation.motion_planning import (
     plan_rrt_connect,
 )
 from demogen_gym.generation.source import Segment
+from demogen_gym.layout import SINGLE_ARM, Layout, Part
 from demogen_gym.pose import (
-    GRIPPER,
-    QUAT,
     canonical_quat,
     invert,
     matrix_to_pose,
@@ -46,9 +52,46 @@ from demogen_gym.pose import (
     quat_multiply,
 )
 
-__all__ = ["AdaptedActions", "AdaptedBatch", "object_transforms", "adapt_actions", "adapt_actions_batch", "batchable"]
+__all__ = [
+    "AdaptedActions",
+    "AdaptedBatch",
+    "object_transforms",
+    "adapt_actions",
+    "adapt_actions_batch",
+    "batchable",
+    "arm_columns",
+]
 
 _SAME = 1e-9
+
+
+def arm_columns(layout: Layout, actions: NDArray[np.float64] | None = None) -> tuple[Part, NDArray[np.int64]]:
+    """The pose part generation moves and the columns it copies, for a one-arm ``layout``.
+
+    Raises:
+        GenerationError: for a layout of several arms (not supported yet), or ``actions``
+            whose width is not the layout's.
+    """
+    if actions is not None and np.shape(actions)[-1] != layout.dim:
+        raise GenerationError(
+            f"actions have {np.shape(actions)[-1]} entries per step, but their layout {layout.name!r} has {layout.dim}"
+        )
+    if len(layout.arms) != 1:
+        raise GenerationError(
+            f"generation adapts layouts of one arm; layout {layout.name!r} has arms {list(layout.arms)} "
+            "(per-arm generation is not implemented yet)"
+        )
+    return layout.pose_part(layout.arms[0]), layout.copied_columns
+
+
+def _join(
+    pose: NDArray[np.float64], copied: NDArray[np.float64], part: Part, columns: NDArray[np.int64], dim: int
+) -> NDArray[np.float64]:
+    """Rows of the layout from their pose ``(..., 7)`` and copied entries ``(..., C)`` (values unchanged)."""
+    out = np.empty((*pose.shape[:-1], dim))
+    out[..., part.slice] = pose
+    out[..., columns] = copied
+    return out
 
 
 @dataclass(frozen=True)
@@ -79,12 +122,17 @@ def _is_identity(T: NDArray[np.float64]) -> bool:
 
 
 def _motion_length(
-    seg: Segment, start: NDArray[np.float64], end: NDArray[np.float64], actions: NDArray[np.float64], mode: str
+    seg: Segment,
+    start: NDArray[np.float64],
+    end: NDArray[np.float64],
+    actions: NDArray[np.float64],
+    mode: str,
+    position: slice = slice(0, 3),
 ) -> int:
     if mode == "source":
         return seg.length
     # Keep the source's speed: frames = new distance / source distance per frame.
-    src = actions[max(seg.start - 1, 0) : seg.end + 1, :3]
+    src = actions[max(seg.start - 1, 0) : seg.end + 1, position]
     per_step = np.linalg.norm(np.diff(src, axis=0), axis=1).mean() if len(src) > 1 else 0.0
     dist = np.linalg.norm(end[:3, 3] - start[:3, 3])
     return max(1, int(np.ceil(dist / per_step))) if per_step > 1e-6 else seg.length
@@ -102,11 +150,12 @@ def adapt_actions(
     transform_quats: NDArray[np.float64] | None = None,
     settle: int = 0,
     lead: int = 0,
+    layout: Layout = SINGLE_ARM,
 ) -> AdaptedActions:
     """Adapt a source action sequence to new object poses.
 
     Args:
-        actions: ``(T, 8)`` source actions.
+        actions: ``(T, D)`` source actions of ``layout``.
         segments: the parse of the source.
         transforms: ``(K, 4, 4)`` per-object world-frame changes (:func:`object_transforms`).
         motion_length: ``"source"`` keeps each motion's frame count, ``"speed"`` derives it
@@ -121,12 +170,18 @@ def adapt_actions(
         lead: source commands before each skill that move rigidly with its object (the
             commands that bring the trailing arm into the skill); the motion is re-planned
             to the first of them.
+        layout: the actions' layout: its pose part is adapted, its other parts copied.
 
     Returns:
         The adapted actions, with per-frame provenance and the output segments.
+
+    Raises:
+        GenerationError: for a layout of several arms.
     """
     actions = np.asarray(actions, float)
-    T_src = pose_to_matrix(actions[:, :7]) if source_matrices is None else source_matrices
+    pose, copied = arm_columns(layout, actions)
+    POS, QUAT, dim = pose.position, pose.quaternion, layout.dim  # noqa: N806 -- the pose module's names
+    T_src = pose_to_matrix(actions[:, pose.slice]) if source_matrices is None else source_matrices
     # Quaternions of the object changes, composed directly (cheaper than matrix -> quat).
     q_delta = matrix_to_quat(transforms[:, :3, :3]) if transform_quats is None else transform_quats
     out: list[NDArray[np.float64]] = [None] * len(segments)  # type: ignore[list-item]
@@ -140,8 +195,8 @@ def adapt_actions(
                 mats[i] = T_src[seg.start : seg.end]
             else:
                 quat = canonical_quat(quat_multiply(q_delta[seg.obj], actions[seg.start : seg.end, QUAT]))
-                grip = actions[seg.start : seg.end, GRIPPER : GRIPPER + 1]
-                out[i] = np.concatenate([mats[i][:, :3, 3], quat, grip], 1)
+                grip = actions[seg.start : seg.end][:, copied]
+                out[i] = _join(np.concatenate([mats[i][:, :3, 3], quat], 1), grip, pose, copied, dim)
             provenance[i] = np.arange(seg.start, seg.end)
     for i, seg in enumerate(segments):
         if seg.kind != "motion":
@@ -170,29 +225,33 @@ def adapt_actions(
         end_vec = np.concatenate(
             [end[:3, 3], quat_multiply(q_next, actions[body.end, QUAT]) if has_next else actions[seg.end - 1, QUAT]]
         )
-        n = _motion_length(body, start, end, actions, motion_length)
+        n = _motion_length(body, start, end, actions, motion_length, POS)
         # The first motion starts at the robot's start pose (alpha 0); inner motions step
         # evenly strictly between their neighbouring skills.
         alphas = np.arange(n) / n if first else (np.arange(n) + 1) / (n + 1)
         src_idx = body.start + np.minimum((alphas * body.length).astype(int), body.length - 1)
-        grip = actions[src_idx, GRIPPER : GRIPPER + 1]
+        grip = actions[src_idx][:, copied]
         if obstacles is not None:
             poses = plan_rrt_connect(start, end, alphas, obstacles, planning_bounds, seed=seed + i)
-            parts = [(np.concatenate([matrix_to_pose(poses), grip], 1), poses, src_idx)]
+            parts = [(_join(matrix_to_pose(poses), grip, pose, copied, dim), poses, src_idx)]
         else:
             vectors = interpolate_pose_vectors(start_vec, end_vec, alphas)
-            parts = [(np.concatenate([vectors, grip], 1), pose_to_matrix(vectors), src_idx)]
+            parts = [(_join(vectors, grip, pose, copied, dim), pose_to_matrix(vectors), src_idx)]
         if has_next and settle:
             # Hold the end pose so the trailing arm arrives before the skill's contact
             # starts; the gripper stays as it was. The hold is the motion's: its source
             # frame is the held command's, or the motion's last when that is the skill's.
-            hold = np.tile(np.concatenate([end_vec, grip[-1]]), (settle, 1))
+            hold = np.tile(_join(end_vec, grip[-1], pose, copied, dim), (settle, 1))
             parts.append((hold, np.broadcast_to(end, (settle, 4, 4)), np.full(settle, min(body.end, seg.end - 1))))
         if k:
             lead_mats = next_delta @ T_src[body.end : seg.end]
             quat = canonical_quat(quat_multiply(q_next, actions[body.end : seg.end, QUAT]))
-            lead_vec = np.concatenate(
-                [lead_mats[:, :3, 3], quat, actions[body.end : seg.end, GRIPPER : GRIPPER + 1]], 1
+            lead_vec = _join(
+                np.concatenate([lead_mats[:, :3, 3], quat], 1),
+                actions[body.end : seg.end][:, copied],
+                pose,
+                copied,
+                dim,
             )
             parts.append((lead_vec, lead_mats, np.arange(body.end, seg.end)))
         out[i] = np.concatenate([p[0] for p in parts])
@@ -253,6 +312,7 @@ def adapt_actions_batch(
     transform_quats: NDArray[np.float64],
     settle: int = 0,
     lead: int = 0,
+    layout: Layout = SINGLE_ARM,
 ) -> AdaptedBatch:
     """:func:`adapt_actions` for ``M`` targets at once (interpolated motions of the source's length).
 
@@ -261,18 +321,22 @@ def adapt_actions_batch(
     ``adapt_actions(..., motion_length="source", obstacles=None)`` bit for bit (tested).
 
     Args:
-        actions: ``(T, 8)`` source actions.
+        actions: ``(T, D)`` source actions of ``layout``.
         segments: the parse of the source.
         transforms: ``(M, K, 4, 4)`` per-target object changes, all :func:`batchable`.
         source_matrices: ``(T, 4, 4)`` of ``actions``.
         transform_quats: ``(M, K, 4)`` quaternions of ``transforms``.
         settle: as in :func:`adapt_actions`.
         lead: as in :func:`adapt_actions`.
+        layout: as in :func:`adapt_actions`.
 
     Raises:
         ValueError: if a target is not :func:`batchable`.
+        GenerationError: for a layout of several arms.
     """
     actions = np.asarray(actions, float)
+    pose, copied = arm_columns(layout, actions)
+    QUAT, dim = pose.quaternion, layout.dim  # noqa: N806 -- the pose module's name
     m_len = len(transforms)
     if not batchable(segments, transforms).all():
         raise ValueError("adapt_actions_batch: a target leaves a motion between two unmoved objects (not batchable)")
@@ -287,8 +351,8 @@ def adapt_actions_batch(
         still = _is_identity_batch(delta)
         m = delta[:, None] @ T_src[None, seg.start : seg.end]
         quat = canonical_quat(quat_multiply(q_delta[:, seg.obj, None], actions[None, seg.start : seg.end, QUAT]))
-        grip = np.broadcast_to(actions[seg.start : seg.end, GRIPPER : GRIPPER + 1], (*quat.shape[:2], 1))
-        a = np.concatenate([m[..., :3, 3], quat, grip], -1)
+        grip = np.broadcast_to(actions[seg.start : seg.end][:, copied], (*quat.shape[:2], len(copied)))
+        a = _join(np.concatenate([m[..., :3, 3], quat], -1), grip, pose, copied, dim)
         # An unmoved object keeps the source rows bit for bit, as in the per-target path.
         a[still] = actions[seg.start : seg.end]
         m[still] = T_src[seg.start : seg.end]
@@ -322,13 +386,17 @@ def adapt_actions_batch(
         n = body.length  # motion_length="source"
         alphas = np.arange(n) / n if first else (np.arange(n) + 1) / (n + 1)
         src_idx = body.start + np.minimum((alphas * body.length).astype(int), body.length - 1)
-        grip = actions[src_idx, GRIPPER : GRIPPER + 1]
+        grip = actions[src_idx][:, copied]
         vectors = interpolate_pose_vectors_batch(start_vec, end_vec, alphas)
         parts = [
-            (np.concatenate([vectors, np.broadcast_to(grip, (m_len, n, 1))], -1), pose_to_matrix(vectors), src_idx)
+            (
+                _join(vectors, np.broadcast_to(grip, (m_len, n, len(copied))), pose, copied, dim),
+                pose_to_matrix(vectors),
+                src_idx,
+            )
         ]
         if has_next and settle:
-            hold_vec = np.concatenate([end_vec, np.broadcast_to(grip[-1], (m_len, 1))], 1)
+            hold_vec = _join(end_vec, np.broadcast_to(grip[-1], (m_len, len(copied))), pose, copied, dim)
             parts.append(
                 (
                     np.repeat(hold_vec[:, None], settle, axis=1),
@@ -339,10 +407,9 @@ def adapt_actions_batch(
         if k:
             lead_mats = next_delta[:, None] @ T_src[None, body.end : seg.end]
             quat = canonical_quat(quat_multiply(q_next[:, None], actions[None, body.end : seg.end, QUAT]))
-            lead_grip = np.broadcast_to(actions[body.end : seg.end, GRIPPER : GRIPPER + 1], (m_len, k, 1))
-            parts.append(
-                (np.concatenate([lead_mats[..., :3, 3], quat, lead_grip], -1), lead_mats, np.arange(body.end, seg.end))
-            )
+            lead_grip = np.broadcast_to(actions[body.end : seg.end][:, copied], (m_len, k, len(copied)))
+            lead_vec = _join(np.concatenate([lead_mats[..., :3, 3], quat], -1), lead_grip, pose, copied, dim)
+            parts.append((lead_vec, lead_mats, np.arange(body.end, seg.end)))
         out[i] = np.concatenate([p[0] for p in parts], 1)
         mats[i] = np.concatenate([p[1] for p in parts], 1)
         provenance[i] = np.concatenate([p[2] for p in parts])

@@ -285,6 +285,8 @@ def run_generation(
             camera_intrinsics=ds.info.camera_intrinsics,
             camera_extrinsics=ds.info.camera_extrinsics,
             camera_resolution=ds.info.camera_resolution,
+            action_layout=ds.info.action_layout,
+            agent_pos_layout=ds.info.agent_pos_layout,
         )
         # Every attribute a rerun checks is set before the output appears (a kill at any
         # moment must leave an output that the same command resumes).

@@ -51,6 +51,8 @@ def source_from_dataset(ds: DemoDataset, i: int) -> SourceDemo:
             object_names=ds.info.object_names,
             index=i,
             camera=camera,
+            action_layout=ds.info.action_layout,
+            agent_pos_layout=ds.info.agent_pos_layout,
         )
     except GenerationError as err:
         raise GenerationError(f"{ds.path}: episode {i}: {err}") from None

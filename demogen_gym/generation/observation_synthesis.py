@@ -41,6 +41,12 @@ Which points are object k at source frame t is decided by the box around its fir
 points, carried along by the EE's source motion while it is held. Everything else is the
 robot, which moves with the EE. The number of points never changes.
 
+The source's :class:`~demogen_gym.layout.Layout` s say where the EE pose is in the actions
+and in the proprio; the proprio's other parts (gripper opening, finger joints) are copied
+from the source frame, and whether the hand holds an object is
+:meth:`~demogen_gym.layout.Layout.closed` of the actions (a gripper command > 0, or a hand's
+fingers flexed past the middle of their range).
+
 The per-source work (point membership per frame) is done once in :func:`analyse_source`;
 :func:`synthesize_observations` then costs a few batched matrix products per demo.
 """
@@ -53,10 +59,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.generation.action_adaptation import arm_columns
 from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
-from demogen_gym.pose import GRIPPER, QUAT, canonical_quat, invert, pose_to_matrix, quat_conjugate, quat_multiply
+from demogen_gym.layout import Part
+from demogen_gym.pose import canonical_quat, invert, pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = [
     "TODO",
@@ -117,13 +125,26 @@ class SourceAnalysis:
         return w
 
 
+def _parts(source: SourceDemo) -> tuple[Part, Part, NDArray[np.int64]]:
+    """The EE pose part of the actions, that of the proprio, and the proprio's copied columns."""
+    action_pose, _ = arm_columns(source.action_layout)
+    proprio_pose, copied = arm_columns(source.agent_pos_layout)
+    return action_pose, proprio_pose, copied
+
+
+def _positions(source: SourceDemo) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(T, 3)`` observed EE positions and target positions of a source."""
+    action_pose, proprio_pose, _ = _parts(source)
+    return source.agent_pos[:, proprio_pose.position], source.actions[:, action_pose.position]
+
+
 def estimate_tracking_lag(source: SourceDemo, max_lag: int = MAX_TRACKING_LAG) -> int:
     """Steps ``d`` by which the source's observed EE trails its targets.
 
     The ``d`` that minimises the mean distance between observed positions ``o_t`` and
     targets ``A_{t-d}``; 0 for an arm that reaches each target within its control step.
     """
-    obs, target = source.agent_pos[:, :3], source.actions[:, :3]
+    obs, target = _positions(source)
     n = len(obs)
     errors = [float(np.mean(np.linalg.norm(obs[d:] - target[: n - d], axis=1))) for d in range(min(max_lag, n - 1) + 1)]
     return int(np.argmin(errors))
@@ -153,7 +174,7 @@ def estimate_tracking_response(source: SourceDemo, max_lag: int = MAX_TRACKING_L
     poles on a 0.05 grid; the fit is a grid search, so it cannot diverge. An arm that is
     exactly ``d`` steps behind gets the pure delay ``d``.
     """
-    obs, target = source.agent_pos[:, :3], source.actions[:, :3]
+    obs, target = _positions(source)
     n = len(obs)
     lagged = np.stack([target[np.maximum(np.arange(n) - i, 0)] for i in range(_RESPONSE_LENGTH)])  # (L, T, 3)
     candidates = [(d, a, b) for d in range(min(max_lag, n - 1) + 1) for a in _POLES for b in _POLES if b <= a]
@@ -187,9 +208,10 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment], lag: int | N
         lag: the arm's tracking lag in steps; None estimates it from the source.
     """
     t_len, k_len = source.length, len(source.object_names)
-    grip = source.actions[:, GRIPPER] > 0
-    A = pose_to_matrix(source.actions[:, :7])
-    obs_poses = pose_to_matrix(source.agent_pos[:, :7])
+    action_pose, proprio_pose, _ = _parts(source)
+    grip = source.action_layout.closed(source.actions, action_pose.arm)
+    A = pose_to_matrix(source.actions[:, action_pose.slice])
+    obs_poses = pose_to_matrix(source.agent_pos[:, proprio_pose.slice])
     first = source.point_clouds[0][:, :3]
     stage = np.zeros((t_len, k_len), np.int8)
     group = np.zeros((t_len, source.point_clouds.shape[1]), np.int8)
@@ -226,10 +248,19 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment], lag: int | N
     elif lag < 0:
         raise ValueError(f"tracking lag must be a non-negative number of steps, got {lag}")
     analysis = SourceAnalysis(
-        stage, group, freeze, A, invert(A), quat_conjugate(source.actions[:, QUAT]), int(lag), response
+        stage,
+        group,
+        freeze,
+        A,
+        invert(A),
+        quat_conjugate(source.actions[:, action_pose.quaternion]),
+        int(lag),
+        response,
     )
     weights = analysis.tracking_weights
-    src_response = sum(w * source.actions[np.maximum(np.arange(t_len) - i, 0), :3] for i, w in enumerate(weights))
+    src_response = sum(
+        w * source.actions[np.maximum(np.arange(t_len) - i, 0), action_pose.position] for i, w in enumerate(weights)
+    )
     return replace(analysis, source_response=np.asarray(src_response, float))
 
 
@@ -264,7 +295,8 @@ def synthesize_observations(
     Returns:
         ``agent_pos`` ``(T', 8)``, ``point_cloud`` ``(T', N, D)`` and stages ``(T', K)``.
     """
-    mats = pose_to_matrix(actions[:, :7]) if action_matrices is None else action_matrices
+    pose_part = _parts(source)[0].slice
+    mats = pose_to_matrix(actions[:, pose_part]) if action_matrices is None else action_matrices
     # One demo is a batch of one: the formulas live once, in _synthesize.
     agent, clouds, stages, seg_T = _synthesize(
         source, analysis, actions[None], source_frame, transforms[None], mats[None], segments
@@ -324,6 +356,8 @@ def _synthesize(
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.int8], NDArray[np.float64]]:
     """Proprio, clouds, stages and segment transforms ``(M, T', K + 1, 4, 4)`` of M demos."""
     m_len, n = actions.shape[:2]
+    action_pose, proprio_pose, copied = _parts(source)
+    POS, QUAT = proprio_pose.position, proprio_pose.quaternion  # noqa: N806 -- the pose module's names
     offset = (np.arange(m_len) * n)[:, None]
     s = np.tile(source_frame, m_len)
     flat_actions = actions.reshape(m_len * n, -1)
@@ -339,19 +373,22 @@ def _synthesize(
     weights = analysis.tracking_weights
     blended = np.zeros((m_len * n, 3))
     for i in np.flatnonzero(weights):
-        blended += weights[i] * flat_actions[(offset + np.maximum(np.arange(n) - i, 0)).ravel(), :3]
-    residual = source.agent_pos[s, :3] - analysis.source_response[s]
+        blended += weights[i] * flat_actions[(offset + np.maximum(np.arange(n) - i, 0)).ravel(), action_pose.position]
+    residual = source.agent_pos[s, POS] - analysis.source_response[s]
     obs_pos = blended + np.einsum("tij,tj->ti", change[:, :3, :3], residual)
     # The robot's points move rigidly with the EE: turned by C_t, placed at o'_t.
-    change[:, :3, 3] = obs_pos - np.einsum("tij,tj->ti", change[:, :3, :3], source.agent_pos[s, :3])
+    change[:, :3, 3] = obs_pos - np.einsum("tij,tj->ti", change[:, :3, :3], source.agent_pos[s, POS])
     # Where nothing moved use the identity itself, so that a zero change gives the source back
     # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
     still = _is_identity(change)
     change[still] = np.eye(4)
     transforms = np.where(_is_identity(transforms)[..., None, None], np.eye(4), transforms)
-    q_change = quat_multiply(flat_actions[lagged][:, QUAT], analysis.ee_quat_inverse[s[lagged]])
+    q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
     obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
-    agent = np.concatenate([obs_pos, obs_quat, source.agent_pos[s, GRIPPER:]], 1).astype(np.float32)
+    # The proprio's other parts (gripper opening, finger joints) are the source frame's.
+    agent = np.empty((len(s), source.agent_pos_layout.dim), np.float32)
+    agent[:, proprio_pose.slice] = np.concatenate([obs_pos, obs_quat], 1)
+    agent[:, copied] = source.agent_pos[s][:, copied]
     agent[still] = source.agent_pos[s[still]]
 
     seg_T = _segment_transforms(analysis, source_frame, change.reshape(m_len, n, 4, 4), transforms, segments)

@@ -160,6 +160,7 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         transform_quats=transform_quats,
         settle=config.settle_steps,
         lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
+        layout=source.action_layout,
     )
     agent, clouds, stages = synthesize_observations(
         source,
@@ -232,6 +233,7 @@ def _generate_together(
         quats,
         settle=config.settle_steps,
         lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
+        layout=source.action_layout,
     )
     agent, clouds, stages = synthesize_observations_batch(
         source,

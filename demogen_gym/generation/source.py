@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from demogen_gym.exceptions import GenerationError
 from demogen_gym.generation.visibility import PinholeCamera
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, POSE_DIM
+from demogen_gym.layout import SINGLE_ARM, Layout
+from demogen_gym.pose import POSE_DIM
 
 __all__ = ["SourceDemo", "Segment", "GeneratedDemo", "GenerationError"]
 
@@ -20,14 +21,16 @@ class SourceDemo:
     """One source demonstration as the generation core sees it.
 
     Attributes:
-        actions: ``(T, 8)`` absolute EE-pose actions.
-        agent_pos: ``(T, 8)`` observed EE pose + gripper opening.
+        actions: ``(T, Da)`` absolute actions of ``action_layout`` (8-D: EE pose + gripper).
+        agent_pos: ``(T, Dp)`` proprio of ``agent_pos_layout`` (8-D: EE pose + gripper opening).
         point_clouds: ``(T, N, 3|6)`` observation clouds (world frame).
         first_frame_labels: ``(N,)`` object labels of the first cloud (k for object k-1).
         object_poses: ``(K, 7)`` object poses at reset.
         object_names: the K object names.
         index: position of this source in its dataset.
         camera: the camera that recorded the clouds (camera-aware synthesis needs it).
+        action_layout: the parts of each action (which generation moves, which it copies).
+        agent_pos_layout: the parts of each ``agent_pos``.
     """
 
     actions: NDArray[np.float64]
@@ -38,13 +41,22 @@ class SourceDemo:
     object_names: tuple[str, ...]
     index: int = 0
     camera: PinholeCamera | None = None
+    action_layout: Layout = SINGLE_ARM
+    agent_pos_layout: Layout = SINGLE_ARM
 
     def __post_init__(self) -> None:
         t = len(self.actions)
-        if np.shape(self.actions) != (t, ACTION_DIM) or t < 2:
-            raise GenerationError(f"source actions must be (T >= 2, 8), got {np.shape(self.actions)}")
-        if np.shape(self.agent_pos) != (t, AGENT_POS_DIM):
-            raise GenerationError(f"source agent_pos must be (T={t}, 8), got {np.shape(self.agent_pos)}")
+        da, dp = self.action_layout.dim, self.agent_pos_layout.dim
+        if np.shape(self.actions) != (t, da) or t < 2:
+            raise GenerationError(
+                f"source actions must be (T >= 2, {da}), got {np.shape(self.actions)} "
+                f"(action layout {self.action_layout.name!r})"
+            )
+        if np.shape(self.agent_pos) != (t, dp):
+            raise GenerationError(
+                f"source agent_pos must be (T={t}, {dp}), got {np.shape(self.agent_pos)} "
+                f"(agent_pos layout {self.agent_pos_layout.name!r})"
+            )
         if np.ndim(self.point_clouds) != 3 or len(self.point_clouds) != t:
             raise GenerationError(f"source point clouds must be (T={t}, N, D), got {np.shape(self.point_clouds)}")
         if np.shape(self.first_frame_labels) != (np.shape(self.point_clouds)[1],):
@@ -100,8 +112,8 @@ class GeneratedDemo:
     """A generated demonstration and how it was made.
 
     Attributes:
-        actions: ``(T', 8)`` absolute EE-pose actions.
-        agent_pos: ``(T', 8)`` synthesised proprio.
+        actions: ``(T', Da)`` absolute actions (the source's layout).
+        agent_pos: ``(T', Dp)`` synthesised proprio.
         point_clouds: ``(T', N, D)`` synthesised clouds.
         target_poses: ``(K, 7)`` the object configuration it was made for.
         source_index: which source demo it was adapted from.

@@ -52,8 +52,6 @@ LEROBOT_STATE = "observation.state"
 LEROBOT_POINT_CLOUD = "observation.point_cloud"
 _LEROBOT_DATA = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 _LEROBOT_VIDEO = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
-_STATE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz", "gripper_opening"]
-_ACTION_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz", "gripper"]
 _ROBOMIMIC_GYM_TYPE = 2  # robomimic's EnvType.GYM_TYPE
 
 
@@ -139,8 +137,17 @@ def export_lerobot(dataset: str | Path | DemoDataset, out: str | Path, fps: int 
     pq.write_table(table, data_file)
 
     features: dict[str, dict[str, Any]] = {
-        LEROBOT_STATE: {"dtype": "float32", "shape": [8], "names": _STATE_NAMES},
-        "action": {"dtype": "float32", "shape": [8], "names": _ACTION_NAMES},
+        # One name per entry, from the dataset's layouts (e.g. ``ee_pose.qw``, ``finger_joints.3``).
+        LEROBOT_STATE: {
+            "dtype": "float32",
+            "shape": [ds.info.agent_pos_layout.dim],
+            "names": ds.info.agent_pos_layout.entry_names(),
+        },
+        "action": {
+            "dtype": "float32",
+            "shape": [ds.info.action_layout.dim],
+            "names": ds.info.action_layout.entry_names(),
+        },
         LEROBOT_POINT_CLOUD: {
             "dtype": "float32",
             "shape": [n, c],
@@ -209,16 +216,19 @@ def export_lerobot(dataset: str | Path | DemoDataset, out: str | Path, fps: int 
 def _minari_spaces(ds: DemoDataset) -> tuple[Any, Any]:
     from gymnasium import spaces
 
-    from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW
-
     n, c = ds.data[keys.DATA_POINT_CLOUD].shape[1:]
+    low, high = ds.info.agent_pos_layout.bounds()
     obs = spaces.Dict(
         {
             keys.POINT_CLOUD: spaces.Box(-np.inf, np.inf, (n, c), np.float32),
-            keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
+            keys.AGENT_POS: spaces.Box(low, high, dtype=np.float32),
         }
     )
-    high = np.array([np.inf, np.inf, np.inf, 1, 1, 1, 1, 1], np.float32)
+    # Actions: quaternion and gripper entries in [-1, 1]; positions and joints unbounded
+    # (their limits are the task env's, which is not made here).
+    layout = ds.info.action_layout
+    high = np.full(layout.dim, np.inf, np.float32)
+    high[layout.quaternion_columns] = high[layout.columns(("gripper",))] = 1.0
     return obs, spaces.Box(-high, high, dtype=np.float32)
 
 

@@ -9,6 +9,16 @@ temporal U-Net of widths 512/1024/2048; DDIM with 100 training and 10 inference 
 follow DP3's ``dp3.yaml``. The ``cpu`` preset narrows the U-Net, the point MLP and the
 batch so that it trains on two CPU cores in minutes.
 
+The action and proprio layouts (:mod:`demogen_gym.layout`, set by training from the
+dataset) say which channels are quaternions. Normalisation is per part: positions,
+grippers and joints map their data range to [-1, 1]; the *proprio* quaternions are left as
+they are (``agent_pos_quat_norm="unit"``: an input whose range is a few degrees of wobble
+must not become the policy's strongest signal), while the *action* quaternions keep the
+range map (``action_quat_norm="range"``): the loss weighs every normalised channel alike,
+so a unit-scaled orientation that varies by a few hundredths would be nearly free to get
+wrong, and a policy must output the orientation its data commands. Without a layout the
+channels are those of ``SINGLE_ARM`` (quaternion at 3:7).
+
 Example:
     >>> cfg = get_config("cpu", batch_size=16)
     >>> cfg.down_dims, cfg.batch_size, cfg.n_action_steps
@@ -22,7 +32,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM
+from demogen_gym.exceptions import LayoutError
+from demogen_gym.layout import SINGLE_ARM, Layout
+from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, QUAT
 
 __all__ = ["DP3Config", "CONFIGS", "get_config"]
 
@@ -30,6 +42,7 @@ _PREDICTION_TYPES = ("sample", "epsilon")
 _BETA_SCHEDULES = ("squaredcos_cap_v2", "linear")
 _LR_SCHEDULES = ("cosine", "constant")
 _QUAT_NORMS = ("unit", "range")
+_LATER_FIELDS = ("action_quat_norm", "action_layout", "agent_pos_layout")
 
 
 @dataclass(frozen=True)
@@ -85,6 +98,10 @@ class DP3Config:
             wobble, which ``range`` stretches into the policy's strongest input; the wobble of
             a generated demo is the source's, not the arm's, so a policy trained on it is
             thrown off by the real one (``benchmarks/RESULTS.md``, StackCube).
+        action_quat_norm: the same choice for the action quaternions; ``range`` (the
+            default, see the module docstring) or ``unit``.
+        action_layout: the parts of ``action_dim`` (None: ``SINGLE_ARM``'s channels).
+        agent_pos_layout: the parts of ``agent_pos_dim`` (None: ``SINGLE_ARM``'s channels).
     """
 
     # --- horizons -----------------------------------------------------------------
@@ -135,8 +152,26 @@ class DP3Config:
     # --- normaliser ---------------------------------------------------------------
     normalizer_range_eps: float = 1e-4
     agent_pos_quat_norm: str = "unit"
+    action_quat_norm: str = "range"
+    # --- layouts ------------------------------------------------------------------
+    action_layout: Layout | None = None
+    agent_pos_layout: Layout | None = None
 
     def __post_init__(self) -> None:
+        for name, dim_name in (("action_layout", "action_dim"), ("agent_pos_layout", "agent_pos_dim")):
+            layout = getattr(self, name)
+            if isinstance(layout, Mapping):  # from a JSON config
+                try:
+                    object.__setattr__(self, name, layout := Layout.from_dict(layout))
+                except LayoutError as err:
+                    raise ValueError(f"DP3Config.{name}: {err}") from None
+            if layout is not None and not isinstance(layout, Layout):
+                raise ValueError(f"DP3Config.{name} must be a Layout, its dict or None, got {layout!r}")
+            if layout is not None and layout.dim != getattr(self, dim_name):
+                raise ValueError(
+                    f"DP3Config.{name} {layout.name!r} has {layout.dim} entries, "
+                    f"but {dim_name}={getattr(self, dim_name)}"
+                )
         for name in ("n_obs_steps", "horizon", "n_action_steps", "action_dim", "agent_pos_dim", "batch_size"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"DP3Config.{name} must be positive, got {getattr(self, name)}")
@@ -173,11 +208,10 @@ class DP3Config:
             raise ValueError(f"DP3Config.beta_schedule must be one of {_BETA_SCHEDULES}, got {self.beta_schedule!r}")
         if self.lr_scheduler not in _LR_SCHEDULES:
             raise ValueError(f"DP3Config.lr_scheduler must be one of {_LR_SCHEDULES}, got {self.lr_scheduler!r}")
-        if self.agent_pos_quat_norm not in _QUAT_NORMS:
-            raise ValueError(
-                f"DP3Config.agent_pos_quat_norm must be one of {_QUAT_NORMS}, got {self.agent_pos_quat_norm!r}"
-            )
-        if self.agent_pos_quat_norm == "unit" and self.agent_pos_dim < 7:
+        for name in ("agent_pos_quat_norm", "action_quat_norm"):
+            if getattr(self, name) not in _QUAT_NORMS:
+                raise ValueError(f"DP3Config.{name} must be one of {_QUAT_NORMS}, got {getattr(self, name)!r}")
+        if self.agent_pos_quat_norm == "unit" and self.agent_pos_layout is None and self.agent_pos_dim < 7:
             raise ValueError(
                 f"DP3Config: agent_pos_quat_norm='unit' keeps proprio channels 3:7 (the EE quaternion) unscaled, "
                 f"but agent_pos_dim={self.agent_pos_dim} has none; use agent_pos_quat_norm='range'"
@@ -187,6 +221,21 @@ class DP3Config:
                 f"DP3Config: num_inference_steps={self.num_inference_steps} must be in "
                 f"[1, num_train_timesteps={self.num_train_timesteps}]"
             )
+
+    def unit_channels(self, which: str) -> tuple[int, ...]:
+        """Channels of ``"action"`` or ``"agent_pos"`` left unscaled by the normaliser (its unit quaternions)."""
+        norm = self.action_quat_norm if which == "action" else self.agent_pos_quat_norm
+        if norm != "unit":
+            return ()
+        layout = self.action_layout if which == "action" else self.agent_pos_layout
+        if layout is None:
+            return tuple(range(QUAT.start, QUAT.stop))
+        return tuple(int(i) for i in layout.quaternion_columns)
+
+    @property
+    def layouts(self) -> tuple[Layout, Layout]:
+        """The action and proprio layouts, ``SINGLE_ARM`` where none is set."""
+        return self.action_layout or SINGLE_ARM, self.agent_pos_layout or SINGLE_ARM
 
     @property
     def encoder_in_channels(self) -> int:
@@ -212,8 +261,19 @@ class DP3Config:
         return dataclasses.replace(self, **overrides)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready values (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        """Plain JSON-ready values (tuples become lists, layouts their dicts).
+
+        The fields added with layouts are left out while they hold their defaults, so that the
+        dict of a config that does not use them (a resumed run's key, a checkpoint) is the
+        same as before they existed.
+        """
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name in _LATER_FIELDS and v == f.default:
+                continue
+            out[f.name] = v.to_dict() if isinstance(v, Layout) else list(v) if isinstance(v, tuple) else v
+        return out
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> DP3Config:

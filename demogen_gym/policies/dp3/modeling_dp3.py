@@ -34,7 +34,6 @@ from torch import nn
 
 from demogen_gym import keys
 from demogen_gym.policies.dp3.configuration_dp3 import DP3Config
-from demogen_gym.pose import QUAT
 
 __all__ = [
     "PointNetEncoderXYZ",
@@ -407,7 +406,7 @@ class DP3Policy(nn.Module):
         self.normalizer = Normalizer(
             {ACTION: config.action_dim, keys.AGENT_POS: config.agent_pos_dim, keys.POINT_CLOUD: config.point_dim},
             config.normalizer_range_eps,
-            {keys.AGENT_POS: range(QUAT.start, QUAT.stop)} if config.agent_pos_quat_norm == "unit" else None,
+            {ACTION: config.unit_channels(ACTION), keys.AGENT_POS: config.unit_channels(keys.AGENT_POS)},
         )
         # diffusers' DDIM, as DP3 uses it; imported here because the import costs ~2 s and
         # only building a policy needs it.
