@@ -7,31 +7,42 @@ range: successes (success at any step), median / max steps to the first success,
 seeds, the episodes where an action was clipped (a target outside the base's joint ranges),
 and the final ball-goal distance.
 
-Usage: python benchmarks/adroit.py [--seeds 50]
+With ``--pipeline N`` it runs the DemoGen pipeline instead, with the project's own commands:
+``scripts/collect.py`` (one source demo, seed 0), ``scripts/generate.py`` (N random targets on
+the generation range, seed 0), ``scripts/validate.py`` (open-loop replay of every generated
+demo, Chamfer distance of the synthetic clouds every 5th frame), and ``scripts/visualize.py``
+for a picture of the source and the generated demos (``--png``).
 
-Writes ``benchmarks/results/adroit/expert.json`` and the "Adroit relocate expert" section of
-``benchmarks/RESULTS.md``.
+Usage: python benchmarks/adroit.py [--seeds 50]
+       python benchmarks/adroit.py --pipeline 100 [--workdir DIR] [--png docs/images/adroit_relocate.png]
+
+Writes ``benchmarks/results/adroit/expert.json`` (or ``pipeline.json``) and the "Adroit
+relocate expert" (or "Adroit relocate pipeline") section of ``benchmarks/RESULTS.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _results import write_section  # noqa: E402
-
+if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.envs.adroit_env import AdroitRelocate, AdroitRelocateEnv  # noqa: E402
 from demogen_gym.envs.registry import ENVS  # noqa: E402
 from demogen_gym.policies import make_expert  # noqa: E402
 
+ROOT = Path(__file__).parent.parent
 OUT = Path(__file__).parent / "results" / "adroit" / "expert.json"
+PIPELINE_OUT = OUT.with_name("pipeline.json")
 
 
 def run_range(workspace: str, seeds: range) -> dict:
@@ -75,10 +86,89 @@ def run_range(workspace: str, seeds: range) -> dict:
     }
 
 
+def _run(script: str, *args: str) -> str:
+    """Run ``scripts/<script>`` with this interpreter; return its stdout (raise on failure)."""
+    cmd = [sys.executable, str(ROOT / "scripts" / script), *args]
+    print("$", " ".join(cmd[1:]), flush=True)
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        raise SystemExit(f"{script} failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return done.stdout
+
+
+def pipeline(n: int, workdir: Path, png: Path | None) -> None:
+    """Collect one source, generate ``n`` demos from it, validate them; write the figures."""
+    source, generated, report = workdir / "source.zarr", workdir / "generated.zarr", workdir / "report.json"
+    t0 = time.perf_counter()
+    _run("collect.py", "--env", AdroitRelocate.env_id, "--episodes", "1", "--seed", "0", "--out", str(source))
+    t1 = time.perf_counter()
+    targets = ("--n", str(n), "--mode", "random", "--seed", "0")
+    gen_out = _run("generate.py", "--source", str(source), *targets, "--out", str(generated))
+    t2 = time.perf_counter()
+    _run("validate.py", "--dataset", str(generated), "--report", str(report), "--chamfer-every", "5")
+    t3 = time.perf_counter()
+    if png is not None:
+        drawn = ("--dataset", str(source), "--generated", str(generated), "--report", str(report))
+        _run("visualize.py", *drawn, "--out", str(png))
+    r = json.loads(report.read_text())
+    failed = [e["episode"] for e in r["per_episode"] if not e["success"]]
+    parse = [line.strip() for line in gen_out.splitlines() if line.lstrip().startswith(("motion", "skill"))]
+    figures = {
+        "env_id": AdroitRelocate.env_id,
+        "generated": r["episodes"],
+        "open_loop_successes": r["successes"],
+        "open_loop_success_rate": r["success_rate"],
+        "failed_episodes": failed,
+        "source_parse": parse,
+        "chamfer_m": r["chamfer_m"],
+        "seconds": {"collect": t1 - t0, "generate": t2 - t1, "validate": t3 - t2},
+    }
+    PIPELINE_OUT.parent.mkdir(parents=True, exist_ok=True)
+    PIPELINE_OUT.write_text(json.dumps(figures, indent=2))
+    chamfer = r["chamfer_m"]["all"]
+    rows = [
+        f"| {stage} | {1000 * c['synthetic']:.1f} | {1000 * c['one_step_floor']:.1f} | "
+        f"{c['synthetic_over_one_step']:.2f} | {c['frames']} |"
+        for stage, c in r["chamfer_m"].items()
+    ]
+    body = "\n".join(
+        [
+            f"One source demo of `{AdroitRelocate.env_id}` (expert, seed 0; parse: {'; '.join(parse)}), "
+            f"{n} demos generated from it for random targets of the ball and the goal on the generation range "
+            "(seed 0): the hand-base pose moves with the object of each skill, the 24 finger joint targets are "
+            "copied. Replayed open-loop in the simulator: "
+            f"**{r['successes']}/{r['episodes']} succeed ({100 * r['success_rate']:.1f} %)**"
+            + (f"; failed episodes {failed}" if failed else "")
+            + f". Synthetic clouds against the replay's (every 5th frame): {1000 * chamfer['synthetic']:.1f} mm "
+            f"Chamfer, {chamfer['synthetic_over_one_step']:.2f}x the one-step floor. Figures in "
+            f"`{PIPELINE_OUT.relative_to(ROOT)}` (collect {t1 - t0:.0f} s, generate {t2 - t1:.0f} s, "
+            f"validate {t3 - t2:.0f} s).",
+            "",
+            "| object stages | synthetic Chamfer (mm) | one-step floor (mm) | ratio | frames |",
+            "|---|---|---|---|---|",
+            *rows,
+        ]
+    )
+    command = f"python benchmarks/adroit.py --pipeline {n}" + (f" --png {png}" if png is not None else "")
+    write_section("Adroit relocate pipeline", command, body)
+    print(body)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
+    parser.add_argument("--pipeline", type=int, default=None, metavar="N", help="run collect/generate N/validate")
+    parser.add_argument("--workdir", type=Path, default=None, help="where the pipeline's datasets go (a temp dir)")
+    parser.add_argument("--png", type=Path, default=None, help="picture of the source and generated demos")
     args = parser.parse_args()
+    if args.pipeline is not None:
+        if args.workdir is None:
+            with tempfile.TemporaryDirectory() as tmp:
+                pipeline(args.pipeline, Path(tmp), args.png)
+        else:
+            args.workdir.mkdir(parents=True, exist_ok=True)
+            pipeline(args.pipeline, args.workdir, args.png)
+        return
     seeds = range(args.seeds)
     t0 = time.perf_counter()
     results = [run_range(w, seeds) for w in ("evaluation", "generation")]

@@ -184,14 +184,57 @@ def test_translated_base_pose_with_copied_fingers_replays_the_demo():
         env.close()
 
 
-def test_collect_writes_a_31d_source_demo(tmp_path):
+@pytest.fixture(scope="module")
+def source_path(tmp_path_factory):
+    """One expert source demo (seed 0) recorded by collect(), as scripts/collect.py does."""
     from demogen_gym.collect import collect
-    from demogen_gym.dataset import load_dataset
 
-    out = tmp_path / "adroit.zarr"
+    out = tmp_path_factory.mktemp("adroit") / "source.zarr"
     stats = collect(ENV_ID, episodes=1, seed=0, out=out, progress=False)
     assert stats.kept == 1
-    episode = load_dataset(out).episode(0)
+    return out
+
+
+def test_collect_writes_a_31d_source_demo(source_path):
+    from demogen_gym.dataset import load_dataset
+
+    ds = load_dataset(source_path)
+    episode = ds.episode(0)
     assert episode.action.shape[1] == episode.agent_pos.shape[1] == 31
+    assert ds.info.action_layout == ds.info.agent_pos_layout == AdroitRelocateEnv.action_layout
     assert episode.point_cloud.shape[1:] == (512, 3)
     assert set(np.unique(episode.first_frame_labels)) == {0, 1, 2}
+
+
+def test_generated_demos_move_the_base_copy_the_fingers_and_succeed_open_loop(source_path):
+    """DemoGen on the hand: 6 random generation-range targets; in every skill frame the base
+    position is the source's plus its object's translation, every frame's finger targets are
+    a source frame's, and each demo replayed open-loop in the simulator relocates the ball."""
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation import GenerationConfig, generate, random_targets
+    from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
+
+    ds = load_dataset(source_path)
+    (source,) = sources_from_dataset(ds)
+    demos = generate([source], random_targets(workspace_from_dataset(ds), 6, seed=0), GenerationConfig(seed=0))
+    names = ds.info.object_names
+    env = AdroitRelocateEnv(workspace="generation", terminate_on_success=False)
+    env.render_observations = False
+    try:
+        for demo in demos:
+            np.testing.assert_array_equal(demo.actions[:, 7:], source.actions[demo.source_frame, 7:])
+            skills = [s for s in demo.segments if s.kind == "skill"]
+            assert [names[s.obj] for s in skills] == ["ball", "goal"]
+            for seg in skills:
+                shift = demo.target_poses[seg.obj, :3] - source.object_poses[seg.obj, :3]
+                frames = np.arange(seg.start, seg.end)
+                np.testing.assert_allclose(
+                    demo.actions[frames, :3], source.actions[demo.source_frame[frames], :3] + shift, atol=1e-5
+                )
+            poses = {n: demo.target_poses[k] for k, n in enumerate(names)}
+            env.reset(seed=0, options={"object_poses": poses})
+            for action in demo.actions:
+                _, _, _, _, info = env.step(action)
+            assert info[keys.IS_SUCCESS], demo.target_poses[:, :3].tolist()
+    finally:
+        env.close()

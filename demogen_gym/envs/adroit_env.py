@@ -53,6 +53,7 @@ from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import ObjectBodies, Task
 from demogen_gym.exceptions import InvalidPoseError
+from demogen_gym.layout import DEXTEROUS_HAND, Layout
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import POS, POSE_DIM, QUAT, canonical_quat, quat_conjugate, quat_multiply, quat_to_matrix
 from demogen_gym.workspace import ObjectRange, Workspace
@@ -248,6 +249,10 @@ class AdroitRelocateEnv(MujocoTaskEnv):
     hidden_arm = (_FOREARM, _FOREARM)
     frame_skip = 5
     """Physics steps (2 ms) per env step: gymnasium-robotics' 100 Hz control."""
+    action_layout: ClassVar[Layout] = DEXTEROUS_HAND(len(HAND_JOINTS))
+    """``hand_pose`` [0:7] (transformed with the object by generation), ``finger_joints`` [7:31] (copied)."""
+    agent_pos_layout: ClassVar[Layout] = DEXTEROUS_HAND(len(HAND_JOINTS))
+    """The same parts, measured."""
 
     def __init__(
         self,
