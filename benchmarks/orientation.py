@@ -30,8 +30,7 @@ from _results import write_section  # noqa: E402
 import demogen_gym  # noqa: E402,F401
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.envs.registry import ids_of_backend  # noqa: E402
-from demogen_gym.envs.tasks import task_class  # noqa: E402
+from demogen_gym.envs.registry import ENVS, ids_of_backend, resolve  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 from demogen_gym.pose import quat_multiply, quat_to_yaw  # noqa: E402
 from demogen_gym.validation import validate_dataset  # noqa: E402
@@ -40,11 +39,16 @@ OUT = Path(__file__).parent / "results" / "orientation" / "validity.json"
 GOAL = 0.95
 
 
-def yaw_table(env_id: str) -> dict[str, list[float]]:
-    """``object_yaw`` (degrees) covering each turnable object's whole ``yaw_limit``."""
-    ws = task_class(env_id)().generation
+def _task(env_id: str):
+    """The task record of any registered sim id (MetaWorld or robosuite)."""
+    return resolve(ENVS[env_id].task)()
+
+
+def yaw_table(env_id: str, override: list[float] | None = None) -> dict[str, list[float]]:
+    """``object_yaw`` (degrees) covering each turnable object's whole ``yaw_limit`` (or ``override``)."""
+    ws = _task(env_id).generation
     return {
-        o.name: [round(float(np.degrees(lo)), 6), round(float(np.degrees(hi)), 6)]
+        o.name: list(override) if override else [round(float(np.degrees(lo)), 6), round(float(np.degrees(hi)), 6)]
         for o in ws.objects
         for lo, hi in [o.yaw_limit]
         if hi - lo > 1e-9
@@ -63,8 +67,8 @@ def run_row(env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path,
     report = validate_dataset(gen, chamfer_every=10, progress=False)
     t2 = time.perf_counter()
     targets = zarr.open(str(gen), mode="r")[keys.META_TARGET_OBJECT_POSES][:]
-    names = list(task_class(env_id)().object_names)
-    ws = task_class(env_id)().generation
+    names = list(_task(env_id).object_names)
+    ws = _task(env_id).generation
     yaws = {}
     for k, o in enumerate(ws.objects):
         if o.name in object_yaw:
@@ -89,24 +93,101 @@ def run_row(env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path,
     }
 
 
+def picture(source: Path, generated: Path, out: Path, yaws_deg: tuple[float, ...] = (-40, -15, 15, 40)) -> None:
+    """Top views of demos generated with yaw: the object at frame 0, then the grasp, synthetic and replayed.
+
+    For each wanted yaw the episode whose (first) object's target yaw is nearest; the frame
+    is the first whose gripper opening falls below 0.6 (the fingers on the object).
+    """
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from demogen_gym.dataset import load_dataset
+
+    ds = load_dataset(generated)
+    targets = zarr.open(str(generated), mode="r")[keys.META_TARGET_OBJECT_POSES][:]
+    names = ds.info.object_names
+    env = gym.make(ds.info.env_id, workspace="generation", point_labels=True, terminate_on_success=False)
+    fig, axes = plt.subplots(3, len(yaws_deg), figsize=(3.2 * len(yaws_deg), 9.6), squeeze=False)
+    try:
+        yaw_all = np.degrees(quat_to_yaw(targets[:, 0, 3:]))
+        for col, want in enumerate(yaws_deg):
+            i = int(np.argmin(np.abs(yaw_all - want)))
+            ep = ds.episode(i)
+            closed = np.flatnonzero(ep.agent_pos[:, 7] < 0.6)
+            t = int(closed[0]) if len(closed) else ep.length // 2
+            obs, _ = env.reset(
+                seed=i,
+                options={
+                    keys.OPT_OBJECT_POSES: dict(zip(names, targets[i].tolist(), strict=True)),
+                    keys.OPT_CHECK_RANGE: False,
+                },
+            )
+            for step in range(t):
+                obs, *_ = env.step(ep.action[step])
+            centre = targets[i, 0, :2]
+            panels = (
+                # Frame 0: the turned object alone (the hand is still away); labels of the first frame.
+                (ep.point_cloud[0], ep.first_frame_labels, "synthetic", 0, 0.05),
+                (ep.point_cloud[t], None, "synthetic", t, 0.09),
+                (obs[keys.POINT_CLOUD], obs.get(keys.POINT_LABELS), "simulator replay", t, 0.09),
+            )
+            for row, (cloud, labels, what, frame, half) in enumerate(panels):
+                ax = axes[row, col]
+                colours = np.where(np.asarray(labels) > 0, "tab:red", "tab:grey") if labels is not None else "k"
+                ax.scatter(cloud[:, 0], cloud[:, 1], s=3, c=colours)
+                ax.set_xlim(centre[0] - half, centre[0] + half)
+                ax.set_ylim(centre[1] - half, centre[1] + half)
+                ax.set_aspect("equal")
+                ax.set_title(f"{what}, target yaw {yaw_all[i]:+.0f} deg, frame {frame}", fontsize=8)
+        fig.suptitle(f"{ds.info.env_id}: demos generated from one yaw-0 source with object_yaw (top views)")
+        fig.tight_layout()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110)
+    finally:
+        env.close()
+        plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=50, help="generated demos per task")
     parser.add_argument("--env", nargs="+", default=None, help="task ids (default: every MetaWorld task)")
     parser.add_argument("--work", default="outputs/orientation", help="folder for the source and generated zarrs")
     parser.add_argument("--no-write", action="store_true", help="print only (no JSON, no RESULTS.md)")
+    parser.add_argument(
+        "--object-yaw",
+        nargs=2,
+        type=float,
+        default=None,
+        metavar=("LO", "HI"),
+        help="degrees for every turnable object instead of its whole yaw_limit (rows are added to the JSON)",
+    )
+    parser.add_argument(
+        "--picture",
+        nargs=3,
+        metavar=("SOURCE", "GENERATED", "PNG"),
+        default=None,
+        help="only draw the grasp of yawed demos of GENERATED (synthetic vs replay) to PNG",
+    )
     a = parser.parse_args(argv)
+    if a.picture:
+        picture(Path(a.picture[0]), Path(a.picture[1]), Path(a.picture[2]))
+        return 0
     work = Path(a.work)
     work.mkdir(parents=True, exist_ok=True)
     rows, fixed = [], []
     for env_id in a.env or ids_of_backend("metaworld"):
-        table = yaw_table(env_id)
+        table = yaw_table(env_id, a.object_yaw)
         if not table:
             fixed.append(env_id)
             print(f"{env_id}: no object can turn, no row")
             continue
-        plans = [("limit", table)]
-        if env_id == "DemoGen/PickCube-v0":
+        plans = [("limit" if a.object_yaw is None else f"{a.object_yaw[0]:g}_{a.object_yaw[1]:g}", table)]
+        if env_id == "DemoGen/PickCube-v0" and a.object_yaw is None:
             plans.append(("pm45", {"cube": [-45.0, 45.0]}))
         for label, object_yaw in plans:
             row = run_row(env_id, object_yaw, a.n, work, label)
@@ -120,6 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.no_write:
         return 0
     OUT.parent.mkdir(parents=True, exist_ok=True)
+    # Rows of other tasks or ranges already measured are kept (one JSON for every run).
+    old = json.loads(OUT.read_text()) if OUT.exists() else {"rows": [], "no_turnable_object": []}
+    new_keys = {(r["env_id"], json.dumps(r["object_yaw_deg"], sort_keys=True)) for r in rows}
+    kept = [r for r in old["rows"] if (r["env_id"], json.dumps(r["object_yaw_deg"], sort_keys=True)) not in new_keys]
+    rows = kept + rows
+    fixed = sorted(set(old.get("no_turnable_object", [])) | set(fixed))
     OUT.write_text(json.dumps({"n": a.n, "goal": GOAL, "rows": rows, "no_turnable_object": fixed}, indent=1))
     lines = [
         "| task | object_yaw (deg) | open-loop success | Chamfer (mm, every 10th frame) |",
