@@ -317,3 +317,36 @@ def test_lerobot_export_names_every_entry_by_its_part(dexterous_generated, tmp_p
     assert info["features"]["action"]["shape"] == [31]
     assert info["features"]["action"]["names"] == HAND.entry_names()
     assert info["features"]["observation.state"]["names"][7] == "finger_joints.0"
+
+
+def test_env_spaces_follow_the_layouts():
+    from demogen_gym.envs.spaces import action_space, observation_space
+
+    reach_low, reach_high = (-0.5, 0.4, 0.05), (0.5, 1.0, 0.3)
+    arm = action_space(reach_low, reach_high)  # SINGLE_ARM: the 8-D box as before
+    assert arm.low.tolist() == pytest.approx([*reach_low, -1, -1, -1, -1, -1])
+    assert arm.high.tolist() == pytest.approx([*reach_high, 1, 1, 1, 1, 1])
+    box = observation_space(4, 5)[keys.AGENT_POS]
+    assert np.array_equal(box.low, AGENT_POS_LOW) and np.array_equal(box.high, AGENT_POS_HIGH)
+    hand = action_space(reach_low, reach_high, HAND)
+    assert hand.shape == (31,) and hand.low[:3].tolist() == pytest.approx(reach_low)
+    assert observation_space(4, 5, layout=HAND)[keys.AGENT_POS].shape == (31,)
+    two = action_space(reach_low, reach_high, BIMANUAL)
+    assert two.shape == (16,) and two.high[8:11].tolist() == pytest.approx(reach_high) and two.low[15] == -1
+
+
+def test_the_sim_envs_declare_their_layout_and_collect_stores_it(pick_cube):
+    import gymnasium as gym
+
+    import demogen_gym  # noqa: F401 -- registers the ids
+
+    env = gym.make("DemoGen/PickCube-v0")
+    try:
+        base = env.unwrapped
+        assert base.action_layout == SINGLE_ARM and base.agent_pos_layout == SINGLE_ARM
+        assert env.action_space.shape == (SINGLE_ARM.dim,)
+        low, _ = SINGLE_ARM.action_bounds(base.action_space.low[:3], base.action_space.high[:3])
+        assert np.array_equal(base.action_space.low, low)
+    finally:
+        env.close()
+    assert load_dataset(pick_cube).attrs[keys.ATTR_ACTION_LAYOUT] == SINGLE_ARM.to_dict()

@@ -26,6 +26,7 @@ from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.envs.task import Task
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
+from demogen_gym.layout import SINGLE_ARM, Layout
 from demogen_gym.pose import (
     POS,
     QUAT,
@@ -98,6 +99,10 @@ class MujocoTaskEnv(gym.Env):
     _episode_over = False  # set by a terminating step, cleared by reset
     hidden_arm: ClassVar[tuple[str, str]]
     """``(base, wrist)`` for :func:`~demogen_gym.envs.rendering.hide_arm`: the links hidden unless ``show_arm``."""
+    action_layout: ClassVar[Layout] = SINGLE_ARM
+    """The parts of an action (the collector stores it with the dataset)."""
+    agent_pos_layout: ClassVar[Layout] = SINGLE_ARM
+    """The parts of ``agent_pos``."""
 
     def __init__(
         self,
@@ -181,8 +186,10 @@ class MujocoTaskEnv(gym.Env):
     def _set_spaces(self, num_objects: int) -> None:
         """The observation and action spaces every backend shares (after ``_reach_low/high``)."""
         labels = num_objects if self._labels else None
-        self.observation_space = observation_space(self.camera.height, self.camera.width, self._rgb, labels)
-        self.action_space = action_space(self._reach_low, self._reach_high)
+        self.observation_space = observation_space(
+            self.camera.height, self.camera.width, self._rgb, labels, self.agent_pos_layout
+        )
+        self.action_space = action_space(self._reach_low, self._reach_high, self.action_layout)
 
     @property
     def object_names(self) -> tuple[str, ...]:

@@ -4,10 +4,11 @@ One place for what the sim task envs (:class:`~demogen_gym.envs.mujoco_task_env.
 and the real robot (:class:`~demogen_gym.envs.real_robot.RealRobotEnv`) share, so that a
 policy, a wrapper or a recorder cannot tell them apart by their spaces:
 
-* :func:`observation_space`: ``agent_pos`` ``(8,)`` and ``depth`` ``(H, W)``, plus ``rgb``
-  and ``segmentation`` when asked;
+* :func:`observation_space`: ``agent_pos`` (``(8,)``, or its
+  :class:`~demogen_gym.layout.Layout`'s width) and ``depth`` ``(H, W)``, plus ``rgb`` and
+  ``segmentation`` when asked;
 * :func:`action_space`: the absolute EE target (position inside a box, quaternion,
-  gripper command);
+  gripper command; or every part of a layout);
 * :func:`parse_action`: an action checked and split into an :class:`ActionTarget`; what
   to do with a position outside the box is the env's (the sim clips, the real robot
   refuses).
@@ -30,7 +31,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH
-from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POS, QUAT, check_action
+from demogen_gym.layout import SINGLE_ARM, Layout
+from demogen_gym.pose import GRIPPER, POS, QUAT, check_action
 
 __all__ = ["ActionTarget", "action_space", "observation_space", "parse_action"]
 
@@ -38,7 +40,9 @@ _ZERO_QUAT = 1e-6
 """A target quaternion shorter than this is 'keep the previous orientation' (all zeros)."""
 
 
-def observation_space(height: int, width: int, rgb: bool = False, num_labels: int | None = None) -> spaces.Dict:
+def observation_space(
+    height: int, width: int, rgb: bool = False, num_labels: int | None = None, layout: Layout = SINGLE_ARM
+) -> spaces.Dict:
     """The raw observation space: ``agent_pos``, ``depth`` (+ ``rgb``, ``segmentation``).
 
     Args:
@@ -47,9 +51,12 @@ def observation_space(height: int, width: int, rgb: bool = False, num_labels: in
         rgb: add ``rgb`` ``(H, W, 3)`` uint8.
         num_labels: add ``segmentation`` ``(H, W)`` int32 in ``[0, num_labels]`` (label k is
             the k-th object); None for no segmentation.
+        layout: the parts of ``agent_pos``; its bounds are the layout's (``SINGLE_ARM``:
+            ``pose.AGENT_POS_LOW/HIGH``).
     """
+    agent_low, agent_high = layout.bounds()
     obs: dict[str, spaces.Space] = {
-        keys.AGENT_POS: spaces.Box(AGENT_POS_LOW, AGENT_POS_HIGH, dtype=np.float32),
+        keys.AGENT_POS: spaces.Box(agent_low, agent_high, dtype=np.float32),
         keys.DEPTH: spaces.Box(0.0, MAX_DEPTH, (height, width), np.float32),
     }
     if rgb:
@@ -59,10 +66,15 @@ def observation_space(height: int, width: int, rgb: bool = False, num_labels: in
     return spaces.Dict(obs)
 
 
-def action_space(low: Sequence[float] | ArrayLike, high: Sequence[float] | ArrayLike) -> spaces.Box:
-    """The absolute EE-pose action space: position in ``[low, high]``, quaternion and gripper in ``[-1, 1]``."""
-    lo = np.concatenate([np.asarray(low, dtype=np.float64), -np.ones(5)]).astype(np.float32)
-    hi = np.concatenate([np.asarray(high, dtype=np.float64), np.ones(5)]).astype(np.float32)
+def action_space(
+    low: Sequence[float] | ArrayLike, high: Sequence[float] | ArrayLike, layout: Layout = SINGLE_ARM
+) -> spaces.Box:
+    """The absolute EE-pose action space: position in ``[low, high]``, quaternion and gripper in ``[-1, 1]``.
+
+    With a ``layout``, every pose part's position is in ``[low, high]`` and its joints parts
+    take the part's bounds (:meth:`~demogen_gym.layout.Layout.action_bounds`).
+    """
+    lo, hi = layout.action_bounds(np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64))
     return spaces.Box(lo, hi, dtype=np.float32)
 
 
