@@ -152,6 +152,85 @@ def picture(source: Path, generated: Path, out: Path, yaws_deg: tuple[float, ...
         plt.close(fig)
 
 
+POLICY_OUT = Path(__file__).parent / "results" / "orientation" / "dp3_yaw_offsets.json"
+POLICY_DATASETS = {"noyaw": None, "yaw45": {"object_yaw": [-45, 45]}}
+"""The two DP3 training sets: DemoGen from one PickCube source without and with yaw (+-45 deg
+holds every distinct cube: it repeats every 90)."""
+
+
+def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[float]) -> dict:
+    """PickCube: DP3 (cpu preset, the quick table's settings) on DemoGen data without vs with yaw.
+
+    Each step is skipped when its output exists (a rerun resumes): the source (seed 0),
+    ``n`` generated demos per set (random targets, seed 0), their open-loop successes
+    (``validate.py --keep-successful``), ``train.py`` (``pairs`` obs-action pairs, seed 0,
+    lr 1e-3 and 50 warm-up steps) and ``evaluate.py --yaw-offsets`` over ``episodes``
+    evaluation configurations (seed 0) per offset.
+    """
+    from demogen_gym.evaluation import evaluate
+    from demogen_gym.evaluation_protocols import YawOffsets
+    from demogen_gym.training import main as train_main
+
+    env_id = "DemoGen/PickCube-v0"
+    src = work / "src_pick.zarr"
+    if not src.exists():
+        collect(env_id, 1, 0, src, progress=False)
+    out: dict = {"env_id": env_id, "n": n, "pairs": pairs, "episodes": episodes, "offsets": offsets, "runs": {}}
+    for name, config in POLICY_DATASETS.items():
+        gen, ok, run = work / f"gen_{name}.zarr", work / f"ok_{name}.zarr", work / "runs" / name
+        if not gen.exists():
+            run_generation(GenerateArgs(str(src), n, "random", seed=0, config=config), gen, progress=False)
+        if not ok.exists():
+            validate_dataset(gen, chamfer_every=0, keep_successful=ok, progress=False)
+        if not (run / "train_log.json").exists():
+            train_main(
+                [
+                    *("--dataset", str(ok), "--config", "cpu", "--obs-action-pairs", str(pairs), "--seed", "0"),
+                    *("--set", "lr_warmup_steps=50", "--set", "lr=1e-3", "--out", str(run), "--no-progress"),
+                ]
+            )
+        report = evaluate(
+            env_id,
+            str(run / "ckpt.pt"),
+            episodes=episodes,
+            seed=0,
+            protocols=[YawOffsets(offsets)],
+            report=work / f"eval_{name}.json",
+            progress=False,
+        )
+        kept = zarr.open(str(ok), mode="r")[keys.META_EPISODE_ENDS].shape[0]
+        out["runs"][name] = {
+            "object_yaw_deg": (config or {}).get("object_yaw"),
+            "kept_demos": int(kept),
+            "success_by_yaw_offset": report.success_by_tag.get("yaw_offset", {}),
+            "success_rate": report.success_rate,
+            "eval_seconds": report.seconds,
+        }
+        print(f"{name}: {out['runs'][name]}", flush=True)
+    return out
+
+
+def write_policy_section(out: dict, command: str) -> None:
+    """The JSON and the RESULTS.md section of :func:`policy_stage`."""
+    POLICY_OUT.parent.mkdir(parents=True, exist_ok=True)
+    POLICY_OUT.write_text(json.dumps(out, indent=1))
+    offs = [str(float(o)) for o in out["offsets"]]
+    lines = ["| training data | kept demos | " + " | ".join(f"yaw +{float(o):g} deg" for o in offs) + " |"]
+    lines.append("|---|---|" + "---|" * len(offs))
+    for r in out["runs"].values():
+        label = "DemoGen, no yaw" if r["object_yaw_deg"] is None else f"DemoGen, object_yaw {r['object_yaw_deg']}"
+        rates = [r["success_by_yaw_offset"].get(o) for o in offs]
+        cells = " | ".join("n/a" if v is None else f"{100 * v:.0f} %" for v in rates)
+        lines.append(f"| {label} | {r['kept_demos']} | {cells} |")
+    body = (
+        f"PickCube, one seed-0 source (yaw 0), {out['n']} generated demos per set (the open-loop successes kept), "
+        f"DP3 `cpu` preset, {out['pairs']} obs-action pairs, seed 0; `evaluate.py --yaw-offsets` on "
+        f"{out['episodes']} evaluation configurations, each object turned by the offset from its planned yaw "
+        "(the cube repeats every 90 degrees: +90 looks like 0, +135 like +45).\n\n" + "\n".join(lines)
+    )
+    write_section("Orientation: DP3 with and without yaw augmentation", command, body)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--n", type=int, default=50, help="generated demos per task")
@@ -173,7 +252,24 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="only draw the grasp of yawed demos of GENERATED (synthetic vs replay) to PNG",
     )
+    parser.add_argument(
+        "--policy",
+        action="store_true",
+        help="run the DP3 stage (PickCube, with vs without yaw; resumes from the outputs in --work) instead",
+    )
+    parser.add_argument("--pairs", type=int, default=30_000, help="DP3 training budget (obs-action pairs)")
+    parser.add_argument("--episodes", type=int, default=20, help="evaluation configurations per yaw offset")
+    parser.add_argument("--offsets", type=float, nargs="+", default=[0.0, 45.0, 90.0, 135.0])
     a = parser.parse_args(argv)
+    if a.policy:
+        out = policy_stage(Path(a.work), a.n, a.pairs, a.episodes, a.offsets)
+        if not a.no_write:
+            command = (
+                f"python benchmarks/orientation.py --policy --n {a.n} --pairs {a.pairs} --episodes {a.episodes} "
+                f"--offsets {' '.join(f'{o:g}' for o in a.offsets)}"
+            )
+            write_policy_section(out, command)
+        return 0
     if a.picture:
         picture(Path(a.picture[0]), Path(a.picture[1]), Path(a.picture[2]))
         return 0
