@@ -55,6 +55,7 @@ import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
 from demogen_gym.cli_args import env_kwargs_arg, non_negative_arg, positive_arg, registered_env_arg, run_command
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
+from demogen_gym.envs.task import range_name
 from demogen_gym.evaluation_protocols import Disturbances, EpisodeProtocol, EvalEpisode, ObstacleCourse, YawOffsets
 from demogen_gym.exceptions import PolicySpecError, ProtocolError
 from demogen_gym.policies.loading import (
@@ -228,9 +229,10 @@ def _make_kwargs(
 ) -> dict[str, Any]:
     """The evaluation env's ``gym.make`` keywords: the caller's, the protocols', the evaluation workspace."""
     kwargs = dict(env_kwargs or {})
-    if kwargs.get("workspace", "evaluation") != "evaluation":
-        raise ValueError(f"evaluation runs on the 'evaluation' workspace, got workspace={kwargs['workspace']!r}")
-    kwargs["workspace"] = "evaluation"
+    asked = range_name(kwargs.pop("ranges", None), kwargs.get("workspace"))
+    if asked != "evaluation":
+        raise ValueError(f"evaluation runs on the 'evaluation' object ranges, got ranges={asked!r}")
+    kwargs["workspace"] = "evaluation"  # the keyword every backend's entry point takes (ranges' former name)
     for p in protocols:
         for key, value in p.env_kwargs().items():
             if key in kwargs and kwargs[key] != value:

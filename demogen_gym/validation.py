@@ -101,6 +101,7 @@ class _EpisodeValidator:
         dbscan = kwargs.pop("dbscan", False)
         crop = kwargs.pop("crop", None)
         kwargs.pop("workspace", None)
+        kwargs.pop("ranges", None)  # replayed on the generation ranges (below), whatever the source used
         if dbscan:
             raise DemoGenError("validation of datasets recorded with dbscan=True is not supported yet")
         self.obstacles = ds.attrs.get(keys.ATTR_OBSTACLES)

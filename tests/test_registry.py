@@ -8,7 +8,7 @@ import sys
 import gymnasium as gym
 import pytest
 
-from demogen_gym.envs.registry import ENVS, resolve
+from demogen_gym.envs.registry import ENVS, backend_missing, resolve
 from demogen_gym.envs.task import Task
 from demogen_gym.exceptions import WorkspaceError
 from demogen_gym.pointcloud import Bounds
@@ -35,13 +35,15 @@ def test_every_id_is_registered_with_the_table_limit() -> None:
 
 @pytest.mark.parametrize("env_id", [e for e, row in ENVS.items() if row.task is not None])
 def test_table_limit_is_the_task_limit(env_id: str) -> None:
-    pytest.importorskip(ENVS[env_id].backend)
+    if backend_missing(env_id) is not None:
+        pytest.skip(f"{env_id}: {backend_missing(env_id)} is not installed")
     assert resolve(ENVS[env_id].task).max_episode_steps == ENVS[env_id].max_episode_steps
 
 
 @pytest.mark.parametrize("env_id", [e for e, row in ENVS.items() if row.task is not None])
 def test_every_task_record_keeps_the_contract(env_id: str) -> None:
-    pytest.importorskip(ENVS[env_id].backend)
+    if backend_missing(env_id) is not None:
+        pytest.skip(f"{env_id}: {backend_missing(env_id)} is not installed")
     task = resolve(ENVS[env_id].task)()  # the constructor checks the record
     assert isinstance(task, Task)
     assert task.env_id == env_id
@@ -97,9 +99,31 @@ def test_a_record_missing_an_attribute_names_it() -> None:
         NoCrop()
 
 
+def test_ranges_pick_the_object_ranges_and_workspace_still_works() -> None:
+    pytest.importorskip("metaworld")
+    envs = {
+        "default": gym.make("DemoGen/PickCube-v0", disable_env_checker=True),
+        "ranges": gym.make("DemoGen/PickCube-v0", ranges="generation", disable_env_checker=True),
+        "former": gym.make("DemoGen/PickCube-v0", workspace="generation", disable_env_checker=True),
+    }
+    try:
+        task = envs["default"].unwrapped.task
+        assert envs["default"].unwrapped.range_name == "evaluation"
+        assert envs["default"].unwrapped.workspace == task.evaluation
+        for name in ("ranges", "former"):
+            base = envs[name].unwrapped
+            assert base.range_name == base.workspace_name == "generation" and base.workspace == task.generation
+    finally:
+        for env in envs.values():
+            env.close()
+    with pytest.raises(TypeError, match="ranges='generation' and its former name workspace='evaluation' disagree"):
+        gym.make("DemoGen/PickCube-v0", ranges="generation", workspace="evaluation")
+
+
 @pytest.mark.parametrize("env_id", ["DemoGen/PickCube-v0", "DemoGen/RobosuiteLift-v0"])
 def test_make_spec_round_trips(env_id: str) -> None:
-    pytest.importorskip(ENVS[env_id].backend)
+    if backend_missing(env_id) is not None:
+        pytest.skip(f"{env_id}: {backend_missing(env_id)} is not installed")
     env = gym.make(env_id, disable_env_checker=True)
     again = gym.make(env.spec, disable_env_checker=True)
     try:

@@ -14,6 +14,7 @@ import gymnasium as gym
 
 from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.registry import ENVS, require_backend
+from demogen_gym.envs.task import range_name
 from demogen_gym.envs.tasks import task_class
 from demogen_gym.wrappers.point_cloud import (
     BackprojectDepth,
@@ -40,7 +41,7 @@ def camera_spec(camera: CameraSpec | Mapping[str, Any] | None) -> CameraSpec:
 
 def make_task_env(
     env_id: str,
-    workspace: str = "evaluation",
+    ranges: str | None = None,
     camera: CameraSpec | Mapping[str, Any] | None = None,
     rgb: bool = False,
     labels: bool = False,
@@ -48,8 +49,11 @@ def make_task_env(
     render_mode: str | None = None,
     show_arm: bool = False,
     obstacles: str | Sequence[Mapping[str, Any]] | None = None,
+    workspace: str | None = None,
 ) -> gym.Env:
     """The unwrapped task env of ``env_id`` (raw depth observations), MetaWorld or robosuite.
+
+    The keywords are :func:`make_env`'s.
 
     Raises:
         DependencyNotInstalled: ``env_id``'s backend is not installed.
@@ -61,7 +65,7 @@ def make_task_env(
 
         return RobosuiteTaskEnv(
             ROBOSUITE_TASKS[env_id](),
-            workspace=workspace,
+            ranges=range_name(ranges, workspace),
             camera=None if camera is None else camera_spec(camera),  # None: the task's own camera
             rgb=rgb,
             labels=labels,
@@ -74,7 +78,7 @@ def make_task_env(
 
     return MetaWorldTaskEnv(
         task_class(env_id)(),
-        workspace=workspace,
+        ranges=range_name(ranges, workspace),
         camera=camera_spec(camera),
         rgb=rgb,
         labels=labels,
@@ -104,7 +108,7 @@ def point_cloud_stack(
 
 def make_env(
     task: str,
-    workspace: str = "evaluation",
+    ranges: str | None = None,
     num_points: int = 512,
     rgb: bool = False,
     point_labels: bool = False,
@@ -115,17 +119,19 @@ def make_env(
     render_mode: str | None = None,
     show_arm: bool = False,
     obstacles: str | Sequence[Mapping[str, Any]] | None = None,
+    workspace: str | None = None,
 ) -> gym.Env:
     """Entry point of the ``DemoGen/<Task>-v0`` ids, MetaWorld and robosuite.
 
     Args:
         task: the env id of the task (set by the registration).
-        workspace: ``"evaluation"`` or ``"generation"`` object ranges.
+        ranges: ``"evaluation"`` (default) or ``"generation"``: which of the task's two object
+            ranges resets sample from (``env.unwrapped.workspace``).
         num_points: points per observation after FPS.
         rgb: add colour to the points (``point_cloud`` becomes ``(N, 6)``).
         point_labels: add ``point_labels`` ``(N,)`` from MuJoCo's segmentation.
         dbscan: remove outliers with DBSCAN before sampling.
-        crop: ``(low, high)`` workspace bounds; the task's own by default.
+        crop: ``(low, high)`` point-cloud crop box; the task's own by default.
         camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields (default:
             the MetaWorld camera; a robosuite task's own).
         terminate_on_success: end episodes at the first success.
@@ -135,11 +141,12 @@ def make_env(
         obstacles: static obstacles in the scene, a ``.json``/``.toml`` path or a list of
             shape tables (:mod:`demogen_gym.generation.obstacles`); every step's
             ``info[keys.INFO_OBSTACLE_CONTACTS]`` counts their contacts.
+        workspace: the former name of ``ranges``, still accepted (``gym.make(id,
+            workspace="generation")``, and datasets recorded with it).
 
     Returns:
         The wrapped env; ``env.unwrapped`` is the task env.
     """
-    env = make_task_env(
-        task, workspace, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm, obstacles
-    )
+    ranges = range_name(ranges, workspace)
+    env = make_task_env(task, ranges, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm, obstacles)
     return point_cloud_stack(env, num_points, crop, dbscan)

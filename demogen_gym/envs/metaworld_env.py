@@ -86,7 +86,8 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
 
     Args:
         task: the task definition.
-        workspace: ``"evaluation"`` (default) or ``"generation"`` randomisation range.
+        ranges: ``"evaluation"`` (default) or ``"generation"``: which of the task's object ranges
+            (``workspace``, its former name, still works).
         camera: the depth camera's placement and resolution.
         rgb: also render colour.
         labels: also render per-pixel object labels.

@@ -24,7 +24,7 @@ from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
 from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
-from demogen_gym.envs.task import Task
+from demogen_gym.envs.task import Task, range_name
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
 from demogen_gym.layout import SINGLE_ARM, Layout
 from demogen_gym.pose import (
@@ -69,8 +69,8 @@ class MujocoTaskEnv(gym.Env):
 
     Args:
         task: the task record (objects, ranges, crop, reach box, camera, success test).
-        workspace: ``"evaluation"`` (default) or ``"generation"``: which of the task's
-            object ranges resets sample from.
+        ranges: ``"evaluation"`` (default) or ``"generation"``: which of the task's
+            two object ranges resets sample from.
         camera: the depth camera's placement and resolution (the task's by default).
         rgb: also render colour.
         labels: also render per-pixel object labels.
@@ -82,11 +82,12 @@ class MujocoTaskEnv(gym.Env):
             list of shape tables (:func:`~demogen_gym.generation.obstacles.load_obstacles`);
             every step's info then counts their contacts with the robot or an object
             (``info[keys.INFO_OBSTACLE_CONTACTS]``, 0 without obstacles).
+        workspace: the former name of ``ranges`` (still accepted).
 
     Attributes:
         task: the task record.
         obstacles: the obstacle shapes in the scene (empty without).
-        workspace_name: the name of the object ranges in use.
+        range_name: ``"evaluation"`` or ``"generation"``, the object ranges in use.
         workspace: the :class:`~demogen_gym.workspace.Workspace` (object ranges) resets
             sample from and validate against.
         camera: the :class:`~demogen_gym.camera.CameraSpec` of the depth camera.
@@ -107,7 +108,7 @@ class MujocoTaskEnv(gym.Env):
     def __init__(
         self,
         task: Task,
-        workspace: str = "evaluation",
+        ranges: str | None = None,
         camera: CameraSpec | None = None,
         rgb: bool = False,
         labels: bool = False,
@@ -115,6 +116,7 @@ class MujocoTaskEnv(gym.Env):
         render_mode: str | None = None,
         show_arm: bool = False,
         obstacles: str | Sequence[Mapping[str, Any]] | None = None,
+        workspace: str | None = None,
     ) -> None:
         from demogen_gym.generation.obstacles import ContactCounter, load_obstacles
 
@@ -122,8 +124,8 @@ class MujocoTaskEnv(gym.Env):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.obstacles = load_obstacles(obstacles)  # before the build: backends add them to their model
         self.task = task
-        self.workspace_name = workspace
-        self.workspace = task.workspace(workspace)
+        self.range_name = range_name(ranges, workspace)
+        self.workspace = task.workspace(self.range_name)
         self.camera = camera or task.camera
         self.render_mode = render_mode
         self._rgb = rgb
@@ -147,6 +149,11 @@ class MujocoTaskEnv(gym.Env):
         self._gripper_command = -1.0
         self._target_quat = np.asarray(TOP_DOWN_QUAT)
         self._finish_build()
+
+    @property
+    def workspace_name(self) -> str:
+        """The former name of :attr:`range_name`."""
+        return self.range_name
 
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         """Build the backend's simulator for ``self.task`` and ``self.camera``; return its model and data.

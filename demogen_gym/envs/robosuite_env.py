@@ -412,7 +412,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
 
     Args:
         task: the task definition.
-        workspace: ``"evaluation"`` (default) or ``"generation"`` randomisation range.
+        ranges: ``"evaluation"`` (default) or ``"generation"``: which of the task's object ranges.
         camera: the depth camera's placement and resolution (the task's by default).
         rgb: also render colour.
         labels: also render per-pixel object labels.
@@ -424,6 +424,8 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         show_arm: let the camera see the Panda's links before link 7 (by default only
             link 7, the hand and the fingers are seen; see
             :func:`~demogen_gym.envs.rendering.hide_arm`).
+        obstacles: static obstacle shapes (see :class:`~demogen_gym.envs.mujoco_task_env.MujocoTaskEnv`).
+        workspace: the former name of ``ranges`` (still accepted).
 
     Attributes:
         render_observations: when False, observations carry no image (depth at its
@@ -439,7 +441,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
     def __init__(
         self,
         task: RobosuiteTask,
-        workspace: str = "evaluation",
+        ranges: str | None = None,
         camera: CameraSpec | None = None,
         rgb: bool = False,
         labels: bool = False,
@@ -450,13 +452,14 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         ik_iterations: int = 20,
         show_arm: bool = False,
         obstacles: str | Sequence[Mapping[str, Any]] | None = None,
+        workspace: str | None = None,
     ) -> None:
         self.metadata = {**self.metadata, "render_fps": control_freq}
         self._control_freq = control_freq
         self._kp = kp
         self._ik_iterations = ik_iterations
         super().__init__(
-            task, workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm, obstacles=obstacles
+            task, ranges, camera, rgb, labels, terminate_on_success, render_mode, show_arm, obstacles, workspace
         )
 
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:

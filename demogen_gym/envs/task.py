@@ -34,10 +34,33 @@ if TYPE_CHECKING:
     import mujoco
     from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
-__all__ = ["PARSE_METRICS", "RANGE_NAMES", "Task", "SawyerTask", "ObjectBodies", "TOP_DOWN_QUAT"]
+__all__ = ["PARSE_METRICS", "RANGE_NAMES", "Task", "SawyerTask", "ObjectBodies", "TOP_DOWN_QUAT", "range_name"]
 
 RANGE_NAMES = ("evaluation", "generation")
 """The names of a task's two object ranges: where it is evaluated and where demos are generated."""
+
+
+def range_name(ranges: str | None = None, workspace: str | None = None) -> str:
+    """The object-range name an env keyword asks for: ``ranges``, or its former name ``workspace``.
+
+    "Workspace" is the :class:`~demogen_gym.workspace.Workspace` itself (the object ranges);
+    the keyword that picks one of a task's two is ``ranges``. ``workspace=`` still works
+    (datasets recorded before the rename store it in their ``gym.make`` keywords).
+
+    Example:
+        >>> range_name(), range_name("generation"), range_name(workspace="generation")
+        ('evaluation', 'generation', 'generation')
+
+    Raises:
+        TypeError: both are given, with different values.
+    """
+    if workspace is not None:
+        if ranges is not None and ranges != workspace:
+            raise TypeError(f"ranges={ranges!r} and its former name workspace={workspace!r} disagree: give one")
+        ranges = workspace
+    return RANGE_NAMES[0] if ranges is None else ranges
+
+
 PARSE_METRICS = ("centre", "nearest")
 """What a task's ``parse_distance`` may be measured to."""
 
