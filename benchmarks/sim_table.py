@@ -42,6 +42,7 @@ Usage:
     python benchmarks/sim_table.py --quick --jobs 2 --background     # run, 2 processes, log in logs/
     python benchmarks/sim_table.py --quick --budget-study --jobs 2 --background
     python benchmarks/sim_table.py --quick --shard K/N               # machine K of N (commit the cell files)
+    python benchmarks/sim_table.py --quick --workers 8 [--ray-address A]  # one Ray task per cell
     python benchmarks/sim_table.py --quick --report-only             # RESULTS section + plot from the cell files
     python benchmarks/sim_table.py --jobs 1 --background             # the paper protocol, on a GPU
 """
@@ -87,6 +88,7 @@ from simtable.core import (  # noqa: E402
 )
 from simtable.report import section_text, study_plot  # noqa: E402
 
+from demogen_gym.distributed import add_worker_args, uses_ray  # noqa: E402
 from demogen_gym.policies.dp3 import CONFIGS  # noqa: E402
 
 SECTION = "Simulated results (DP3)"
@@ -213,6 +215,8 @@ _RUN_ONLY = {
     "--shard": 1,
     "--threads": 1,
     "--jobs": 1,
+    "--workers": 1,
+    "--ray-address": 1,
     "--log": 1,
     "--progress": 0,
     "--no-progress": 0,
@@ -304,6 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-episode-steps", type=int, default=None, help="evaluation limit (the task's own)")
     parser.add_argument("--device", default=None, help="torch device (CUDA when available)")
     parser.add_argument("--jobs", type=int, default=1, help="cells run at once, in 'spawn' processes")
+    # --workers N / --ray-address: the cells as Ray tasks (one cell per task) instead of --jobs' processes.
+    add_worker_args(parser)
     parser.add_argument("--threads", type=int, default=None, help="torch threads per process (1 with --jobs > 1)")
     parser.add_argument("--shard", default=None, metavar="K/N", help="only cells K, K+N, ... (0-based)")
     parser.add_argument("--background", action="store_true", help="run detached, output to --log")
@@ -362,6 +368,10 @@ def main(argv: list[str] | None = None) -> int:
         shard = (k, n)
     if args.jobs < 1:
         parser.error(f"--jobs must be positive, got {args.jobs}")
+    if args.workers < 1:
+        parser.error(f"--workers must be positive, got {args.workers}")
+    if args.jobs > 1 and uses_ray(args.workers, args.ray_address):
+        parser.error("--jobs runs local processes, --workers / --ray-address Ray tasks: give one of them")
     if args.background:
         name = f"sim_table-{plan.mode}{'-study' if args.budget_study else ''}"
         return background(
@@ -374,8 +384,11 @@ def main(argv: list[str] | None = None) -> int:
         runs=Path(args.runs_dir),
         jobs=args.jobs,
         threads=args.threads,
-        progress=progress and args.jobs == 1,  # bars of several processes would overwrite each other
+        # Bars of several processes would overwrite each other.
+        progress=progress and args.jobs == 1 and not uses_ray(args.workers, args.ray_address),
         keep_checkpoints=plan.mode == "quick" if args.keep_checkpoints is None else args.keep_checkpoints,
+        workers=args.workers,
+        ray_address=args.ray_address,
     )
     if args.dry_run:
         print(describe(plan, options))

@@ -16,6 +16,7 @@ import argparse
 import os
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 from demogen_gym.exceptions import DemoGenError
@@ -51,8 +52,14 @@ def uses_ray(workers: int, address: str | None) -> bool:
     return workers > 1 or address is not None
 
 
-def start_ray(workers: int, address: str | None) -> Any:
+def start_ray(workers: int, address: str | None, py_modules: Sequence[str | Path] = ()) -> Any:
     """The ``ray`` module, connected: a local Ray of ``workers`` CPUs, or the cluster at ``address``.
+
+    Args:
+        workers: CPUs of a local Ray.
+        address: a cluster to join instead.
+        py_modules: local package folders the workers must import that are not installed
+            (e.g. ``benchmarks/simtable``); Ray ships them to every worker (runtime env).
 
     Raises:
         DemoGenError: Ray is not installed (:data:`INSTALL_RAY`).
@@ -68,7 +75,10 @@ def start_ray(workers: int, address: str | None) -> Any:
             # workers would run N x cores render threads. Measured on 2 shared cores, 48
             # PickCube validations: 2 workers took 1.46x one worker's time, 0.98x with this.
             env_vars.setdefault("LP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // workers)))
-        runtime_env = {"env_vars": env_vars} if env_vars else None
+        runtime_env: dict[str, Any] = {"env_vars": env_vars} if env_vars else {}
+        if py_modules:
+            runtime_env["py_modules"] = [str(Path(m).resolve()) for m in py_modules]
+        runtime_env = runtime_env or None
         if address is None:
             ray.init(
                 num_cpus=workers,

@@ -40,6 +40,7 @@ import numpy as np
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym.collect import collect
 from demogen_gym.dataset import load_dataset
+from demogen_gym.distributed import start_ray, uses_ray
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS
 from demogen_gym.envs.tasks import TASKS, task_class
 from demogen_gym.evaluation import evaluate
@@ -641,6 +642,8 @@ class Options:
     threads: int | None = None
     progress: bool = False
     keep_checkpoints: bool = True
+    workers: int = 1
+    ray_address: str | None = None
 
 
 def _init_worker(threads: int | None) -> None:
@@ -699,14 +702,18 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
     tasks = list(dict.fromkeys(c.task for c in todo))
     data_by_task: dict[str, dict[str, dict[str, Any]]] = {}
     errors: dict[str, str] = {}
+    on_ray = uses_ray(options.workers, options.ray_address)
     ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(options.jobs, _init_worker, (options.threads,)) if options.jobs > 1 else None
+    pool = ctx.Pool(options.jobs, _init_worker, (options.threads,)) if options.jobs > 1 and not on_ray else None
     try:
-        data_jobs = (
-            pool.starmap(_data_job, [(plan, t, options) for t in tasks])
-            if pool
-            else [_data_job(plan, t, options) for t in tasks]
-        )
+        if on_ray:
+            data_jobs = _ray_data_jobs(plan, tasks, options)
+        else:
+            data_jobs = (
+                pool.starmap(_data_job, [(plan, t, options) for t in tasks])
+                if pool
+                else [_data_job(plan, t, options) for t in tasks]
+            )
         for task, data, error in data_jobs:
             if error is not None:
                 # One task's failure (e.g. no generated demo survives validation) must not stop the others.
@@ -715,7 +722,10 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
             else:
                 data_by_task[task] = data
         jobs = [(plan, c, data_by_task[c.task], options) for c in todo if c.task in data_by_task]
-        outcomes = pool.imap_unordered(_star_cell_job, jobs) if pool else (_cell_job(*j) for j in jobs)
+        if on_ray:
+            outcomes = _ray_cell_jobs(plan, jobs, options)
+        else:
+            outcomes = pool.imap_unordered(_star_cell_job, jobs) if pool else (_cell_job(*j) for j in jobs)
         durations: list[float] = []
         for i, (cell, record, error) in enumerate(outcomes, 1):
             if record is None:
@@ -726,7 +736,7 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
             durations.append(record["wall_s"])
             ev, tr = record["eval"], record["train"]
             left = len(jobs) - i
-            eta = np.mean(durations) * left / max(options.jobs, 1)
+            eta = np.mean(durations) * left / max(options.workers if on_ray else options.jobs, 1)
             print(
                 f"[{i}/{len(jobs)}] {cell.name()}: success {ev['successes']}/{ev['episodes']} (train "
                 f"{tr['steps']} steps {tr['seconds']:.0f} s, eval {ev['seconds']:.0f} s); "
@@ -743,6 +753,41 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
 
 def _star_cell_job(job: tuple[Plan, Cell, dict[str, dict[str, Any]], Options]) -> Any:
     return _cell_job(*job)
+
+
+def _ray_job(fn: Any, threads: int | None, *args: Any) -> Any:
+    """``fn(*args)`` in a Ray worker, with the torch threads of a pool worker."""
+    _init_worker(threads)
+    return fn(*args)
+
+
+def _ray_data_jobs(
+    plan: Plan, tasks: Sequence[str], options: Options
+) -> list[tuple[str, dict[str, dict[str, Any]] | None, str | None]]:
+    """Each task's data built by one Ray task (in task order; the per-task lock still guards the folder)."""
+    ray = start_ray(options.workers, options.ray_address, py_modules=[Path(__file__).parent])
+    remote = ray.remote(num_cpus=1)(_ray_job)
+    return ray.get([remote.remote(_data_job, options.threads, plan, t, options) for t in tasks])
+
+
+def _ray_cell_jobs(
+    plan: Plan, jobs: Sequence[tuple[Plan, Cell, dict[str, dict[str, Any]], Options]], options: Options
+) -> Iterator[tuple[Cell, dict[str, Any] | None, str | None]]:
+    """One Ray task per cell, yielded as they finish; the driver writes each finished cell's file too.
+
+    A worker writes its cell file where it runs; on a cluster without a shared filesystem that is
+    not the driver's disk, so the driver writes the returned record again (the same record on one
+    machine, atomically).
+    """
+    ray = start_ray(options.workers, options.ray_address, py_modules=[Path(__file__).parent])
+    remote = ray.remote(num_cpus=1)(_ray_job)
+    pending = [remote.remote(_cell_job, options.threads, *job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        cell, record, error = ray.get(done[0])
+        if record is not None:
+            write_json(cell_path(options.results, plan, cell), record)
+        yield cell, record, error
 
 
 def hms(seconds: float) -> str:
