@@ -57,6 +57,8 @@ BACKENDS: dict[str, Backend] = {
     # mink: the robosuite envs drive the arm with their own IK (demogen_gym.ik).
     "robosuite": Backend("robosuite", ("robosuite", "mink", "mujoco"), "robosuite"),
     "gymnasium_robotics": Backend("gymnasium_robotics", ("gymnasium_robotics", "mujoco"), "robotics"),
+    # Two robosuite Pandas (envs.bimanual_env): its own env class, not RobosuiteTaskEnv.
+    "robosuite_bimanual": Backend("robosuite_bimanual", ("robosuite", "mink", "mujoco"), "robosuite"),
 }
 
 
@@ -121,6 +123,15 @@ ENVS: dict[str, EnvEntry] = {
             "gymnasium_robotics",
             "demogen_gym.envs.adroit_env:AdroitRelocate",
             "demogen_gym.policies.adroit_relocate:AdroitRelocateExpert",
+            250,
+        ),
+        # Two arms (16-D actions: left EE pose + gripper, right EE pose + gripper); its own entry point.
+        EnvEntry(
+            "DemoGen/BimanualBasket-v0",
+            "demogen_gym.envs.bimanual_env:make_bimanual_env",
+            "robosuite_bimanual",
+            "demogen_gym.envs.bimanual_env:BimanualBasket",
+            "demogen_gym.policies.bimanual_basket:BimanualBasketExpert",
             250,
         ),
         # Episodes end when their recorded steps run out: no step limit.
