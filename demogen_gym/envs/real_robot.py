@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -65,6 +65,7 @@ from demogen_gym.envs.registry import register_envs
 from demogen_gym.envs.robot_driver import RGBDFrame, RobotDriver, RobotState, check_driver, resolve_driver
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
+from demogen_gym.layout import SINGLE_ARM, Layout
 from demogen_gym.pointcloud import Bounds
 from demogen_gym.pose import AGENT_POS_HIGH, POS, POSE_DIM, QUAT, canonical_quat
 
@@ -168,6 +169,10 @@ class RealRobotEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 10}
+    action_layout: ClassVar[Layout] = SINGLE_ARM
+    """The parts of an action: the driver's protocol is one EE pose and one gripper."""
+    agent_pos_layout: ClassVar[Layout] = SINGLE_ARM
+    """The parts of ``agent_pos``."""
 
     def __init__(
         self,
@@ -241,8 +246,9 @@ class RealRobotEnv(gym.Env):
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
             raise ValueError(f"extrinsics rotation is not a proper rotation matrix: {R.tolist()}")
 
-        self.observation_space = observation_space(height, width, rgb, len(names) if self._labels else None)
-        self.action_space = action_space(self.safety_box.low, self.safety_box.high)
+        labels = len(names) if self._labels else None
+        self.observation_space = observation_space(height, width, rgb, labels, self.agent_pos_layout)
+        self.action_space = action_space(self.safety_box.low, self.safety_box.high, self.action_layout)
 
         self._frame: RGBDFrame | None = None
         self._obs: dict[str, NDArray] | None = None
