@@ -68,7 +68,10 @@ def test_shapes_load_from_lists_tables_and_files_and_round_trip(tmp_path):
         ([{"type": "sphere", "centre": [0, 0, 0]}], r"obstacles\[0\] must be a table with type one of"),
         ([{"type": "cone", "base": [0, 0, 0], "radius": 0.1}], r"obstacles\[0\] \(cone\) must have exactly the keys"),
         ([{**WALL, "low": [0, 0]}], r"obstacles\[0\].low must be \[x, y, z\]"),
-        ([{"type": "cylinder", "centre": [0, 0, 0], "radius": -1, "height": 1}], r"obstacles\[0\].radius must be a posi"),
+        (
+            [{"type": "cylinder", "centre": [0, 0, 0], "radius": -1, "height": 1}],
+            r"obstacles\[0\].radius must be a posi",
+        ),
         ([{**WALL, "high": [-0.1, 0.5, 0.1]}], r"box low must be < high on every axis"),
         ({"boxes": [{"low": [0, 0, 0]}]}, r"obstacles.boxes\[0\] \(box\) must have exactly the keys"),
         ({"spheres": []}, r"unknown obstacles keys \['spheres'\]"),
@@ -170,3 +173,147 @@ def test_robosuite_lift_adds_the_obstacles_and_counts_contacts(make_env):
         contacts.append(info[keys.INFO_OBSTACLE_CONTACTS])
     assert max(contacts) >= 1
     assert obs["agent_pos"][2] > 0.9 - 0.01
+
+
+# --- generation -----------------------------------------------------------------------
+COLUMN = {
+    "insert_points": True,
+    "clearance": 0.02,
+    "cylinders": [{"centre": [0.0, 0.49, 0.07], "radius": 0.025, "height": 0.14}],
+}
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"cones": [{"base": [0, 0, 0], "radius": 0.1}]}, r"obstacles.cones\[0\] \(cone\) must have exactly the keys"),
+        ({"cylinders": [{"centre": [0, 0, 0], "radius": 0, "height": 1}]}, r"obstacles.cylinders\[0\].radius must be"),
+        ({"insert_points": "yes"}, r"obstacles.insert_points must be true or false, got 'yes'"),
+        ({"file": "nowhere.json"}, r"obstacles file 'nowhere.json' does not exist"),
+        ({"spheres": []}, r"unknown obstacles keys \['spheres'\]"),
+    ],
+)
+def test_config_obstacles_table_is_checked_in_one_line(table, message):
+    from demogen_gym.generation.config_schema import validate_config
+
+    with pytest.raises(ConfigError, match=message):
+        validate_config({"obstacles": table})
+
+
+def test_targets_near_an_obstacle_are_redrawn_and_the_others_kept():
+    from demogen_gym.envs.tasks.pick_cube import PickCube
+    from demogen_gym.generation.obstacles import clear_targets
+    from demogen_gym.generation.target_configurations import random_targets
+
+    ws = PickCube.generation
+    shapes = load_obstacles(COLUMN)
+    targets = random_targets(ws, 200, seed=0)
+    near = np.array([overlapping_obstacle(shapes, t[0], 0.03 + 0.06) is not None for t in targets])
+    assert near.any()
+    cleared = clear_targets(targets, ws, shapes, 0.06, seed=0)
+    assert np.array_equal(cleared[~near], targets[~near])
+    assert all(overlapping_obstacle(shapes, t[0], 0.03 + 0.06) is None for t in cleared)
+    assert np.array_equal(cleared, clear_targets(targets, ws, shapes, 0.06, seed=0))
+    ws.validate({"cube": cleared[near][0, 0]})  # redrawn inside the range
+
+
+@pytest.fixture(scope="module")
+def pick_source(tmp_path_factory):
+    from demogen_gym.collect import collect
+
+    path = tmp_path_factory.mktemp("obstacles") / "src.zarr"
+    collect("DemoGen/PickCube-v0", 1, 0, path, progress=False)
+    return path
+
+
+def _generated(pick_source, tmp_path, table, n=4):
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.cli import GenerateArgs, run_generation
+
+    out = tmp_path / f"gen_{len(list(tmp_path.iterdir()))}.zarr"
+    run_generation(GenerateArgs(str(pick_source), n, "random", False, 0, {"obstacles": table}), out, progress=False)
+    return out, load_dataset(out)
+
+
+def test_planning_keeps_the_hand_and_the_held_cube_clear(pick_source, tmp_path):
+    """Every commanded pose keeps the clearance for the EE point and the hand/cube body; the EE point alone does not."""
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.dataset_io import sources_from_dataset
+    from demogen_gym.generation.motion_planning import Obstacles, source_body_points
+    from demogen_gym.generation.pipeline import GenerationConfig, generate, parse_source
+    from demogen_gym.generation.target_configurations import random_targets
+    from demogen_gym.pose import pose_to_matrix
+
+    source = sources_from_dataset(load_dataset(pick_source))[0]
+    shapes = load_obstacles(COLUMN)
+    parsed = parse_source(source, GenerationConfig())
+    body = source_body_points(source, parsed.segments, parsed.analysis.lag)
+    assert len(body) == 64 and np.ptp(body[:, 1]) > 0.08  # the open fingers span ~10 cm across y
+    # Cubes behind the column, where the straight approach passes through it.
+    from demogen_gym.envs.tasks.pick_cube import PickCube
+
+    targets = random_targets(PickCube.generation, 12, seed=3)
+    targets[:, 0, 1] = np.linspace(0.33, 0.37, 12)
+    targets[:, 0, 0] = np.linspace(-0.04, 0.04, 12)
+    with_body = Obstacles(boxes=shapes, clearance=0.02)
+    ee_only = Obstacles(boxes=shapes, clearance=0.02, body=np.zeros((0, 3)))
+    checked = Obstacles(boxes=shapes, clearance=0.02, body=body)
+    worst = {}
+    for name, obstacles in (("body", with_body), ("ee", ee_only)):
+        demos = generate(source, targets, GenerationConfig(obstacles=obstacles))
+        worst[name] = min(
+            float(checked.pose_distance(pose_to_matrix(d.actions[:, :7].astype(float))).min()) for d in demos
+        )
+    assert worst["body"] >= 0.02 - 1e-9
+    assert worst["ee"] < 0.02  # planning the EE point alone brings the fingers nearer than the clearance
+
+
+def test_fused_obstacle_is_in_every_frame_and_matches_the_sim(pick_source, tmp_path):
+    """insert_points: N kept, the column's points in the frames, and the replay with the column agrees far better."""
+    from demogen_gym.validation import validate_dataset
+
+    out, ds = _generated(pick_source, tmp_path, COLUMN)
+    plain_table = {**COLUMN, "insert_points": False}
+    out_plain, ds_plain = _generated(pick_source, tmp_path, plain_table)
+    assert ds.attrs[keys.ATTR_OBSTACLES] == [s.to_dict() for s in load_obstacles(COLUMN)]
+    shapes = load_obstacles(COLUMN)
+    n = ds_plain.data[keys.DATA_POINT_CLOUD].shape[1]
+    clouds = ds.data[keys.DATA_POINT_CLOUD][:]
+    assert clouds.shape[1] == n
+    on = np.min([s.distance(clouds.reshape(-1, 3)) for s in shapes], axis=0).reshape(len(clouds), n) < 0.003
+    # The column is in the frames (the hand hides it from the camera in a few: a test of its own below).
+    assert (on.sum(axis=1) >= 30).mean() > 0.7
+    assert np.array_equal(ds.data[keys.DATA_ACTION][:], ds_plain.data[keys.DATA_ACTION][:])  # same plans
+    fused, unfused = validate_dataset(out, progress=False), validate_dataset(out_plain, progress=False)
+    assert fused["success_rate"] == 1.0 and fused["obstacle_contacts"] == 0
+    assert fused["obstacles"] == ds.attrs[keys.ATTR_OBSTACLES]
+    # Against the re-render with the column: the fused clouds are far nearer than the clouds without it.
+    assert fused["chamfer_m"]["all"]["synthetic"] < 0.6 * unfused["chamfer_m"]["all"]["synthetic"]
+
+
+def test_fused_points_hide_and_are_hidden_as_the_camera_sees():
+    """A plane of scene points behind a box loses what the box hides; scene points in front hide the box."""
+    from demogen_gym.camera import CameraSpec
+    from demogen_gym.generation.obstacles import fuse_obstacle_points
+
+    spec = CameraSpec(position=(0.0, 0.0, 1.0), lookat=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=64, height=64)
+    camera = PinholeCamera(spec.intrinsics, spec.extrinsics, spec.width, spec.height)
+    box = Box((-0.05, -0.05, 0.0), (0.05, 0.05, 0.1))
+    seen = visible_points([box], camera)
+    assert np.allclose(seen[:, 2], 0.1, atol=1e-5)  # only the top face faces a camera straight above
+    # One ray per pixel: as many points as pixels the top face covers.
+    f = spec.intrinsics[0, 0]
+    side_px = 0.1 / 0.9 * f
+    assert abs(len(seen) - side_px**2) < 4 * side_px + 4
+    g = np.linspace(-0.3, 0.3, 24)
+    floor = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    behind = np.concatenate([floor, np.zeros((len(floor), 1))], 1)  # z = 0: behind the box's top from above
+    above = behind + [0.0, 0.0, 0.5]  # z = 0.5: in front of it
+    for scene, box_visible in ((behind, True), (above, False)):
+        fused = fuse_obstacle_points(scene[None].astype(np.float32), seen, camera)[0]
+        assert fused.shape == scene.shape
+        under_box = (np.abs(fused[:, 0]) < 0.045) & (np.abs(fused[:, 1]) < 0.045)
+        on_top = np.isclose(fused[:, 2], 0.1, atol=1e-4) & under_box
+        assert on_top.any() == box_visible
+        if box_visible:  # the floor under the box is gone: nothing at z = 0 inside its footprint
+            assert not (under_box & np.isclose(fused[:, 2], 0.0)).any()
