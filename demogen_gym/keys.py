@@ -146,8 +146,10 @@ DATA_OBJECT_STAGES = f"{DATA_GROUP}/object_stages"
 ATTR_OBSTACLES = "obstacles"
 """Generated datasets: the obstacle shapes (JSON list) the demos were planned around."""
 META_DISTURBANCES = f"{META_GROUP}/disturbances"
-"""``(D, 10)`` float64, ADR datasets: one row per disturbance,
-``[episode, frame, object index, x, y, z, qw, qx, qy, qz]`` (the object's new pose from that frame on)."""
+"""ADR datasets: one row per disturbance, ``[episode, frame, object index, x, y, z, qw, qx, qy, qz]``
+(the object's new pose from observation ``frame`` on), float64. Stored per episode like every
+``meta/`` array, ``(E, n, 10)`` with ``n`` the run's ``[adr] disturbances``;
+:func:`demogen_gym.generation.adr.disturbance_rows` gives the ``(D, 10)`` rows."""
 FORMAT_VERSION = 1
 
 # --- imported datasets ---------------------------------------------------------------
