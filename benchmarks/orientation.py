@@ -165,9 +165,11 @@ def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[fl
     ``n`` generated demos per set (random targets, seed 0), their open-loop successes
     (``validate.py --keep-successful``), ``train.py`` (``pairs`` obs-action pairs, seed 0,
     lr 1e-3 and 50 warm-up steps) and ``evaluate.py --yaw-offsets`` over ``episodes``
-    evaluation configurations (seed 0) per offset.
+    evaluation configurations (seed 0) per offset (``eval_<name>.json``: the CLI's report is
+    the same, ``evaluate.py --env DemoGen/PickCube-v0 --policy RUN/ckpt.pt --episodes E
+    --seed 0 --yaw-offsets 0 45 90 135 --report ...``).
     """
-    from demogen_gym.evaluation import evaluate
+    from demogen_gym.evaluation import EvalReport, evaluate
     from demogen_gym.evaluation_protocols import YawOffsets
     from demogen_gym.training import main as train_main
 
@@ -189,15 +191,19 @@ def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[fl
                     *("--set", "lr_warmup_steps=50", "--set", "lr=1e-3", "--out", str(run), "--no-progress"),
                 ]
             )
-        report = evaluate(
-            env_id,
-            str(run / "ckpt.pt"),
-            episodes=episodes,
-            seed=0,
-            protocols=[YawOffsets(offsets)],
-            report=work / f"eval_{name}.json",
-            progress=False,
-        )
+        report_path = work / f"eval_{name}.json"  # what evaluate.py --report writes, reread on a rerun
+        if report_path.exists():
+            report = EvalReport.from_json(json.loads(report_path.read_text()))
+        else:
+            report = evaluate(
+                env_id,
+                str(run / "ckpt.pt"),
+                episodes=episodes,
+                seed=0,
+                protocols=[YawOffsets(offsets)],
+                report=report_path,
+                progress=False,
+            )
         kept = zarr.open(str(ok), mode="r")[keys.META_EPISODE_ENDS].shape[0]
         out["runs"][name] = {
             "object_yaw_deg": (config or {}).get("object_yaw"),
