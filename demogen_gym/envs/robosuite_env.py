@@ -134,6 +134,8 @@ class RobosuiteTask(Task):
 
 
 CUBE_HALF = 0.02
+CUBE_YAW_LIMIT = (-np.pi, np.pi)
+"""A free cube on the table may be turned any way."""
 
 
 class RobosuiteLift(RobosuiteTask):
@@ -145,13 +147,20 @@ class RobosuiteLift(RobosuiteTask):
     env_id = "DemoGen/RobosuiteLift-v0"
     robosuite_env = "Lift"
     objects = {"cube": RobosuiteObject("cube_main", "cube_joint0", ("cube_main",), CUBE_HALF)}
-    evaluation = Workspace((ObjectRange("cube", (0.0, 0.0), (0.30, 0.30), TABLE_TOP + CUBE_HALF, radius=0.03),))
-    generation = Workspace((ObjectRange("cube", (0.0, 0.0), (0.36, 0.36), TABLE_TOP + CUBE_HALF, radius=0.03),))
+    # A free cube may be turned any way (generation's object_yaw widens yaw 0 up to it).
+    evaluation = Workspace(
+        (ObjectRange("cube", (0.0, 0.0), (0.30, 0.30), TABLE_TOP + CUBE_HALF, radius=0.03, yaw_limit=CUBE_YAW_LIMIT),)
+    )
+    generation = Workspace(
+        (ObjectRange("cube", (0.0, 0.0), (0.36, 0.36), TABLE_TOP + CUBE_HALF, radius=0.03, yaw_limit=CUBE_YAW_LIMIT),)
+    )
     max_episode_steps = 120
 
 
 CUBE_A_HALF = 0.02
 CUBE_B_HALF = 0.025
+_STACK_YAW = {"yaw_limit": (-np.pi, np.pi)}
+"""Both cubes are free and may be turned any way."""
 
 
 class RobosuiteStack(RobosuiteTask):
@@ -168,14 +177,14 @@ class RobosuiteStack(RobosuiteTask):
     }
     evaluation = Workspace(
         (
-            ObjectRange("cube_a", (-0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_A_HALF, radius=0.04),
-            ObjectRange("cube_b", (0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_B_HALF, radius=0.04),
+            ObjectRange("cube_a", (-0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_A_HALF, radius=0.04, **_STACK_YAW),
+            ObjectRange("cube_b", (0.1, 0.0), (0.20, 0.30), TABLE_TOP + CUBE_B_HALF, radius=0.04, **_STACK_YAW),
         )
     )
     generation = Workspace(
         (
-            ObjectRange("cube_a", (-0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_A_HALF, radius=0.04),
-            ObjectRange("cube_b", (0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_B_HALF, radius=0.04),
+            ObjectRange("cube_a", (-0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_A_HALF, radius=0.04, **_STACK_YAW),
+            ObjectRange("cube_b", (0.1, 0.0), (0.24, 0.36), TABLE_TOP + CUBE_B_HALF, radius=0.04, **_STACK_YAW),
         )
     )
     max_episode_steps = 200
