@@ -3,7 +3,8 @@
 The scripted expert on ``--episodes`` PickCube configurations (seed 0), once in-process
 (``workers=1``) and once split over a local Ray of 2 workers (one env and expert each).
 Two times per run: the whole call (Ray start, actor and env creation included) and the
-episode loop (``EvalReport.seconds``). The reports must be identical but for those
+episode loop (``EvalReport.seconds``; with Ray it includes the actors' own start-up, imports
+and ``gym.make``, as Ray starts them asynchronously). The reports must be identical but for those
 times. The 1-minute load average is read before and after each run: on a shared machine
 it says how many cores the run really had.
 
@@ -80,7 +81,8 @@ def main() -> int:
     )
     body = (
         f"`evaluate('{ENV}', 'expert', {args.episodes}, seed=0, workers=N)`; the two reports are identical "
-        "but for their times (checked). Wall: the whole call (Ray start, actors, envs); loop: the episodes.\n\n"
+        "but for their times (checked). Wall: the whole call (Ray start, actors, envs); loop: the episodes "
+        "(with Ray also the actors' start-up, which overlaps the first episodes).\n\n"
         "| workers | wall (s) | loop (s) | success | load 1 min before / after |\n|---|---|---|---|---|\n"
         f"{rows}\n\n2 workers / 1: wall {result['ratio_wall_2_over_1']:.2f}x, loop "
         f"{result['ratio_loop_2_over_1']:.2f}x, on {result['cores']} cores shared with other jobs "
