@@ -147,16 +147,18 @@ def ee_body_points(
 def source_body_points(source: SourceDemo, segments: Sequence[Segment], lag: int = 0) -> NDArray[np.float64]:
     """:func:`ee_body_points` of a source: its hand, and every object a skill closes the gripper on.
 
-    An object is grasped in a skill whose gripper command turns positive (closing); it is
+    An object is grasped in a skill where the gripper command turns to closing (a skill that
+    starts already closed, e.g. placing a held cube on another, grasps nothing new); it is
     placed relative to the observed EE ``lag`` frames after that command (the arm trails its
     commands), when the fingers have arrived around it.
     """
-    grip = np.asarray(source.actions, float)[:, GRIPPER]
+    closed = np.asarray(source.actions, float)[:, GRIPPER] > 0
+    closes = np.flatnonzero(closed[1:] & ~closed[:-1]) + 1
     grasps = []
     for seg in segments:
-        closing = np.flatnonzero(grip[seg.start : seg.end] > 0)
-        if seg.kind == "skill" and len(closing):
-            grasps.append((int(seg.obj), min(seg.start + int(closing[0]) + lag, seg.end - 1)))
+        mine = closes[(closes >= seg.start) & (closes < seg.end)]
+        if seg.kind == "skill" and len(mine):
+            grasps.append((int(seg.obj), min(int(mine[0]) + lag, seg.end - 1)))
     return ee_body_points(source.point_clouds[0], source.first_frame_labels, source.agent_pos[:, :7], grasps)
 
 
