@@ -118,6 +118,12 @@ def validity(tasks: list[str], n: int, work: Path) -> dict[str, Any]:
             "mean_steps": sum(e["steps"] for e in per) / max(len(per), 1),
             "seconds": time.perf_counter() - t0,
         }
+    # Tasks measured before with the same settings are kept (one task can be added at a time).
+    stored = RESULTS_DIR / "validity.json"
+    previous = json.loads(stored.read_text()) if stored.exists() else {}
+    if previous.get("adr") == ADR and previous.get("n") == n:
+        rows = {**{t: r for t, r in previous["tasks"].items() if t not in rows}, **rows}
+    tasks = list(rows)
     result = {"adr": ADR, "n": n, "tasks": rows}
     _write("validity.json", result)
     lines = [
