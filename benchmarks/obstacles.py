@@ -50,12 +50,12 @@ OBSTACLES: dict[str, dict[str, Any]] = {
         "clearance": 0.02,
         "cylinders": [{"centre": [0.0, 0.49, 0.07], "radius": 0.025, "height": 0.14}],
     },
-    # StackCube: a wall 8 cm high between the near halves of the two cubes' ranges, which the
+    # StackCube: a wall 12 cm high between the near halves of the two cubes' ranges, which the
     # carried red cube must pass over (it ends 3 cm short of the hand's start pose).
     "DemoGen/StackCube-v0": {
         "insert_points": True,
         "clearance": 0.02,
-        "boxes": [{"low": [-0.01, 0.40, 0.0], "high": [0.01, 0.52, 0.08]}],
+        "boxes": [{"low": [-0.01, 0.40, 0.0], "high": [0.01, 0.52, 0.12]}],
     },
 }
 

@@ -1,0 +1,94 @@
+"""DP3 trained on obstacle-augmented vs plain DemoGen data, evaluated with the obstacle present and absent.
+
+Takes the two datasets ``benchmarks/obstacles.py`` writes for a task (``obstacle.zarr``: motions
+planned around the obstacle, its points fused into the clouds; ``plain.zarr``: the same targets,
+plain DemoGen), trains DP3 on each (``scripts/train.py``, preset ``cpu``, the same obs-action
+pair budget and seed) and evaluates both policies on the same evaluation configurations
+(``scripts/evaluate.py --episodes E --seed 0``) with the obstacle in the simulation
+(``--obstacles``: success, and contacts of the robot or an object with it) and without it.
+Writes ``benchmarks/results/obstacles/<task>_policies.json`` and a section of RESULTS.md.
+
+Usage: python benchmarks/obstacle_policies.py --data-dir /tmp/demogen_obstacles/PickCube [--pairs 30000]
+    [--episodes 20] [--env DemoGen/PickCube-v0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._results import commit, write_section  # noqa: E402
+from demogen_gym import keys  # noqa: E402
+from demogen_gym.dataset import load_dataset  # noqa: E402
+
+SECTION = "Obstacle augmentation: DP3 with and without the obstacle"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(cmd: list[str]) -> None:
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, check=True, cwd=ROOT)
+
+
+def _obstacle_summary(report: dict[str, Any]) -> dict[str, Any] | None:
+    """The obstacle protocol's summary of an evaluation report (mean contacts, avoided episodes), if any."""
+    return report.get("protocols", {}).get("obstacles")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data-dir", required=True, help="folder with obstacle.zarr and plain.zarr")
+    parser.add_argument("--env", default="DemoGen/PickCube-v0")
+    parser.add_argument("--pairs", type=int, default=30_000, help="training budget (obs-action pairs)")
+    parser.add_argument("--episodes", type=int, default=20)
+    a = parser.parse_args()
+    data = Path(a.data_dir)
+    py = sys.executable
+    obstacles_file = data / "obstacles.json"
+    obstacles_file.write_text(json.dumps(load_dataset(data / "obstacle.zarr").attrs[keys.ATTR_OBSTACLES]))
+    result: dict[str, Any] = {"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()}
+    result["obstacles"] = json.loads(obstacles_file.read_text())
+    for arm in ("obstacle", "plain"):
+        run = data / f"dp3_{arm}"
+        t0 = time.perf_counter()
+        _run([py, "scripts/train.py", "--dataset", str(data / f"{arm}.zarr"), "--config", "cpu",
+              "--obs-action-pairs", str(a.pairs), "--seed", "0", "--out", str(run), "--no-progress"])  # fmt: skip
+        result[f"{arm}_train_s"] = time.perf_counter() - t0
+        for where, extra in (("with_obstacle", ["--obstacles", str(obstacles_file)]), ("without_obstacle", [])):
+            report = run / f"eval_{where}.json"
+            _run([py, "scripts/evaluate.py", "--env", a.env, "--policy", str(run / "ckpt.pt"), "--episodes",
+                  str(a.episodes), "--seed", "0", "--report", str(report), "--no-progress", *extra])  # fmt: skip
+            r = json.loads(report.read_text())
+            result[f"{arm}_{where}"] = {"success_rate": r["success_rate"], "obstacles": _obstacle_summary(r)}
+    name = a.env.split("/")[1].split("-")[0]
+    out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+    rows = []
+    for arm, label in (("obstacle", "obstacle-augmented DemoGen"), ("plain", "plain DemoGen")):
+        w, wo = result[f"{arm}_with_obstacle"], result[f"{arm}_without_obstacle"]
+        o = w["obstacles"] or {}
+        rows.append(
+            f"| {label} | {100 * w['success_rate']:.0f} % | {o.get('avoided')}/{a.episodes} | "
+            f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % |"
+        )
+    body = (
+        f"{a.env}, DP3 preset `cpu`, {a.pairs} obs-action pairs, training seed 0, on the two 100-demo datasets of "
+        f"the section above; {a.episodes} evaluation episodes (configuration seed 0) per column. Avoided: episodes "
+        "without any contact of the robot or an object with the obstacle (the paper: 22/25). One training seed: a "
+        "first reading, not a table.\n\n| training data | success, obstacle present | avoided | success without "
+        "contact | success, obstacle absent |\n|---|---|---|---|---|\n" + "\n".join(rows)
+    )
+    command = f"python benchmarks/obstacle_policies.py --data-dir DIR --env {a.env} --pairs {a.pairs}"
+    write_section(SECTION, f"{command} --episodes {a.episodes}", body)
+
+
+if __name__ == "__main__":
+    main()
