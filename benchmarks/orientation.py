@@ -55,14 +55,17 @@ def yaw_table(env_id: str, override: list[float] | None = None) -> dict[str, lis
     }
 
 
-def run_row(env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path, label: str) -> dict:
-    """Collect (once), generate ``n`` yawed demos, validate them; the row of the table."""
+def run_row(
+    env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path, label: str, extra: dict | None = None
+) -> dict:
+    """Collect (once), generate ``n`` yawed demos (``extra`` config keys too), validate them; the table's row."""
     name = env_id.split("/")[1].split("-")[0]
     src, gen = work / f"{name}_source.zarr", work / f"{name}_{label}.zarr"
     if not src.exists():
         collect(env_id, 1, 0, src, progress=False)
     t0 = time.perf_counter()
-    run_generation(GenerateArgs(str(src), n, "random", seed=0, config={"object_yaw": object_yaw}), gen, progress=False)
+    config = {"object_yaw": object_yaw, **(extra or {})}
+    run_generation(GenerateArgs(str(src), n, "random", seed=0, config=config), gen, progress=False)
     t1 = time.perf_counter()
     report = validate_dataset(gen, chamfer_every=10, progress=False)
     t2 = time.perf_counter()
@@ -82,6 +85,7 @@ def run_row(env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path,
         "label": label,
         "objects": names,
         "object_yaw_deg": object_yaw,
+        "config": extra or {},
         "target_yaw_span_deg": yaws,
         "generated": n,
         "successes": report["successes"],
@@ -252,6 +256,12 @@ def main(argv: list[str] | None = None) -> int:
         help="degrees for every turnable object instead of its whole yaw_limit (rows are added to the JSON)",
     )
     parser.add_argument(
+        "--settle-steps",
+        type=int,
+        default=None,
+        help="the generation config's settle_steps (default: the library's): time for the arm to finish a large turn",
+    )
+    parser.add_argument(
         "--picture",
         nargs=3,
         metavar=("SOURCE", "GENERATED", "PNG"),
@@ -288,11 +298,14 @@ def main(argv: list[str] | None = None) -> int:
             fixed.append(env_id)
             print(f"{env_id}: no object can turn, no row")
             continue
-        plans = [("limit" if a.object_yaw is None else f"{a.object_yaw[0]:g}_{a.object_yaw[1]:g}", table)]
-        if env_id == "DemoGen/PickCube-v0" and a.object_yaw is None:
+        extra = {} if a.settle_steps is None else {"settle_steps": a.settle_steps}
+        label = "limit" if a.object_yaw is None else f"{a.object_yaw[0]:g}_{a.object_yaw[1]:g}"
+        plans = [(label + ("" if a.settle_steps is None else f"_settle{a.settle_steps}"), table)]
+        if env_id == "DemoGen/PickCube-v0" and a.object_yaw is None and a.settle_steps is None:
             plans.append(("pm45", {"cube": [-45.0, 45.0]}))
         for label, object_yaw in plans:
-            row = run_row(env_id, object_yaw, a.n, work, label)
+            row = run_row(env_id, object_yaw, a.n, work, label, extra)
+            row["command"] = "python benchmarks/orientation.py " + " ".join(argv if argv is not None else sys.argv[1:])
             rows.append(row)
             print(
                 f"{env_id} object_yaw={object_yaw}: {row['successes']}/{row['generated']} succeed "
@@ -305,28 +318,36 @@ def main(argv: list[str] | None = None) -> int:
     OUT.parent.mkdir(parents=True, exist_ok=True)
     # Rows of other tasks or ranges already measured are kept (one JSON for every run).
     old = json.loads(OUT.read_text()) if OUT.exists() else {"rows": [], "no_turnable_object": []}
-    new_keys = {(r["env_id"], json.dumps(r["object_yaw_deg"], sort_keys=True)) for r in rows}
-    kept = [r for r in old["rows"] if (r["env_id"], json.dumps(r["object_yaw_deg"], sort_keys=True)) not in new_keys]
+
+    def key(r: dict) -> tuple[str, str]:
+        return r["env_id"], json.dumps([r["object_yaw_deg"], r.get("config", {})], sort_keys=True)
+
+    new_keys = {key(r) for r in rows}
+    kept = [r for r in old["rows"] if key(r) not in new_keys]
     rows = kept + rows
     fixed = sorted(set(old.get("no_turnable_object", [])) | set(fixed))
     OUT.write_text(json.dumps({"n": a.n, "goal": GOAL, "rows": rows, "no_turnable_object": fixed}, indent=1))
     lines = [
-        "| task | object_yaw (deg) | open-loop success | Chamfer (mm, every 10th frame) |",
-        "|---|---|---|---|",
+        "| task | object_yaw (deg) | other config | open-loop success | Chamfer (mm, every 10th frame) |",
+        "|---|---|---|---|---|",
     ]
     for r in rows:
         yaw = ", ".join(f"{k} {v[0]:g}..{v[1]:g}" for k, v in r["object_yaw_deg"].items())
         ok = "" if r["success_rate"] >= GOAL else " (below the 95 % goal)"
+        other = ", ".join(f"{k} = {v}" for k, v in r.get("config", {}).items())
         lines.append(
-            f"| {r['env_id'].split('/')[1]} | {yaw} | {r['successes']}/{r['generated']} "
+            f"| {r['env_id'].split('/')[1]} | {yaw} | {other} "
+            f"| {r['successes']}/{r['generated']} "
             f"({100 * r['success_rate']:.1f} %){ok} | {r['chamfer_mean_mm']:.1f} |"
         )
     body = (
         f"One seed-0 source per task (yaw 0), {a.n} random targets over the generation x-y range with "
-        "`object_yaw` = every turnable object's whole `yaw_limit`, replayed open-loop (`validate.py`). "
+        "`object_yaw` = every turnable object's whole `yaw_limit` (or the range in the row), replayed open-loop "
+        "(`validate.py`); each row's command is in the JSON. "
         f"No row (no object can turn): {', '.join(e.split('/')[1] for e in fixed) or 'none'}.\n\n" + "\n".join(lines)
     )
-    write_section("Orientation: validity of yawed demos", "python benchmarks/orientation.py --n " + str(a.n), body)
+    command = "python benchmarks/orientation.py --n 50 [--env ID ...] [--object-yaw LO HI] [--settle-steps K]"
+    write_section("Orientation: validity of yawed demos", command, body)
     return 0
 
 
