@@ -45,10 +45,10 @@ OUT = Path(__file__).parent / "results" / "adroit" / "expert.json"
 PIPELINE_OUT = OUT.with_name("pipeline.json")
 
 
-def run_range(workspace: str, seeds: range) -> dict:
+def run_range(ranges: str, seeds: range) -> dict:
     """Expert rollouts on one object range; returns the per-range figures."""
     env_id = AdroitRelocate.env_id
-    env = AdroitRelocateEnv(workspace=workspace, terminate_on_success=False)
+    env = AdroitRelocateEnv(ranges=ranges, terminate_on_success=False)
     env.render_observations = False
     expert = make_expert(env, env_id)
     limit = ENVS[env_id].max_episode_steps
@@ -73,7 +73,7 @@ def run_range(workspace: str, seeds: range) -> dict:
     env.close()
     n = len(seeds)
     return {
-        "workspace": workspace,
+        "workspace": ranges,
         "episodes": n,
         "successes": n - len(failed),
         "success_rate": (n - len(failed)) / n,

@@ -80,6 +80,14 @@ def test_gym_make_observations_and_labels(make_env):
         assert np.linalg.norm(centre - info[keys.OBJECT_POSES][name][:3]) < 0.035
 
 
+def test_ranges_pick_the_object_ranges_and_workspace_still_works(make_env):
+    assert make_env(ENV_ID).unwrapped.workspace == AdroitRelocate.evaluation
+    for kwargs in ({"ranges": "generation"}, {"workspace": "generation"}):
+        assert make_env(ENV_ID, **kwargs).unwrapped.workspace == AdroitRelocate.generation
+    with pytest.raises(TypeError, match="disagree"):
+        make_env(ENV_ID, ranges="generation", workspace="evaluation")
+
+
 def test_check_env_clean(make_env):
     check_env_without_warnings(AdroitRelocateEnv())
     check_env_without_warnings(make_env(ENV_ID))
@@ -149,7 +157,7 @@ def test_reset_places_ball_and_goal_and_validates(env):
 
 
 def test_expert_relocates_the_ball():
-    env = AdroitRelocateEnv(workspace="generation")
+    env = AdroitRelocateEnv(ranges="generation")
     env.render_observations = False
     expert = make_expert(env, ENV_ID)
     try:
@@ -218,7 +226,7 @@ def test_generated_demos_move_the_base_copy_the_fingers_and_succeed_open_loop(so
     (source,) = sources_from_dataset(ds)
     demos = generate([source], random_targets(workspace_from_dataset(ds), 6, seed=0), GenerationConfig(seed=0))
     names = ds.info.object_names
-    env = AdroitRelocateEnv(workspace="generation", terminate_on_success=False)
+    env = AdroitRelocateEnv(ranges="generation", terminate_on_success=False)
     env.render_observations = False
     try:
         for demo in demos:

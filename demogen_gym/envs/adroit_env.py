@@ -235,13 +235,14 @@ class AdroitRelocateEnv(MujocoTaskEnv):
 
     Args:
         task: the task record (:class:`AdroitRelocate` by default).
-        workspace: ``"evaluation"`` or ``"generation"`` object ranges.
+        ranges: ``"evaluation"`` (default) or ``"generation"`` object ranges.
         camera: the depth camera (the task's by default).
         rgb: also render colour.
         labels: also render per-pixel object labels.
         terminate_on_success: end the episode at the first successful step.
         render_mode: ``"rgb_array"`` or ``"depth_array"`` for :meth:`render`.
         show_arm: accepted for the common interface; nothing is hidden on this robot.
+        workspace: the former name of ``ranges`` (still accepted).
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 100}
@@ -257,16 +258,25 @@ class AdroitRelocateEnv(MujocoTaskEnv):
     def __init__(
         self,
         task: Task | None = None,
-        workspace: str = "evaluation",
+        ranges: str | None = None,
         camera: CameraSpec | None = None,
         rgb: bool = False,
         labels: bool = False,
         terminate_on_success: bool = True,
         render_mode: str | None = None,
         show_arm: bool = False,
+        workspace: str | None = None,
     ) -> None:
         super().__init__(
-            task or AdroitRelocate(), workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm
+            task or AdroitRelocate(),
+            ranges,
+            camera,
+            rgb,
+            labels,
+            terminate_on_success,
+            render_mode,
+            show_arm,
+            workspace=workspace,
         )
 
     # --- construction hooks ----------------------------------------------------------
@@ -431,7 +441,7 @@ class AdroitRelocateEnv(MujocoTaskEnv):
 
 def make_adroit_env(
     task: str = AdroitRelocate.env_id,
-    workspace: str = "evaluation",
+    ranges: str | None = None,
     num_points: int = 512,
     rgb: bool = False,
     point_labels: bool = False,
@@ -441,6 +451,7 @@ def make_adroit_env(
     terminate_on_success: bool = True,
     render_mode: str | None = None,
     show_arm: bool = False,
+    workspace: str | None = None,
 ) -> gym.Env:
     """Entry point of ``DemoGen/AdroitRelocate-v0``: the task env plus the point-cloud stack.
 
@@ -457,6 +468,7 @@ def make_adroit_env(
         raise ValueError(f"make_adroit_env builds {AdroitRelocate.env_id!r}, got task={task!r}")
     env = AdroitRelocateEnv(
         AdroitRelocate(),
+        ranges=ranges,
         workspace=workspace,
         camera=None if camera is None else camera_spec(camera),
         rgb=rgb,
