@@ -26,6 +26,7 @@ from demogen_gym.envs.real_robot import (
     register_real_robot_env,
 )
 from demogen_gym.envs.replay_driver import ReplayDriver, load_recording
+from demogen_gym.envs.robot_driver import RGBDFrame, agent_pos_of, checked_depth, sanitise_depth
 from demogen_gym.envs.spaces import action_space, observation_space
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MissingKeyError, UnknownObjectError
 from demogen_gym.pointcloud import Bounds
@@ -360,6 +361,23 @@ def test_labels_from_masks_and_boxes_alone():
     boxes = check_boxes({"cube": ([-1, -1, 0.5], [0, 0, 1.5]), "plate": ([0, 0, 0.5], [1, 1, 1.5])}, names)
     labels = labels_from_boxes(np.ones((2, 2), np.float32), K, np.eye(4), boxes, names)
     np.testing.assert_array_equal(labels, [[1, 0], [0, 2]])
+
+
+def test_driver_reports_are_held_to_the_convention_alone():
+    pose = np.array([0.1, 0.5, 0.2, -1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(agent_pos_of(RobotState(pose, 1.02)), np.float32([0.1, 0.5, 0.2, 1, 0, 0, 0, 1]))
+    with pytest.raises(DriverError, match="norm 2.0000, not 1"):
+        agent_pos_of(RobotState(pose * 2, 0.5))
+    with pytest.raises(DriverError, match="millimetres"):
+        agent_pos_of(RobotState(np.r_[100.0, 500.0, 200.0, pose[3:]], 0.5))
+    np.testing.assert_array_equal(sanitise_depth([[0.0, np.nan], [np.inf, 0.5]]), [[MAX_DEPTH] * 2, [MAX_DEPTH, 0.5]])
+    K, T = np.eye(3), np.eye(4)
+    holes = RGBDFrame(np.zeros((1, 2, 3), np.uint8), np.full((1, 2), np.nan, np.float32), K, T, 0.0)
+    with pytest.raises(DriverError, match="no valid pixel"):
+        checked_depth(holes, RobotState(pose, 0.5), (2, 1), K, T)
+    moved = RGBDFrame(holes.rgb, np.ones((1, 2), np.float32), K, 2 * T, 0.0)
+    with pytest.raises(DriverError, match="camera must stay fixed"):
+        checked_depth(moved, RobotState(pose, 0.5), (2, 1), K, T)
 
 
 def test_the_split_modules_are_the_ones_re_exported():

@@ -62,12 +62,22 @@ from demogen_gym.envs.object_labels import (
     labels_from_masks,
 )
 from demogen_gym.envs.registry import register_envs
-from demogen_gym.envs.robot_driver import RGBDFrame, RobotDriver, RobotState, check_driver, resolve_driver
+from demogen_gym.envs.robot_driver import (
+    RGBDFrame,
+    RobotDriver,
+    RobotState,
+    agent_pos_of,
+    check_driver,
+    checked_depth,
+    checked_rgb,
+    resolve_driver,
+    sanitise_depth,
+)
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
 from demogen_gym.layout import SINGLE_ARM, Layout
 from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import AGENT_POS_HIGH, POS, POSE_DIM, QUAT, canonical_quat
+from demogen_gym.pose import POS, POSE_DIM, QUAT, canonical_quat
 
 __all__ = [
     "REAL_ROBOT_ENV_ID",
@@ -95,12 +105,6 @@ OPT_MASKS = keys.OPT_MASKS
 OPT_BOXES = keys.OPT_BOXES
 INFO_DRIVER_ERROR = keys.INFO_DRIVER_ERROR
 
-# A reported quaternion this far from unit norm is a driver bug (wrong layout, x,y,z,w
-# order, Euler angles), not rounding; within it the value is passed through untouched.
-_QUAT_NORM_TOL = 1e-3
-# Frames must carry the camera the env was built with; calibration files round-trip
-# through text, so allow that much.
-_CAMERA_TOL = 1e-6
 # Targets within this of the safety box count as inside: float32 actions cannot hit a
 # float64 bound exactly, and 1 um is far below any arm's repeatability.
 _BOUNDS_SLACK = 1e-6
@@ -391,7 +395,7 @@ class RealRobotEnv(gym.Env):
         if self.render_mode is None or self._frame is None:
             return None
         if self.render_mode == "depth_array":
-            return self._sanitise_depth(self._frame.depth)
+            return sanitise_depth(self._frame.depth)
         return np.array(self._frame.rgb, dtype=np.uint8)
 
     def close(self) -> None:
@@ -437,76 +441,19 @@ class RealRobotEnv(gym.Env):
 
     def _observe(self, frame: RGBDFrame, state: RobotState, first: bool) -> dict[str, NDArray]:
         """The observation of one frame and state; raises DriverError on malformed driver data."""
-        depth = np.asarray(frame.depth)
-        if depth.size and np.issubdtype(depth.dtype, np.number) and not np.any(np.isfinite(depth) & (depth > 0)):
-            # Holes are normal; a frame that is all holes is a camera fault, not an empty scene.
-            raise DriverError("the depth frame has no valid pixel (all non-finite or <= 0)")
-        if not isinstance(frame, RGBDFrame) or not isinstance(state, RobotState):
+        depth = checked_depth(frame, state, self.image_size, self._K, self._T)
+        if first and not np.any(depth < MAX_DEPTH):
             raise DriverError(
-                f"read_frame()/read_state() must return RGBDFrame/RobotState, got "
-                f"{type(frame).__name__}/{type(state).__name__}"
+                f"the first depth image has no pixel closer than {MAX_DEPTH} m: is the camera streaming, "
+                "and is depth in metres (not millimetres)?"
             )
-        width, height = self.image_size
-        depth = np.asarray(frame.depth)
-        if depth.shape != (height, width):
-            raise DriverError(
-                f"depth image is {depth.shape} (H, W), but image_size (width, height) = {self.image_size} "
-                f"expects {(height, width)}"
-            )
-        if not np.issubdtype(depth.dtype, np.floating):
-            raise DriverError(
-                f"depth must be float metres, got dtype {depth.dtype} (raw sensor units? multiply by the depth scale)"
-            )
-        if not np.allclose(frame.intrinsics, self._K, rtol=0, atol=_CAMERA_TOL) or not np.allclose(
-            frame.extrinsics, self._T, rtol=0, atol=_CAMERA_TOL
-        ):
-            raise DriverError("the frame's intrinsics/extrinsics differ from the env's: the camera must stay fixed")
-        depth = self._sanitise_depth(depth)
-        if first:
-            if not np.any(depth < MAX_DEPTH):
-                raise DriverError(
-                    f"the first depth image has no pixel closer than {MAX_DEPTH} m: is the camera streaming, "
-                    "and is depth in metres (not millimetres)?"
-                )
-        obs: dict[str, NDArray] = {keys.AGENT_POS: self._agent_pos(state), keys.DEPTH: depth}
+        obs: dict[str, NDArray] = {keys.AGENT_POS: agent_pos_of(state), keys.DEPTH: depth}
         if self._rgb:
-            rgb = np.asarray(frame.rgb)
-            if rgb.shape != (height, width, 3) or rgb.dtype != np.uint8:
-                raise DriverError(f"rgb must be ({height}, {width}, 3) uint8, got {rgb.shape} {rgb.dtype}")
-            obs[keys.RGB] = np.array(rgb)
+            obs[keys.RGB] = checked_rgb(frame, self.image_size)
         if self._labels:
+            width, height = self.image_size
             obs[keys.SEGMENTATION] = np.zeros((height, width), np.int32)
         return obs
-
-    @staticmethod
-    def _sanitise_depth(depth: ArrayLike) -> NDArray[np.float32]:
-        # Sensors mark holes with 0 (RealSense, Azure Kinect) or NaN; back-projected they would
-        # become points at the camera centre, so they take the sim's "no surface" value.
-        d = np.array(depth, dtype=np.float32)
-        d[~np.isfinite(d) | (d <= 0.0)] = MAX_DEPTH
-        return np.minimum(d, MAX_DEPTH)
-
-    def _agent_pos(self, state: RobotState) -> NDArray[np.float32]:
-        pose = np.asarray(state.ee_pose, dtype=np.float64).reshape(-1)
-        if pose.shape != (POSE_DIM,) or not np.all(np.isfinite(pose)):
-            raise DriverError(f"ee_pose must be a finite 7-vector (x, y, z, qw, qx, qy, qz), got {pose.tolist()}")
-        norm = np.linalg.norm(pose[QUAT])
-        if abs(norm - 1.0) > _QUAT_NORM_TOL:
-            raise DriverError(
-                f"ee_pose quaternion {pose[QUAT].tolist()} has norm {norm:.4f}, not 1 (expected w, x, y, z)"
-            )
-        if np.any(np.abs(pose[POS]) > AGENT_POS_HIGH[POS]):
-            raise DriverError(
-                f"ee_pose position {pose[POS].tolist()} is more than {AGENT_POS_HIGH[0]} m from the world origin: "
-                "is the driver reporting millimetres, or in another frame?"
-            )
-        if pose[3] < 0:  # the canonical sign (w >= 0) of the project's convention; same rotation
-            pose[QUAT] = -pose[QUAT]
-        opening = float(state.gripper_opening)
-        if not np.isfinite(opening):
-            raise DriverError(f"gripper_opening must be finite, got {opening}")
-        # Encoders over- and undershoot their calibrated range slightly; the space is [0, 1].
-        return np.concatenate([pose, [np.clip(opening, 0.0, 1.0)]]).astype(np.float32)
 
     def _check_poses(self, poses: Any) -> dict[str, NDArray[np.float64]]:
         if not isinstance(poses, Mapping):
