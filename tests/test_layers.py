@@ -47,3 +47,37 @@ def test_the_check_sees_lazy_and_from_imports() -> None:
         "demogen_gym.policies",
         "demogen_gym.training.x",
     ]
+
+
+# The envs whose spaces and action parsing must be the shared ones (the adroit hand's 31-D
+# layout is its own: it is not in this list).
+SHARED_SPACES = ("mujoco_task_env.py", "metaworld_env.py", "robosuite_env.py", "real_robot.py")
+
+
+def _calls(tree: ast.AST) -> list[tuple[int, str]]:
+    """``a.b(...)`` and ``f(...)`` calls in ``tree`` as ``"a.b"`` / ``"f"``, with their lines."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            func = node.func
+            if isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name):
+                found.append((node.lineno, f"{func.value.id}.{func.attr}"))
+            elif isinstance(func, ast.Name):
+                found.append((node.lineno, func.id))
+    return found
+
+
+def test_sim_and_real_envs_build_spaces_and_parse_actions_in_one_place() -> None:
+    own = ("spaces.Box", "spaces.Dict", "check_action")  # envs/spaces.py's job
+    offences = [
+        f"{name}:{line}: {call}"
+        for name in SHARED_SPACES
+        for line, call in _calls(ast.parse((ENVS_DIR / name).read_text()))
+        if call in own
+    ]
+    assert not offences, "build spaces / parse actions with demogen_gym.envs.spaces:\n" + "\n".join(offences)
+
+
+def test_the_space_check_sees_calls() -> None:
+    tree = ast.parse("x = spaces.Box(0, 1)\ny = check_action(a)\nz = spaces_box()\n")
+    assert [c for _, c in _calls(tree)] == ["spaces.Box", "check_action", "spaces_box"]
