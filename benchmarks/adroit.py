@@ -13,8 +13,14 @@ the generation range, seed 0), ``scripts/validate.py`` (open-loop replay of ever
 demo, Chamfer distance of the synthetic clouds every 5th frame), and ``scripts/visualize.py``
 for a picture of the source and the generated demos (``--png``).
 
+With ``--policy PAIRS`` (after ``--pipeline`` with the same ``--workdir``) it trains DP3
+(``scripts/train.py --config cpu``, seed 0, a budget of PAIRS obs-action pairs) on the one
+source demo and on the generated demos that succeeded, and evaluates each with
+``scripts/evaluate.py`` on 20 fixed evaluation-range configurations.
+
 Usage: python benchmarks/adroit.py [--seeds 50]
        python benchmarks/adroit.py --pipeline 100 [--workdir DIR] [--png docs/images/adroit_relocate.png]
+       python benchmarks/adroit.py --policy 30000 --workdir DIR
 
 Writes ``benchmarks/results/adroit/expert.json`` (or ``pipeline.json``) and the "Adroit
 relocate expert" (or "Adroit relocate pipeline") section of ``benchmarks/RESULTS.md``.
@@ -43,6 +49,7 @@ from demogen_gym.policies import make_expert  # noqa: E402
 ROOT = Path(__file__).parent.parent
 OUT = Path(__file__).parent / "results" / "adroit" / "expert.json"
 PIPELINE_OUT = OUT.with_name("pipeline.json")
+POLICY_OUT = OUT.with_name("policy.json")
 
 
 def run_range(ranges: str, seeds: range) -> dict:
@@ -105,7 +112,8 @@ def pipeline(n: int, workdir: Path, png: Path | None) -> None:
     targets = ("--n", str(n), "--mode", "random", "--seed", "0")
     gen_out = _run("generate.py", "--source", str(source), *targets, "--out", str(generated))
     t2 = time.perf_counter()
-    _run("validate.py", "--dataset", str(generated), "--report", str(report), "--chamfer-every", "5")
+    kept = ("--keep-successful", str(workdir / "generated_ok.zarr"))
+    _run("validate.py", "--dataset", str(generated), "--report", str(report), "--chamfer-every", "5", *kept)
     t3 = time.perf_counter()
     if png is not None:
         drawn = ("--dataset", str(source), "--generated", str(generated), "--report", str(report))
@@ -154,13 +162,59 @@ def pipeline(n: int, workdir: Path, png: Path | None) -> None:
     print(body)
 
 
+def policy(pairs: int, workdir: Path, episodes: int = 20) -> None:
+    """DP3 from the one source vs from its DemoGen demos: train each, evaluate each; write the figures."""
+    settings = {"1 source": workdir / "source.zarr", "DemoGen (1 source)": workdir / "generated_ok.zarr"}
+    missing = [str(p) for p in settings.values() if not p.exists()]
+    if missing:
+        raise SystemExit(f"run --pipeline with --workdir {workdir} first: missing {missing}")
+    rows, figures = [], {"env_id": AdroitRelocate.env_id, "pairs": pairs, "episodes": episodes, "settings": {}}
+    for i, (name, data) in enumerate(settings.items()):
+        run = workdir / f"dp3_{i}"
+        t0 = time.perf_counter()
+        _run("train.py", "--dataset", str(data), "--config", "cpu", "--obs-action-pairs", str(pairs), "--seed", "0",
+             "--out", str(run), "--no-progress")  # fmt: skip
+        t1 = time.perf_counter()
+        report = run / "eval.json"
+        _run("evaluate.py", "--env", AdroitRelocate.env_id, "--policy", str(run / "ckpt.pt"), "--episodes",
+             str(episodes), "--report", str(report), "--no-progress")  # fmt: skip
+        t2 = time.perf_counter()
+        r = json.loads(report.read_text())
+        rate = float(r["success_rate"])
+        figures["settings"][name] = {"success_rate": rate, "train_s": t1 - t0, "eval_s": t2 - t1}
+        rows.append(
+            f"| {name} | {round(rate * episodes)}/{episodes} ({100 * rate:.0f} %) | {t1 - t0:.0f} | {t2 - t1:.0f} |"
+        )
+        POLICY_OUT.write_text(json.dumps(figures, indent=2))
+    body = "\n".join(
+        [
+            f"DP3 (`--config cpu`, seed 0, {pairs} obs-action pairs) on `{AdroitRelocate.env_id}`, trained on the one "
+            "source demo or on the DemoGen demos generated from it that succeed open-loop, evaluated with "
+            f"`scripts/evaluate.py` on {episodes} fixed evaluation-range configurations (seed 0). One training "
+            f"seed: a quick CPU check, not the paper's protocol. Figures in `{POLICY_OUT.relative_to(ROOT)}`.",
+            "",
+            "| training data | success | train (s) | evaluate (s) |",
+            "|---|---|---|---|",
+            *rows,
+        ]
+    )
+    write_section("Adroit relocate DP3", f"python benchmarks/adroit.py --policy {pairs} --workdir DIR", body)
+    print(body)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--pipeline", type=int, default=None, metavar="N", help="run collect/generate N/validate")
     parser.add_argument("--workdir", type=Path, default=None, help="where the pipeline's datasets go (a temp dir)")
     parser.add_argument("--png", type=Path, default=None, help="picture of the source and generated demos")
+    parser.add_argument("--policy", type=int, default=None, metavar="PAIRS", help="DP3: 1 source vs DemoGen")
     args = parser.parse_args()
+    if args.policy is not None:
+        if args.workdir is None:
+            parser.error("--policy needs the --workdir of a --pipeline run")
+        policy(args.policy, args.workdir)
+        return
     if args.pipeline is not None:
         if args.workdir is None:
             with tempfile.TemporaryDirectory() as tmp:
