@@ -24,7 +24,7 @@ from numpy.typing import NDArray  # noqa: E402
 from demogen_gym.cli_args import non_negative_arg, positive_arg, run_command  # noqa: E402
 from demogen_gym.dataset import DemoDataset, Episode, load_dataset  # noqa: E402
 from demogen_gym.exceptions import DemoGenError  # noqa: E402
-from demogen_gym.pose import GRIPPER  # noqa: E402
+from demogen_gym.layout import SINGLE_ARM, Layout  # noqa: E402
 from demogen_gym.safe_io import refuse_self_overwrite  # noqa: E402
 
 if TYPE_CHECKING:
@@ -44,9 +44,9 @@ def label_colours(labels: NDArray[np.integer]) -> NDArray[np.float64]:
     return out
 
 
-def key_frames(episode: Episode, count: int = 4) -> list[int]:
-    """First and last frame plus the frames where the gripper command changes, up to ``count``."""
-    grip = episode.action[:, GRIPPER] > 0
+def key_frames(episode: Episode, count: int = 4, layout: Layout = SINGLE_ARM) -> list[int]:
+    """First and last frame plus the frames where the hand closes or opens (``layout``'s), up to ``count``."""
+    grip = layout.closed(episode.action)
     changes = [int(i) + 1 for i in np.flatnonzero(grip[1:] != grip[:-1])]
     frames = sorted({0, *changes, episode.length - 1})
     if len(frames) < count:
@@ -71,7 +71,8 @@ def plot_episode(
     """
     ds = dataset if isinstance(dataset, DemoDataset) else load_dataset(dataset)
     ep = ds.episode(episode)
-    picks = key_frames(ep, frames)
+    closed = ds.info.action_layout.closed(ep.action)
+    picks = key_frames(ep, frames, ds.info.action_layout)
     ee = ep.agent_pos[:, :3]
     allpts = np.concatenate([ep.point_cloud[picks].reshape(-1, ep.point_cloud.shape[2])[:, :3], ee])
     lo, hi = allpts.min(0), allpts.max(0)
@@ -90,7 +91,7 @@ def plot_episode(
         ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=colours, s=2, depthshade=False)
         ax.plot(ee[:, 0], ee[:, 1], ee[:, 2], color="black", lw=1)
         ax.scatter(*ee[t], color="magenta", s=30, marker="*")
-        grip = "closed" if ep.action[t, GRIPPER] > 0 else "open"
+        grip = "closed" if closed[t] else "open"
         ax.set_title(f"frame {t}/{ep.length - 1} (gripper {grip})", fontsize=9)
         for setter, c in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre, strict=True):
             setter(c - half, c + half)

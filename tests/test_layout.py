@@ -350,3 +350,19 @@ def test_the_sim_envs_declare_their_layout_and_collect_stores_it(pick_cube):
     finally:
         env.close()
     assert load_dataset(pick_cube).attrs[keys.ATTR_ACTION_LAYOUT] == SINGLE_ARM.to_dict()
+
+
+def test_grasp_readers_follow_the_layout(generated, pick_cube, dexterous):
+    from demogen_gym.generation.motion_planning import source_body_points
+    from demogen_gym.generation.parsing import parse_segments
+    from demogen_gym.visualize import key_frames
+
+    arm_src, dex_src, _, _ = generated
+    segments = parse_segments(arm_src, 0.05)
+    assert any(s.kind == "skill" for s in segments)
+    np.testing.assert_array_equal(
+        source_body_points(dex_src, segments, lag=2), source_body_points(arm_src, segments, lag=2)
+    )
+    arm_ep, dex_ep = load_dataset(pick_cube).episode(0), load_dataset(dexterous).episode(0)
+    frames = key_frames(arm_ep, 6)
+    assert len(frames) > 2 and key_frames(dex_ep, 6, HAND) == frames

@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from demogen_gym.exceptions import PlanningError
 from demogen_gym.generation.obstacles import Box, Shape
 from demogen_gym.pointcloud import Bounds, farthest_point_sample
-from demogen_gym.pose import GRIPPER, canonical_quat, normalize_quat, pose_to_matrix, quat_slerp
+from demogen_gym.pose import canonical_quat, normalize_quat, pose_to_matrix, quat_slerp
 
 if TYPE_CHECKING:
     from demogen_gym.generation.source import Segment, SourceDemo
@@ -152,14 +152,15 @@ def source_body_points(source: SourceDemo, segments: Sequence[Segment], lag: int
     placed relative to the observed EE ``lag`` frames after that command (the arm trails its
     commands), when the fingers have arrived around it.
     """
-    closed = np.asarray(source.actions, float)[:, GRIPPER] > 0
+    closed = np.asarray(source.action_layout.closed(source.actions), bool)  # a gripper command > 0, or flexed fingers
     closes = np.flatnonzero(closed[1:] & ~closed[:-1]) + 1
     grasps = []
     for seg in segments:
         mine = closes[(closes >= seg.start) & (closes < seg.end)]
         if seg.kind == "skill" and len(mine):
             grasps.append((int(seg.obj), min(int(mine[0]) + lag, seg.end - 1)))
-    return ee_body_points(source.point_clouds[0], source.first_frame_labels, source.agent_pos[:, :7], grasps)
+    ee = source.agent_pos[:, source.agent_pos_layout.pose_parts[0].slice]
+    return ee_body_points(source.point_clouds[0], source.first_frame_labels, ee, grasps)
 
 
 def interpolate_pose_vectors(start: ArrayLike, end: ArrayLike, alphas: ArrayLike) -> NDArray[np.float64]:
