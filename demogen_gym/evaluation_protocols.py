@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym import keys
-from demogen_gym.exceptions import ProtocolError
+from demogen_gym.exceptions import ProtocolError, WorkspaceError
 from demogen_gym.pose import canonical_quat, quat_multiply, yaw_quat
 
 __all__ = [
@@ -147,7 +147,13 @@ class YawOffsets(EpisodeProtocol):
         self._yaw: dict[str, float] = {}
 
     def plan(self, env: gym.Env, episodes: list[EvalEpisode]) -> list[EvalEpisode]:
-        """Each episode once per offset, objects turned, range check off, tagged."""
+        """Each episode once per offset, objects turned, range check off, tagged.
+
+        Raises:
+            ProtocolError: an offset turns an object beyond what it can physically turn
+                (its ``yaw_limit``: a toaster or a faucet turns ±30°), named with the object.
+        """
+        workspace = env.unwrapped.workspace
         out = []
         for ep in episodes:
             for off in self.offsets:
@@ -156,6 +162,10 @@ class YawOffsets(EpisodeProtocol):
                     name: np.concatenate([np.asarray(p, float)[:3], canonical_quat(quat_multiply(turn, p[3:]))])
                     for name, p in ep.object_poses.items()
                 }
+                try:  # checked here, not at the reset: a run must not fail after hours of episodes
+                    workspace.validate({k: v.copy() for k, v in poses.items()}, check_range=False)
+                except WorkspaceError as err:
+                    raise ProtocolError(f"--yaw-offsets {off:g}: {err}") from None
                 out.append(
                     dataclasses.replace(
                         ep,

@@ -245,6 +245,13 @@ def test_protocol_arguments_are_checked_against_the_env(make_env):
         Disturbances(1, objects=["mug"]).plan(env, [])
     with pytest.raises(ProtocolError, match="--yaw-offsets needs at least one offset"):
         YawOffsets([])
+    # A toaster turns at most 30 degrees: a 45-degree offset is refused when planned, naming the object.
+    toaster = make_env("DemoGen/HandlePress-v0", workspace="evaluation")
+    episodes = plan_episodes(toaster, 1, seed=0, grid=None)
+    assert len(YawOffsets([-20, 20]).plan(toaster, episodes)) == 2
+    refused = r"--yaw-offsets 45: object 'toaster': yaw = 0.7854 rad is outside .*\(yaw_limit\)"
+    with pytest.raises(ProtocolError, match=refused):
+        YawOffsets([20, 45]).plan(toaster, episodes)
     with pytest.raises(ValueError, match="each protocol may be given once"):
         evaluate(ENV, "random", 1, progress=False, protocols=[YawOffsets([1]), YawOffsets([2])])
 
@@ -276,3 +283,16 @@ def test_obstacle_course_counts_the_robots_contacts_in_the_simulator(tmp_path):
     assert clear["contact_fraction"] == 0.0 and clear["mean_contacts"] == 0 and clear["avoided"] == 2
     for r in reports["slab"].results:
         assert r.extra["obstacles"]["contacts"] >= r.extra["obstacles"]["contact_steps"] > 0
+
+
+def test_a_spot_overlapping_another_object_is_skipped(make_env):
+    env = make_env("DemoGen/StackCube-v0", workspace="evaluation")
+    red = env.unwrapped.workspace.range_of("red_cube").pose(-0.03, 0.60)
+    proto = Disturbances(1, radius=0.02, objects=["red_cube"])
+    proto.plan(env, [])
+    # Spot 0 (+2 cm in x) is inside the red range but 7 cm from a green cube at x = 0.06 (8 cm apart
+    # is the least allowed); spot 1 (72 degrees) is 8.6 cm away.
+    for green_x, expected in ((0.06, 1), (0.15, 0)):
+        green = env.unwrapped.workspace.range_of("green_cube").pose(green_x, 0.60)
+        env.reset(seed=0, options={keys.OPT_OBJECT_POSES: {"red_cube": red, "green_cube": green}})
+        assert proto._target(env, "red_cube", 0)[0] == expected
