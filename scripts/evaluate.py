@@ -5,6 +5,11 @@
 
 ``--grid 5`` instead of ``--episodes`` evaluates on the paper's uniform 5 x 5 grid per object
 (25 episodes) and the heatmap colours each cell by its success rate.
+
+Out-of-distribution protocols (:mod:`demogen_gym.evaluation_protocols`): ``--yaw-offsets 45 90 135``
+(every configuration once per offset, success per offset), ``--disturb K [--disturb-radius M]``
+(the object moved K times per episode), ``--obstacles FILE`` (obstacles in the sim, contacts
+counted). ``--workers N [--ray-address A]`` runs the episodes on Ray; the report is the same.
 """
 
 import sys
