@@ -166,3 +166,20 @@ def test_turned_fixed_objects_keep_their_success_test(env_id, joint, done, undon
                 assert env.task.is_success(mw, -1.0) is expected, (yaw, value)
     finally:
         env.close()
+
+
+def test_robosuite_lift_places_a_cube_turned_out_of_its_range():
+    pytest.importorskip("robosuite")
+    pytest.importorskip("mink")
+    env = gym.make("DemoGen/RobosuiteLift-v0").unwrapped
+    try:
+        env.render_observations = False
+        cube = env.workspace.range_of("cube")
+        assert cube.yaw == (0.0, 0.0) and cube.yaw_limit == (-np.pi, np.pi)  # headline range unchanged
+        pose = cube.pose(*cube.center, np.radians(135))
+        with pytest.raises(WorkspaceError, match="yaw"):
+            env.reset(seed=0, options={keys.OPT_OBJECT_POSES: {"cube": pose}})
+        _, info = env.reset(seed=0, options={keys.OPT_OBJECT_POSES: {"cube": pose}, keys.OPT_CHECK_RANGE: False})
+        assert abs(cube.yaw_of(info[keys.OBJECT_POSES]["cube"][3:]) - np.radians(135)) < 1e-6
+    finally:
+        env.close()
