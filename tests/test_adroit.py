@@ -112,6 +112,7 @@ def test_base_targets_invert_the_base_kinematics(env):
 def test_hand_base_tracks_an_absolute_target(env):
     """A held target is reached within 2 mm and 0.01 rad; the finger joints reach their targets."""
     env.reset(seed=0)
+    assert env.gripper_opening() == 1.0  # fingers extended
     start = env.ee_pose()
     target = start.copy()
     target[:3] += [0.05, 0.15, 0.05]
@@ -123,6 +124,7 @@ def test_hand_base_tracks_an_absolute_target(env):
     assert np.linalg.norm(ee[:3] - target[:3]) < 0.002
     assert abs(abs(float(np.dot(ee[3:], target[3:]))) - 1.0) < 1e-4
     assert np.max(np.abs(env.hand_joints() - fingers)) < 0.05
+    assert 0.5 < env.gripper_opening() < 0.9  # half-way to the power grasp
 
 
 def test_out_of_reach_target_is_clipped_and_reported(env):

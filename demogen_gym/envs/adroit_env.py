@@ -148,8 +148,9 @@ class AdroitRelocate(Task):
     # Opposite the hand (which comes from -y), to its right and above the table.
     camera = CameraSpec(position=(0.45, 0.6, 0.55), lookat=(0.0, -0.05, 0.1), fovy=60.0)
     max_episode_steps = 250
-    # The palm frame sits ~4 cm from the ball's centre in the grasp, and from the goal's
-    # when the ball is on it.
+    # In the grasp the palm frame is ~2 cm from the ball's centre, and the centre of the
+    # ball's first-frame points lies ~1.5 cm towards the camera from it; with the ball on
+    # the goal the palm is as near the goal. 7 cm leaves the approach from 12 cm above out.
     parse_distance = 0.07
 
     def is_success(self, sim: Any, gripper_command: float = 0.0) -> bool:
@@ -287,14 +288,15 @@ class AdroitRelocateEnv(MujocoTaskEnv):
     def _finish_build(self) -> None:
         m = self.model
         self._forearm = m.body(_FOREARM).id
-        self._base_qpos = np.array([m.joint(j).qposadr[0] for j in BASE_JOINTS])
         self._hand_qpos = np.array([m.joint(j).qposadr[0] for j in HAND_JOINTS])
+        # The finger joints (all but the wrist's two) and where each rests open (0, inside its range).
+        finger_range = m.jnt_range[[m.joint(j).id for j in HAND_JOINTS[2:]]]
+        self._finger_span = finger_range[:, 1] - finger_range[:, 0]
+        self._finger_open = np.clip(0.0, finger_range[:, 0], finger_range[:, 1])
         self._base_act = np.array([m.actuator(f"A_{j}").id for j in BASE_JOINTS])
         self._hand_act = np.array([m.actuator(f"A_{j}").id for j in HAND_JOINTS])
         self._base_low, self._base_high = m.jnt_range[[m.joint(j).id for j in BASE_JOINTS]].T
         self._ball = m.body("Object").id
-        self._ball_qpos = int(m.joint("OBJTx").qposadr[0])
-        self._ball_qvel = int(m.joint("OBJTx").dofadr[0])
         self._goal = m.body(GOAL_BODY).id
         self._target_site = m.site("target").id
         # The forearm's pose with every joint at 0 (its model pose) and the palm frame in it.
@@ -358,9 +360,7 @@ class AdroitRelocateEnv(MujocoTaskEnv):
 
     def gripper_opening(self) -> float:
         """How open the hand is, in [0, 1]: 1 minus the mean flexion of the finger joints over their ranges."""
-        q = self.data.qpos[self._hand_qpos[2:]]
-        low, high = self.model.jnt_range[self.model.jnt_qposadr.searchsorted(self._hand_qpos[2:])].T
-        flexion = np.abs(q - np.clip(0.0, low, high)) / np.maximum(high - low, 1e-9)
+        flexion = np.abs(self.data.qpos[self._hand_qpos[2:]] - self._finger_open) / self._finger_span
         return float(np.clip(1.0 - flexion.mean(), 0.0, 1.0))
 
     def privileged_state(self) -> AdroitState:
