@@ -55,8 +55,53 @@ def yaw_table(env_id: str, override: list[float] | None = None) -> dict[str, lis
     }
 
 
+def grasp_lag(env_id: str, generated: Path) -> dict[str, dict[str, float]]:
+    """How far the arm's EE orientation is from the commanded one at the grasp, by target yaw.
+
+    Each episode is replayed open-loop up to its first frame with the gripper below 0.6
+    open; the angle between the action's and the reached EE orientation there is binned by
+    the first turnable object's |target yaw| (degrees): ``{bin: {"mean": , "max": , "n": }}``.
+    """
+    import gymnasium as gym
+
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.pose import quat_to_matrix
+
+    ds = load_dataset(generated)
+    targets = zarr.open(str(generated), mode="r")[keys.META_TARGET_OBJECT_POSES][:]
+    ws = _task(env_id).generation
+    k = next(i for i, o in enumerate(ws.objects) if o.yaw_limit[1] - o.yaw_limit[0] > 1e-9)
+    env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
+    env.render_observations = False
+    bins: dict[str, list[float]] = {"0-45": [], "45-130": [], "130-180": []}
+    try:
+        for i in range(ds.num_episodes):
+            ep = ds.episode(i)
+            closed = np.flatnonzero(ep.agent_pos[:, 7] < 0.6)
+            if not len(closed):
+                continue
+            poses = dict(zip(ds.info.object_names, targets[i].tolist(), strict=True))
+            env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses, keys.OPT_CHECK_RANGE: False})
+            for t in range(int(closed[0])):
+                env.step(ep.action[t])
+            g = int(closed[0])
+            R = quat_to_matrix(ep.action[g][3:7]).T @ quat_to_matrix(env.ee_pose()[3:])
+            angle = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+            yaw = abs(float(np.degrees(ws.objects[k].yaw_of(targets[i, k, 3:]))))
+            bins["0-45" if yaw <= 45 else "45-130" if yaw <= 130 else "130-180"].append(angle)
+    finally:
+        env.close()
+    return {b: {"mean": float(np.mean(v)), "max": float(np.max(v)), "n": len(v)} for b, v in bins.items() if v}
+
+
 def run_row(
-    env_id: str, object_yaw: dict[str, list[float]], n: int, work: Path, label: str, extra: dict | None = None
+    env_id: str,
+    object_yaw: dict[str, list[float]],
+    n: int,
+    work: Path,
+    label: str,
+    extra: dict | None = None,
+    with_lag: bool = False,
 ) -> dict:
     """Collect (once), generate ``n`` yawed demos (``extra`` config keys too), validate them; the table's row."""
     name = env_id.split("/")[1].split("-")[0]
@@ -78,6 +123,7 @@ def run_row(
             inv = np.asarray(o.nominal_quat) * np.array([1, -1, -1, -1])
             rel = np.degrees([quat_to_yaw(quat_multiply(q, inv)) for q in targets[:, k, 3:]])
             yaws[o.name] = [float(rel.min()), float(rel.max())]
+    lag = grasp_lag(env_id, gen) if with_lag else None
     failed = [e["episode"] for e in report["per_episode"] if not e["success"]]
     chamfers = [e["chamfer_mean"] for e in report["per_episode"] if e["chamfer_mean"] is not None]
     return {
@@ -92,6 +138,7 @@ def run_row(
         "success_rate": report["success_rate"],
         "failed_episodes": failed,
         "chamfer_mean_mm": 1000 * float(np.mean(chamfers)) if chamfers else None,
+        "grasp_orientation_lag_deg": lag,
         "generate_s": t1 - t0,
         "validate_s": t2 - t1,
     }
@@ -256,6 +303,11 @@ def main(argv: list[str] | None = None) -> int:
         help="degrees for every turnable object instead of its whole yaw_limit (rows are added to the JSON)",
     )
     parser.add_argument(
+        "--grasp-lag",
+        action="store_true",
+        help="also replay each demo to its grasp and record the EE orientation error there, by target yaw",
+    )
+    parser.add_argument(
         "--settle-steps",
         type=int,
         default=None,
@@ -304,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
         if env_id == "DemoGen/PickCube-v0" and a.object_yaw is None and a.settle_steps is None:
             plans.append(("pm45", {"cube": [-45.0, 45.0]}))
         for label, object_yaw in plans:
-            row = run_row(env_id, object_yaw, a.n, work, label, extra)
+            row = run_row(env_id, object_yaw, a.n, work, label, extra, a.grasp_lag)
             row["command"] = "python benchmarks/orientation.py " + " ".join(argv if argv is not None else sys.argv[1:])
             rows.append(row)
             print(
