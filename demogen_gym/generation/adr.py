@@ -13,7 +13,8 @@ configuration the object passes through:
 2. ``hold_steps`` repetitions of the command before ``f`` (the EE holds still);
 3. a motion interpolated (lerp + slerp) from that pose to the pose at which the demo for the
    *displaced* configuration ends its approach (the pose it settles at before the skill's
-   lead-in), at the source approach's speed;
+   lead-in), at the source approach's speed — rising straight up first when the EE is below
+   that pose (displaced during the skill's descent);
 4. the rest of that demo: its settle hold, the skill's lead-in, the skill adapted to the new
    pose, and everything after it.
 
@@ -169,6 +170,31 @@ def _reach_end(actions: NDArray[Any], skill: Segment) -> int:
     return skill.start + int(closes[0]) if len(closes) else skill.start
 
 
+def _reapproach(held: NDArray[np.float64], goal: NDArray[np.float64], speed: float) -> NDArray[np.float64]:
+    """Commands strictly between ``held`` and ``goal``: lerp + slerp at ``speed`` m per command.
+
+    From below the goal's height (a disturbance during the skill's descent) the EE first rises
+    straight up to it: a diagonal from there sweeps the open fingers through where the object
+    was and, measured on PickCube, pushed the displaced cube away in 3 of 300 demos.
+    """
+    waypoints = [held[_POSE]]
+    if held[2] < goal[2] - 1e-3:
+        waypoints.append(np.concatenate([held[:2], goal[2:3], held[3:7]]))
+    waypoints.append(goal[_POSE])
+    parts = []
+    for i, (a, b) in enumerate(zip(waypoints, waypoints[1:], strict=False)):
+        dist = float(np.linalg.norm(b[:3] - a[:3]))
+        m = max(_MIN_REAPPROACH, int(np.ceil(dist / speed)) if speed > 1e-6 else _MIN_REAPPROACH)
+        last = i == len(waypoints) - 2
+        # Every piece but the last ends on its waypoint; the last stops short of the goal,
+        # which the next demo's commands start with.
+        alphas = (np.arange(m) + 1) / (m + 1) if last else (np.arange(m) + 1) / m
+        parts.append(interpolate_pose_vectors(a, b, alphas))
+    out = np.repeat(held[None], sum(len(p) for p in parts), axis=0)
+    out[:, _POSE] = np.concatenate(parts)
+    return out
+
+
 def _displace(
     target: NDArray[np.float64], obj: int, names: Sequence[str], cfg: AdrConfig, rng: np.random.Generator
 ) -> NDArray[np.float64]:
@@ -266,11 +292,8 @@ def disturb_demo(
         nxt_entry = _approach_end(nxt, segments, settle, lead)
         held = actions[f - 1]
         goal = np.asarray(nxt.actions[nxt_entry], np.float64)
-        dist = float(np.linalg.norm(goal[:3] - held[:3]))
-        m = max(_MIN_REAPPROACH, int(np.ceil(dist / speed)) if speed > 1e-6 else _MIN_REAPPROACH)
-        alphas = (np.arange(m) + 1) / (m + 1)
-        reapproach = np.repeat(held[None], m, axis=0)
-        reapproach[:, _POSE] = interpolate_pose_vectors(held[_POSE], goal[_POSE], alphas)
+        reapproach = _reapproach(held, goal, speed)
+        m = len(reapproach)
         hold = np.repeat(held[None], cfg.hold_steps, axis=0)
         # The robot's points come from source approach frames (object at rest, gripper open,
         # to-do: the object's points follow its new pose): the held frame, or the approach's
