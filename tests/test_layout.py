@@ -14,9 +14,10 @@ import pytest
 import torch
 import zarr
 
+from benchmarks import layouts as layouts_benchmark
 from demogen_gym import keys
 from demogen_gym.collect import collect
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.dataset import DemoWriter, load_dataset
 from demogen_gym.envs.synthetic_env import SyntheticDemoEnv
 from demogen_gym.exceptions import GenerationError, LayoutError, MalformedDatasetError
 from demogen_gym.generation import GenerationConfig, generate
@@ -32,10 +33,7 @@ from tests.test_dp3 import TINY as DP3_TINY
 
 torch.set_num_threads(1)
 
-FINGERS = 24
-HAND = DEXTEROUS_HAND(FINGERS)
-SCALES = np.linspace(0.2, 1.5, FINGERS)
-DEX_ENV_ID = "DemoGen/FakeDexterousPickCube-v0"  # not registered: SyntheticDemoEnv takes its spaces from the data
+FINGERS, HAND, SCALES = layouts_benchmark.FINGERS, layouts_benchmark.HAND, layouts_benchmark.SCALES
 
 
 # --- the record -------------------------------------------------------------------------
@@ -146,36 +144,10 @@ def pick_cube(tmp_path_factory):
     return out
 
 
-def fingers(opening_or_command, t, phase):
-    """``(T, 24)`` finger joints flexing with the gripper, plus a per-joint wobble."""
-    wobble = 0.01 * np.sin(0.37 * np.arange(t)[:, None] + np.arange(FINGERS)[None] + phase)
-    return np.outer(opening_or_command, SCALES) + wobble
-
-
-def to_dexterous(ep):
-    """A single-arm episode as a 31-D hand episode (fingers from the gripper command / opening)."""
-    t = ep.length
-    action = np.concatenate([ep.action[:, :7], fingers((ep.action[:, 7] + 1) / 2, t, 0.0)], 1)
-    agent = np.concatenate([ep.agent_pos[:, :7], fingers(1 - ep.agent_pos[:, 7], t, 1.0)], 1)
-    return Episode(
-        ep.point_cloud,
-        agent.astype(np.float32),
-        action.astype(np.float32),
-        ep.initial_object_poses,
-        ep.first_frame_labels,
-        ep.seed,
-        ep.point_labels,
-    )
-
-
 @pytest.fixture(scope="module")
 def dexterous(pick_cube, tmp_path_factory):
-    ds = load_dataset(pick_cube)
-    info = DatasetInfo(**{**ds.info.__dict__, "env_id": DEX_ENV_ID, "action_layout": HAND, "agent_pos_layout": HAND})
-    out = tmp_path_factory.mktemp("layout") / "dexterous.zarr"
-    with DemoWriter.create(out, info, attrs={keys.ATTR_WORKSPACES: ds.attrs[keys.ATTR_WORKSPACES]}) as w:
-        w.append(to_dexterous(ds.episode(0)))
-    return out
+    """The 31-D hand dataset of benchmarks/layouts.py: PickCube's gripper replaced by 24 finger joints."""
+    return layouts_benchmark.write_dexterous(pick_cube, tmp_path_factory.mktemp("layout") / "dexterous.zarr")
 
 
 def test_layouts_are_stored_and_old_datasets_load_as_single_arm(pick_cube, dexterous, tmp_path):
@@ -344,6 +316,8 @@ def test_the_sim_envs_declare_their_layout_and_collect_stores_it(pick_cube):
     try:
         base = env.unwrapped
         assert base.action_layout == SINGLE_ARM and base.agent_pos_layout == SINGLE_ARM
+        # The point-cloud wrappers pass agent_pos through and leave the layouts readable.
+        assert env.get_wrapper_attr("agent_pos_layout") == SINGLE_ARM
         assert env.action_space.shape == (SINGLE_ARM.dim,)
         low, _ = SINGLE_ARM.action_bounds(base.action_space.low[:3], base.action_space.high[:3])
         assert np.array_equal(base.action_space.low, low)
