@@ -307,6 +307,9 @@ class Disturbances(EpisodeProtocol):
             angle = 2 * math.pi * spot / self.spots
             to = here.copy()
             to[:2] += self.radius * np.array([math.cos(angle), math.sin(angle)])
+            # A pushed object sinks a little into the table under contact (1-2 mm): it is put
+            # back at no less than its resting height, which move_object demands.
+            to[2] = max(to[2], obj.z)
             inside = bool(np.all(to[:2] >= obj.low) and np.all(to[:2] <= obj.high))
             if inside and ws.overlapping({**poses, name: to}) is None:
                 return spot, to
