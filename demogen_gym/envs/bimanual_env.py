@@ -165,7 +165,7 @@ class BimanualBasket(RobosuiteTask):
     crop = Bounds((-0.4, -0.5, TABLE_TOP + 0.008), (0.4, 0.5, TABLE_TOP + 0.45))
     # In front of both robots, above the far edge of the table, looking back at them: sees
     # both grippers, the basket's inside and the item.
-    camera = CameraSpec(position=(0.62, 0.0, 1.4), lookat=(-0.1, 0.0, 0.88), fovy=58.0)
+    camera = CameraSpec(position=(0.75, 0.0, 1.45), lookat=(-0.1, 0.0, 0.88), fovy=60.0)
     max_episode_steps = 250
     parse_distance = 0.06
     parse_metric = "nearest"
