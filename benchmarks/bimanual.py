@@ -4,8 +4,14 @@ Writes ``benchmarks/results/bimanual/expert.json`` and the "Bimanual expert" sec
 ``benchmarks/RESULTS.md``; ``--picture`` draws one expert episode (camera images and the
 labelled 512-point clouds the policy sees) for the README instead.
 
+``--generate N`` measures bimanual generation instead (:mod:`demogen_gym.generation.bimanual`):
+one source collected with ``collect.py``'s library call, N demos generated for random targets
+over the generation range, replayed open-loop by ``validate.py``'s library call; figures in
+``benchmarks/results/bimanual/generation.json`` and the "Bimanual generation" section.
+
 Usage: python benchmarks/bimanual.py [--seeds 50] [--workspace evaluation generation]
        python benchmarks/bimanual.py --picture docs/images/bimanual_basket.png
+       python benchmarks/bimanual.py --generate 50 --workdir DIR
 """
 
 from __future__ import annotations
@@ -119,14 +125,88 @@ def picture(out: Path, seed: int = 0) -> None:
     print(f"picture -> {out}")
 
 
+def generation(n: int, workdir: Path, seed: int = 0) -> None:
+    """Collect one source, generate ``n`` demos from it, validate them in the simulator."""
+    from demogen_gym.collect import collect
+    from demogen_gym.dataset import DemoWriter, load_dataset
+    from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
+    from demogen_gym.generation.dataset_io import episode_from_generated, source_from_dataset, workspace_from_dataset
+    from demogen_gym.generation.parsing import describe_segments
+    from demogen_gym.generation.target_configurations import random_targets
+    from demogen_gym.validation import summary, validate_dataset
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    source_path, out = workdir / "source.zarr", workdir / "generated.zarr"
+    collect(ENV_ID, 1, seed, source_path, overwrite=True, progress=False)
+    ds = load_dataset(source_path)
+    source = source_from_dataset(ds, 0)
+    t0 = time.perf_counter()
+    parsed = parse_bimanual(source, ds.episode(0).point_labels)
+    parse_s = time.perf_counter() - t0
+    parses = {a.arm: describe_segments(a.segments, a.view.object_names) for a in parsed.arms}
+    for arm, text in parses.items():
+        print(f"{arm} arm:\n{text}")
+    targets = random_targets(workspace_from_dataset(ds, "generation"), n, seed=seed)
+    attrs = {name: ds.attrs[name] for name in (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE) if name in ds.attrs}
+    t0 = time.perf_counter()
+    demos = [generate_bimanual_one(parsed, t) for t in targets]
+    gen_s = time.perf_counter() - t0
+    with DemoWriter.create(out, ds.info, overwrite=True, attrs=attrs) as writer:
+        for i, demo in enumerate(demos):
+            writer.append(episode_from_generated(demo, source.first_frame_labels, seed=i))
+    report = validate_dataset(out, progress=False)
+    print(summary(report))
+    result = {
+        "env_id": ENV_ID,
+        "machine": machine(),
+        "source_seed": seed,
+        "source_length": source.length,
+        "parse": parses,
+        "demos": n,
+        "parse_seconds": round(parse_s, 3),
+        "generation_seconds": round(gen_s, 2),
+        "successes": report["successes"],
+        "success_rate": report["success_rate"],
+        "failed_episodes": [e["episode"] for e in report["per_episode"] if not e["success"]],
+        "chamfer_m": report["chamfer_m"],
+    }
+    path = OUT.with_name("generation.json")
+    path.write_text(json.dumps(result, indent=2, default=float) + "\n")
+    body = [
+        f"One `{ENV_ID}` source (expert, seed {seed}, {source.length} steps) → {n} demos for random "
+        "targets over the generation range (basket and item 20 × 20 cm each) with "
+        "`demogen_gym.generation.bimanual` (each arm parsed, adapted and synthesised against its own "
+        "object), replayed open-loop in the simulator by `validate.py`'s `validate_dataset`.",
+        "",
+        "| demos | open-loop success | failed episodes | generation (s) |",
+        "|---|---|---|---|",
+        f"| {n} | {report['successes']}/{n} ({100 * report['success_rate']:.0f} %) | "
+        f"{result['failed_episodes'] or '-'} | {gen_s:.1f} |",
+        "",
+        "```",
+        summary(report),
+        "```",
+        "",
+        "Parse per arm: " + "; ".join(f"{a}: {t.replace(chr(10), ', ')}" for a, t in parses.items()),
+        "",
+        "Figures in `benchmarks/results/bimanual/generation.json`.",
+    ]
+    write_section("Bimanual generation", f"python benchmarks/bimanual.py --generate {n} --workdir DIR", "\n".join(body))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--workspace", nargs="+", default=["evaluation", "generation"])
     parser.add_argument("--picture", type=Path, help="draw one expert episode to this PNG (no success run)")
+    parser.add_argument("--generate", type=int, metavar="N", help="measure bimanual generation with N demos")
+    parser.add_argument("--workdir", type=Path, default=Path("outputs/bimanual"), help="datasets of --generate")
     args = parser.parse_args()
     if args.picture is not None:
         picture(args.picture)
+        return
+    if args.generate is not None:
+        generation(args.generate, args.workdir)
         return
     seeds = range(args.seeds)
     results = {w: run(w, seeds) for w in args.workspace}

@@ -148,3 +148,134 @@ def test_missing_robosuite_is_one_line_at_make():
     assert proc.returncode != 0
     last = proc.stderr.strip().splitlines()[-1]
     assert "DependencyNotInstalled" in last and "install the robosuite extra" in last, last
+
+
+# --- bimanual generation (#15.2) ---------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bimanual_source(tmp_path_factory):
+    """One expert source of the task (seed 0) as the generation core reads it, with its labels."""
+    from demogen_gym.collect import collect
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.dataset_io import source_from_dataset
+
+    path = tmp_path_factory.mktemp("bimanual") / "source.zarr"
+    collect(ENV_ID, 1, 0, path, progress=False)
+    ds = load_dataset(path)
+    return path, source_from_dataset(ds, 0), ds.episode(0).point_labels
+
+
+def _moved(poses: np.ndarray, k: int, d: tuple[float, float, float]) -> np.ndarray:
+    target = poses.copy()
+    target[k, :3] += d
+    return target
+
+
+def test_each_arm_is_parsed_against_its_own_object(bimanual_source):
+    from demogen_gym.generation.bimanual import parse_bimanual
+
+    _, source, labels = bimanual_source
+    parsed = parse_bimanual(source, labels)
+    views = {a.arm: a for a in parsed.arms}
+    assert views["left"].view.object_names == ("item", "item@release")
+    assert views["right"].view.object_names == ("basket", "basket@release")
+    for arm in parsed.arms:  # grasp skill, carry motion, placing skill, in that order
+        kinds = [(s.kind, s.obj) for s in arm.segments]
+        assert kinds == [("motion", None), ("skill", 0), ("motion", None), ("skill", 1)], (arm.arm, kinds)
+    # The two views partition every source cloud: each slot belongs to exactly one arm.
+    n = source.point_clouds.shape[1]
+    for t in range(0, source.length, 10):
+        slots = np.concatenate([a.slots[t, : a.counts[t]] for a in parsed.arms])
+        assert np.array_equal(np.sort(slots), np.arange(n)), t
+
+
+def test_the_source_configuration_gives_the_source_back(bimanual_source):
+    from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
+
+    _, source, labels = bimanual_source
+    demo = generate_bimanual_one(parse_bimanual(source, labels), source.object_poses)
+    assert demo.actions.shape == (source.length, BIMANUAL_DIM)
+    np.testing.assert_array_equal(demo.actions, source.actions.astype(np.float32))
+    np.testing.assert_allclose(demo.agent_pos, source.agent_pos, atol=1e-6)
+    np.testing.assert_allclose(demo.point_clouds, source.point_clouds[..., :3], atol=1e-6)
+
+
+@pytest.mark.parametrize(("moved", "still"), [("item", "basket"), ("basket", "item")])
+def test_moving_one_object_changes_only_its_arm(bimanual_source, moved, still):
+    from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
+
+    _, source, labels = bimanual_source
+    parsed = parse_bimanual(source, labels)
+    names = source.object_names
+    k = names.index(moved)
+    d = np.array([0.03, -0.04, 0.0])
+    demo = generate_bimanual_one(parsed, _moved(source.object_poses, k, tuple(d)))
+    arm = parsed.arms[int(parsed.owner[k])]
+    other = parsed.arms[int(parsed.owner[names.index(still)])]
+    cols = {a.arm: BIMANUAL.pose_part(a.arm).slice for a in parsed.arms}
+    # The other arm's commands are the source's, bit for bit; this arm's grasp moves by d.
+    np.testing.assert_array_equal(
+        demo.actions[:, cols[other.arm]], source.actions[:, cols[other.arm]].astype(np.float32)
+    )
+    grasp = arm.segments[1]
+    shift = (
+        demo.actions[grasp.start : grasp.end, cols[arm.arm]][:, :3]
+        - source.actions[grasp.start : grasp.end, cols[arm.arm]][:, :3]
+    )
+    np.testing.assert_allclose(shift, np.broadcast_to(d, shift.shape), atol=1e-5)
+    # Its placing is where the source placed (the goal does not move).
+    place = arm.segments[3]
+    np.testing.assert_allclose(
+        demo.actions[place.start :, cols[arm.arm]], source.actions[place.start :, cols[arm.arm]], atol=1e-5
+    )
+    # In the first frame (all to-do) the moved object's points are shifted by d, the other's are not.
+    first = source.first_frame_labels
+    np.testing.assert_allclose(
+        demo.point_clouds[0][first == k + 1] - source.point_clouds[0][first == k + 1, :3],
+        np.broadcast_to(d, (int(np.sum(first == k + 1)), 3)),
+        atol=1e-5,
+    )
+    j = names.index(still) + 1
+    np.testing.assert_allclose(demo.point_clouds[0][first == j], source.point_clouds[0][first == j, :3], atol=1e-6)
+
+
+def test_bimanual_generation_refuses_a_single_arm_source_in_one_line(bimanual_source):
+    from dataclasses import replace
+
+    from demogen_gym.generation.bimanual import parse_bimanual
+    from demogen_gym.generation.source import GenerationError
+    from demogen_gym.layout import SINGLE_ARM
+
+    _, source, labels = bimanual_source
+    single = replace(
+        source,
+        actions=source.actions[:, :8],
+        agent_pos=source.agent_pos[:, :8],
+        action_layout=SINGLE_ARM,
+        agent_pos_layout=SINGLE_ARM,
+    )
+    with pytest.raises(GenerationError, match="left and a right arm") as err:
+        parse_bimanual(single, labels)
+    assert "\n" not in str(err.value)
+    with pytest.raises(GenerationError, match="point labels must be"):
+        parse_bimanual(source, labels[:, :10])
+
+
+@pytest.mark.slow
+def test_generated_demos_succeed_open_loop_in_the_simulator(bimanual_source, tmp_path):
+    from demogen_gym.dataset import DemoWriter, load_dataset
+    from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
+    from demogen_gym.generation.dataset_io import episode_from_generated, workspace_from_dataset
+    from demogen_gym.generation.target_configurations import random_targets
+    from demogen_gym.validation import validate_dataset
+
+    path, source, labels = bimanual_source
+    ds = load_dataset(path)
+    parsed = parse_bimanual(source, labels)
+    out = tmp_path / "generated.zarr"
+    with DemoWriter.create(out, ds.info, attrs={keys.ATTR_WORKSPACES: ds.attrs[keys.ATTR_WORKSPACES]}) as writer:
+        for i, t in enumerate(random_targets(workspace_from_dataset(ds, "generation"), 3, seed=1)):
+            writer.append(episode_from_generated(generate_bimanual_one(parsed, t), source.first_frame_labels, seed=i))
+    report = validate_dataset(out, progress=False)
+    assert report["successes"] == 3, report["per_episode"]
