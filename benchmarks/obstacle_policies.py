@@ -32,9 +32,14 @@ SECTION = "Obstacle augmentation: DP3 with and without the obstacle"
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(cmd: list[str]) -> None:
-    print("+", " ".join(cmd), flush=True)
-    subprocess.run(cmd, check=True, cwd=ROOT)
+def _run_all(cmds: list[list[str]]) -> None:
+    """Run the commands side by side; raise if any fails."""
+    for cmd in cmds:
+        print("+", " ".join(cmd), flush=True)
+    procs = [subprocess.Popen(cmd, cwd=ROOT) for cmd in cmds]
+    codes = [p.wait() for p in procs]
+    if any(codes):
+        raise SystemExit(f"commands failed with exit codes {codes}")
 
 
 def _obstacle_summary(report: dict[str, Any]) -> dict[str, Any] | None:
@@ -55,17 +60,26 @@ def main() -> None:
     obstacles_file.write_text(json.dumps(load_dataset(data / "obstacle.zarr").attrs[keys.ATTR_OBSTACLES]))
     result: dict[str, Any] = {"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()}
     result["obstacles"] = json.loads(obstacles_file.read_text())
-    for arm in ("obstacle", "plain"):
-        run = data / f"dp3_{arm}"
-        t0 = time.perf_counter()
-        _run([py, "scripts/train.py", "--dataset", str(data / f"{arm}.zarr"), "--config", "cpu",
-              "--obs-action-pairs", str(a.pairs), "--seed", "0", "--out", str(run), "--no-progress"])  # fmt: skip
-        result[f"{arm}_train_s"] = time.perf_counter() - t0
-        for where, extra in (("with_obstacle", ["--obstacles", str(obstacles_file)]), ("without_obstacle", [])):
-            report = run / f"eval_{where}.json"
-            _run([py, "scripts/evaluate.py", "--env", a.env, "--policy", str(run / "ckpt.pt"), "--episodes",
-                  str(a.episodes), "--seed", "0", "--report", str(report), "--no-progress", *extra])  # fmt: skip
-            r = json.loads(report.read_text())
+    # The two trainings, then the four evaluations, run side by side (a training killed
+    # part-way resumes from its last checkpoint when the script is run again).
+    arms = ("obstacle", "plain")
+    t0 = time.perf_counter()
+    _run_all(
+        [[py, "scripts/train.py", "--dataset", str(data / f"{arm}.zarr"), "--config", "cpu",
+          "--obs-action-pairs", str(a.pairs), "--seed", "0", "--out", str(data / f"dp3_{arm}"), "--no-progress"]
+         for arm in arms]
+    )  # fmt: skip
+    result["train_s_both"] = time.perf_counter() - t0
+    conditions = (("with_obstacle", ["--obstacles", str(obstacles_file)]), ("without_obstacle", []))
+    _run_all(
+        [[py, "scripts/evaluate.py", "--env", a.env, "--policy", str(data / f"dp3_{arm}" / "ckpt.pt"), "--episodes",
+          str(a.episodes), "--seed", "0", "--report", str(data / f"dp3_{arm}" / f"eval_{where}.json"),
+          "--no-progress", *extra]
+         for arm in arms for where, extra in conditions]
+    )  # fmt: skip
+    for arm in arms:
+        for where, _ in conditions:
+            r = json.loads((data / f"dp3_{arm}" / f"eval_{where}.json").read_text())
             result[f"{arm}_{where}"] = {"success_rate": r["success_rate"], "obstacles": _obstacle_summary(r)}
     name = a.env.split("/")[1].split("-")[0]
     out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
