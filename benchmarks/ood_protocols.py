@@ -1,12 +1,13 @@
 """The scripted experts under the out-of-distribution evaluation protocols: a baseline for DP3's figures.
 
-Per task, the expert (which reads the simulator's state, so it adapts to any pose) on
+Per task, the scripted expert (it plans its waypoints from the simulator's state at reset, so
+it adapts to any initial pose, yawed included, but not to an object moved mid-episode) on
 ``--episodes`` evaluation configurations (seed 0): as planned, with every object turned by
 each yaw offset (``YawOffsets``, offsets the task's objects can physically take), and with
 the object moved twice per episode to a neighbouring spot (``Disturbances(2)``, 5 spots,
-5 cm). What it says: which part of a learned policy's drop under a protocol the protocol
-itself causes (an expert failure is a scene the task cannot recover from, e.g. a cube
-knocked out of reach).
+5 cm). What it says: whether a protocol's scenes are solvable from their start (yaw), and
+how a policy that does not look again fares under disturbance — the floor a closed-loop
+policy trained with ADR should beat.
 
 Usage: python benchmarks/ood_protocols.py [--episodes 20]
 """
@@ -68,11 +69,13 @@ def main() -> int:
             f"{r['disturbances']['mean_applied']:.2f} |"
         )
     body = (
-        f"The scripted expert (it reads the simulator's state) on {args.episodes} evaluation configurations "
+        "The scripted expert (waypoints planned from the simulator's state at reset: it adapts to any start "
+        f"pose but is blind to a displacement mid-episode) on {args.episodes} evaluation configurations "
         "(seed 0) per column: as planned; every object turned by each offset about world z "
         "(`--yaw-offsets`, offsets within the objects' yaw_limit); the object moved twice per episode by 5 cm "
-        "to one of 5 spots at seeded moments in 10-60 % of the episode (`--disturb 2`). The baseline a "
-        f"policy's figure under a protocol is read against. Load (1 min) {load:.1f} at the start.\n\n"
+        "to one of 5 spots at seeded moments in 10-60 % of the episode (`--disturb 2`; an episode that "
+        "succeeds before a planned moment is not disturbed then). The open-loop floor a policy under a protocol "
+        f"is read against. Load (1 min) {load:.1f} at the start.\n\n"
         + "\n".join(lines)
         + f"\n\n(`{out / 'experts.json'}`)"
     )
