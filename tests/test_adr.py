@@ -218,3 +218,21 @@ def test_times_outside_the_reach_are_refused(pick_source):
     adr = adr_config_from_table({"disturbances": 1, "times": [500]})
     with pytest.raises(GenerationError, match=r"adr.times\[0\] = 500 is outside the reach"):
         _adr_demos(pick_source, 1, adr)
+
+
+def test_reapproach_from_below_rises_before_it_moves_over():
+    from demogen_gym.generation.adr import _reapproach
+
+    held = np.array([0.1, 0.5, 0.02, 0, 1, 0, 0, -1.0])
+    goal = np.array([0.14, 0.47, 0.08, 0, 1, 0, 0, -1.0])
+    path = _reapproach(held, goal, speed=0.01)
+    low = path[:, 2] < goal[2] - 1e-6
+    assert low.any()
+    np.testing.assert_allclose(path[low, :2], np.broadcast_to(held[:2], (low.sum(), 2)))  # straight up
+    full = np.vstack([held, path, goal])
+    assert np.linalg.norm(np.diff(full[:, :3], axis=0), axis=1).max() <= 0.01 + 1e-9
+    assert not np.allclose(path[-1, :3], goal[:3]) and (path[:, 7] == -1.0).all()
+    # From above the goal, one straight interpolation.
+    above = _reapproach(goal, held * [1, 1, 0, 1, 1, 1, 1, 1] + [0, 0, 0.05, 0, 0, 0, 0, 0], speed=0.01)
+    steps = np.diff(above[:, :3], axis=0)
+    np.testing.assert_allclose(steps, np.broadcast_to(steps[0], steps.shape), atol=1e-12)
