@@ -42,3 +42,33 @@ def test_evaluate_workers_without_ray_say_install_the_extra(capsys, monkeypatch)
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails as when it is not installed
     assert main(["--env", ENV, "--policy", "expert", "--episodes", "1", "--workers", "2", "--no-progress"]) == 2
     assert capsys.readouterr().err.strip() == f"error: {INSTALL_RAY}"
+
+
+def test_an_episode_of_a_stochastic_policy_does_not_depend_on_the_episodes_run_before_it():
+    """What makes a split among workers safe: each episode reseeds the policy with its own seed."""
+    from demogen_gym.evaluation import _EpisodeRunner, _make_kwargs, plan_episodes
+
+    kwargs = _make_kwargs({}, 4, ())
+    runner = _EpisodeRunner(ENV, kwargs, "random", 0, None, ())
+    try:
+        plan = plan_episodes(runner.base, 3, seed=0, grid=None)
+        actions = []
+        sample = runner.act.action_space.sample
+
+        def logged():
+            actions.append(a := sample())
+            return a
+
+        runner.act.action_space.sample = logged
+        runner.run(plan[2])  # alone, first
+        alone = list(actions)
+        actions.clear()
+        for ep in plan:  # after the other two
+            runner.run(ep)
+        after = actions[-len(alone) :]
+    finally:
+        runner.close()
+    assert len(alone) == 4 and len(actions) == 12
+    for a, b in zip(alone, after, strict=True):
+        assert (a == b).all()
+    assert not (actions[0] == actions[4]).all()  # other episodes, other actions
