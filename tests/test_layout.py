@@ -340,3 +340,13 @@ def test_grasp_readers_follow_the_layout(generated, pick_cube, dexterous):
     arm_ep, dex_ep = load_dataset(pick_cube).episode(0), load_dataset(dexterous).episode(0)
     frames = key_frames(arm_ep, 6)
     assert len(frames) > 2 and key_frames(dex_ep, 6, HAND) == frames
+
+
+def test_generate_command_keeps_the_layouts(dexterous, tmp_path):
+    from demogen_gym.generation.cli import main
+
+    out = tmp_path / "generated.zarr"
+    assert main(["--source", str(dexterous), "--n", "3", "--seed", "0", "--out", str(out)]) == 0
+    ds = load_dataset(out)
+    assert ds.num_episodes == 3 and ds.info.action_layout == HAND and ds.info.agent_pos_layout == HAND
+    assert ds.data[keys.DATA_ACTION].shape[1] == ds.data[keys.DATA_AGENT_POS].shape[1] == 31
