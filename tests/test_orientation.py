@@ -183,3 +183,38 @@ def test_robosuite_lift_places_a_cube_turned_out_of_its_range():
         assert abs(cube.yaw_of(info[keys.OBJECT_POSES]["cube"][3:]) - np.radians(135)) < 1e-6
     finally:
         env.close()
+
+
+def test_pick_cube_expert_turns_the_hand_with_the_cube():
+    from demogen_gym.policies import make_expert
+    from demogen_gym.policies.pick_cube import grasp_quat
+    from demogen_gym.pose import TOP_DOWN_QUAT, quat_angle
+
+    assert grasp_quat(np.array([1.0, 0, 0, 0])) == TOP_DOWN_QUAT
+    # A cube at 100 deg is the cube at 10 deg: the hand turns 10 deg, not 100.
+    assert abs(np.degrees(quat_angle(grasp_quat(yaw_quat(np.radians(100))), TOP_DOWN_QUAT)) - 10) < 1e-6
+    env = gym.make("DemoGen/PickCube-v0")
+    try:
+        expert, limit, base = make_expert(env), env.spec.max_episode_steps, env.unwrapped
+        base.render_observations = False  # the expert reads the privileged state only
+        cube = base.workspace.range_of("cube")
+        # The unturned hand lifts a turned cube too (the closing fingers square it), so what
+        # is checked is the hand's turn when the fingers close: the cube's, folded into 45 deg
+        # (the arm is still up to ~10 deg off then: the mocap weld overshoots the turn).
+        for yaw, turn in ((40, 40), (100, 10), (-135, 45)):
+            pose = cube.pose(*cube.center, np.radians(yaw))
+            obs, info = base.reset(seed=0, options={keys.OPT_OBJECT_POSES: {"cube": pose}, keys.OPT_CHECK_RANGE: False})
+            expert.reset()
+            at_close = None
+            for _ in range(limit):
+                action = expert(obs)
+                if at_close is None and action[7] > 0:
+                    np.testing.assert_allclose(action[3:7], grasp_quat(pose[3:]), atol=1e-6)
+                    at_close = float(np.degrees(quat_angle(base.ee_pose()[3:], TOP_DOWN_QUAT)))
+                obs, _, terminated, _, info = base.step(action)
+                if terminated:
+                    break
+            assert info[keys.IS_SUCCESS], yaw
+            assert abs(at_close - turn) < 12.0, (yaw, at_close)
+    finally:
+        env.close()
