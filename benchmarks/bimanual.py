@@ -11,7 +11,7 @@ over the generation range, replayed open-loop by ``validate.py``'s library call;
 
 Usage: python benchmarks/bimanual.py [--seeds 50] [--workspace evaluation generation]
        python benchmarks/bimanual.py --picture docs/images/bimanual_basket.png
-       python benchmarks/bimanual.py --generate 50 --workdir DIR
+       python benchmarks/bimanual.py --generate 50 --workdir DIR [--draw-generated]
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from demogen_gym.policies import make_expert  # noqa: E402
 
 ENV_ID = "DemoGen/BimanualBasket-v0"
 OUT = Path(__file__).parent / "results" / "bimanual" / "expert.json"
+GENERATED_PICTURE = Path(__file__).parents[1] / "docs" / "images" / "bimanual_generated.png"
 
 
 def run(workspace: str, seeds: range) -> dict:
@@ -194,6 +195,61 @@ def generation(n: int, workdir: Path, seed: int = 0) -> None:
     write_section("Bimanual generation", f"python benchmarks/bimanual.py --generate {n} --workdir DIR", "\n".join(body))
 
 
+def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
+    """Top view of both arms' EE paths (source and generated) and one generated demo's clouds.
+
+    Reads what ``--generate`` left in ``workdir`` and its ``generation.json`` (which
+    episodes failed).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.layout import BIMANUAL
+
+    result = json.loads(OUT.with_name("generation.json").read_text())
+    failed = set(result["failed_episodes"])
+    src, gen = load_dataset(workdir / "source.zarr").episode(0), load_dataset(workdir / "generated.zarr")
+    fig = plt.figure(figsize=(15, 5))
+    ax = fig.add_subplot(1, 4, 1)
+    for i in range(min(shown, gen.num_episodes)):
+        ep = gen.episode(i)
+        colour = "tab:red" if i in failed else "tab:green"
+        for arm, style in (("left", "-"), ("right", "--")):
+            xy = ep.action[:, BIMANUAL.pose_part(arm).position][:, :2]
+            ax.plot(xy[:, 1], xy[:, 0], style, color=colour, lw=0.8, alpha=0.7)
+        for k, marker in ((0, "s"), (1, "o")):
+            ax.plot(ep.initial_object_poses[k, 1], ep.initial_object_poses[k, 0], marker, color=colour, ms=4)
+    for arm, style in (("left", "-"), ("right", "--")):
+        xy = src.action[:, BIMANUAL.pose_part(arm).position][:, :2]
+        ax.plot(xy[:, 1], xy[:, 0], style, color="black", lw=1.8)
+    ax.set_xlabel("y (m)"), ax.set_ylabel("x (m)"), ax.invert_xaxis(), ax.set_aspect("equal")
+    ax.set_title(
+        f"EE paths from above (left arm solid, right dashed)\nblack: source; green/red: generated ok/failed; "
+        f"■ basket ● item ({min(shown, gen.num_episodes)} of {gen.num_episodes})",
+        fontsize=8,
+    )
+    ep = gen.episode(0)
+    colours = np.array([[0.55, 0.55, 0.55], [0.35, 0.2, 0.1], [0.95, 0.7, 0.0]])
+    for j, t in enumerate((0, ep.length // 3, ep.length - 1)):
+        a3 = fig.add_subplot(1, 4, j + 2, projection="3d")
+        pts = ep.point_cloud[t]
+        # A synthetic frame keeps its source frame's slots: that frame's labels colour it.
+        a3.scatter(*pts[:, :3].T, c=colours[src.point_labels[t]], s=2)
+        a3.view_init(elev=35, azim=20)
+        a3.set_xlim(-0.4, 0.4), a3.set_ylim(-0.45, 0.45), a3.set_zlim(0.8, 1.15)
+        a3.set_title(f"generated demo 0, synthetic cloud, frame {t}", fontsize=8)
+    fig.suptitle(
+        f"{ENV_ID}: {result['demos']} demos from one source, {result['successes']}/{result['demos']} succeed open-loop"
+    )
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    print(f"picture -> {out}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
@@ -201,12 +257,19 @@ def main() -> None:
     parser.add_argument("--picture", type=Path, help="draw one expert episode to this PNG (no success run)")
     parser.add_argument("--generate", type=int, metavar="N", help="measure bimanual generation with N demos")
     parser.add_argument("--workdir", type=Path, default=Path("outputs/bimanual"), help="datasets of --generate")
+    parser.add_argument(
+        "--draw-generated", action="store_true", help="only redraw the generated-demos picture from --workdir"
+    )
     args = parser.parse_args()
+    if args.draw_generated:
+        generated_picture(args.workdir, GENERATED_PICTURE)
+        return
     if args.picture is not None:
         picture(args.picture)
         return
     if args.generate is not None:
         generation(args.generate, args.workdir)
+        generated_picture(args.workdir, GENERATED_PICTURE)
         return
     seeds = range(args.seeds)
     results = {w: run(w, seeds) for w in args.workspace}

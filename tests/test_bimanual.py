@@ -262,6 +262,32 @@ def test_bimanual_generation_refuses_a_single_arm_source_in_one_line(bimanual_so
         parse_bimanual(source, labels[:, :10])
 
 
+def test_generate_cli_takes_the_bimanual_path(bimanual_source, tmp_path, capsys):
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
+    from demogen_gym.generation.cli import main as generate_main
+
+    path, source, labels = bimanual_source
+    out = tmp_path / "generated.zarr"
+    assert generate_main(["--source", str(path), "--n", "2", "--mode", "random", "--seed", "0", "--out", str(out)]) == 0
+    ds = load_dataset(out)
+    assert ds.info.action_layout == ds.info.agent_pos_layout == BIMANUAL and ds.num_episodes == 2
+    parsed = parse_bimanual(source, labels)
+    for i in range(2):
+        ep = ds.episode(i)
+        demo = generate_bimanual_one(parsed, ds.meta[keys.META_TARGET_OBJECT_POSES][i])
+        np.testing.assert_array_equal(ep.action, demo.actions)
+        np.testing.assert_array_equal(ep.point_cloud, demo.point_clouds)
+    # Single-arm options are refused in one line, naming them.
+    config = tmp_path / "gen.toml"
+    config.write_text("settle_steps = 3\n")
+    capsys.readouterr()
+    argv = ["--source", str(path), "--n", "1", "--config", str(config), "--out", str(tmp_path / "x.zarr")]
+    assert generate_main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "settle_steps" in err[0] and "bimanual" in err[0], err
+
+
 @pytest.mark.slow
 def test_generated_demos_succeed_open_loop_in_the_simulator(bimanual_source, tmp_path):
     from demogen_gym.dataset import DemoWriter, load_dataset

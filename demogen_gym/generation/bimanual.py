@@ -34,8 +34,9 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,12 +45,24 @@ from scipy.spatial.transform import Rotation
 
 from demogen_gym.generation.action_adaptation import object_transforms
 from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse_source, synthesize_observations
-from demogen_gym.generation.parsing import parse_segments
+from demogen_gym.generation.parsing import describe_segments, parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
+from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.layout import SINGLE_ARM, Layout
 from demogen_gym.pose import canonical_quat, matrix_to_quat, pose_to_matrix
 
-__all__ = ["ArmParse", "BimanualParse", "parse_bimanual", "generate_bimanual_one", "generate_bimanual", "ARM_NAMES"]
+if TYPE_CHECKING:
+    from demogen_gym.dataset import DemoDataset
+
+__all__ = [
+    "ARM_NAMES",
+    "ArmParse",
+    "BimanualGenerator",
+    "BimanualParse",
+    "generate_bimanual",
+    "generate_bimanual_one",
+    "parse_bimanual",
+]
 
 ARM_NAMES = ("left", "right")
 """The arms a bimanual layout must have."""
@@ -342,3 +355,67 @@ def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> Generated
 def generate_bimanual(parsed: BimanualParse, targets: ArrayLike) -> list[GeneratedDemo]:
     """:func:`generate_bimanual_one` for each configuration of ``targets`` ``(M, K, 7)``."""
     return [generate_bimanual_one(parsed, t) for t in np.asarray(targets, np.float64)]
+
+
+@dataclass(frozen=True)
+class BimanualGenerator:
+    """``generate.py``'s path for a two-arm source dataset: parses once, yields demos in target order.
+
+    Attributes:
+        parsed: one :class:`BimanualParse` per source episode.
+    """
+
+    parsed: tuple[BimanualParse, ...]
+
+    CONFIG_KEYS = ("parse_threshold",)
+    """The generation config keys this path reads (the others are the single-arm core's)."""
+
+    @classmethod
+    def from_dataset(cls, ds: DemoDataset, config: Mapping[str, Any] | None = None) -> BimanualGenerator:
+        """Parse every episode of a two-arm source dataset (with its per-frame point labels).
+
+        Raises:
+            GenerationError: a config key this path does not read (named), a dataset without
+                per-frame labels, or a source the parse cannot split.
+        """
+        from demogen_gym import keys
+        from demogen_gym.generation.dataset_io import source_from_dataset
+
+        config = dict(config or {})
+        unsupported = sorted(set(config) - set(cls.CONFIG_KEYS))
+        if unsupported:
+            raise GenerationError(
+                f"bimanual generation reads only {list(cls.CONFIG_KEYS)} of the config; "
+                f"remove {unsupported} (single-arm options)"
+            )
+        threshold = config.get("parse_threshold", ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.06))
+        if isinstance(threshold, bool) or not isinstance(threshold, int | float) or not threshold > 0:
+            raise GenerationError(
+                f"bimanual generation: parse_threshold must be one positive distance (m), got {threshold!r}"
+            )
+        parsed = []
+        for i in range(ds.num_episodes):
+            labels = ds.episode(i).point_labels
+            if labels is None:
+                raise GenerationError(
+                    f"{ds.path}: episode {i} has no per-frame point labels (data/{keys.POINT_LABELS}), "
+                    "which bimanual generation needs to split the clouds between the arms"
+                )
+            parsed.append(parse_bimanual(source_from_dataset(ds, i), labels, float(threshold)))
+        return cls(tuple(parsed))
+
+    def describe(self) -> str:
+        """The parse of each source, arm by arm."""
+        lines = []
+        for p in self.parsed:
+            for arm in p.arms:
+                lines.append(f"parse of source episode {p.source.index}, {arm.arm} arm:")
+                lines.append(describe_segments(arm.segments, arm.view.object_names))
+        return "\n".join(lines)
+
+    def demos(self, targets: ArrayLike, start: int = 0) -> Iterator[GeneratedDemo]:
+        """The demos of ``targets[start:]``, each from the source nearest its configuration."""
+        targets = np.asarray(targets, np.float64)
+        poses = [p.source.object_poses for p in self.parsed]
+        for target in targets[start:]:
+            yield generate_bimanual_one(self.parsed[nearest_source(target, poses)], target)

@@ -261,7 +261,15 @@ def run_generation(
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
         cfg = replace(cfg, obstacles=replace(cfg.obstacles, crop=env_crop(ds.info.env_id, ds.info.env_kwargs)))
-    parsed = [parse_source(s, cfg) for s in sources]
+    bimanual = None
+    if len(ds.info.action_layout.arms) > 1:  # two arms: each adapted to its own objects (generation.bimanual)
+        from demogen_gym.generation.bimanual import BimanualGenerator
+
+        if uses_ray(workers, ray_address):
+            raise GenerationError("bimanual generation runs in one process: use --workers 1")
+        bimanual = BimanualGenerator.from_dataset(ds, args.config)
+        print(bimanual.describe())
+    parsed = [] if bimanual is not None else [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
         print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
@@ -299,10 +307,12 @@ def run_generation(
         writer = DemoWriter.create(out, info, overwrite=True, attrs={**attrs, keys.ATTR_GENERATION: identity})
     with writer:
         done = writer.num_episodes
-        labels = {p.source.index: p.source.first_frame_labels for p in parsed}
+        labels = {s.index: s.first_frame_labels for s in sources}
         bar = tqdm(total=len(targets), initial=done, desc="generate", unit="demo", disable=not progress)
         with BufferedCommits(writer, every=commit_every, seconds=commit_seconds) as commits:
-            if uses_ray(workers, ray_address):
+            if bimanual is not None:
+                _write_demos(bimanual.demos(targets, start=done), done, labels, commits, bar)
+            elif uses_ray(workers, ray_address):
                 chunks = [
                     (lo, min(lo + BATCH_TARGETS, len(targets))) for lo in range(done, len(targets), BATCH_TARGETS)
                 ]
