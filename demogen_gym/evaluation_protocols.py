@@ -324,8 +324,14 @@ class Disturbances(EpisodeProtocol):
         name = names[n % len(names)]
         spot, to = self._target(env, name, self._start_spots[n])
         before = np.asarray(env.unwrapped.object_poses()[name], float)
+        refused = None
         if spot is not None:
-            env.unwrapped.move_object(name, to)
+            try:
+                env.unwrapped.move_object(name, to)
+            except WorkspaceError as err:
+                # The env refuses an unphysical move (e.g. a lifted object above the workspace):
+                # one rare disturbance must not end a long run; it is recorded as skipped, with why.
+                spot, refused = None, str(err)
         self._records.append(
             {
                 "step": step,
@@ -333,11 +339,16 @@ class Disturbances(EpisodeProtocol):
                 "spot": spot,
                 "from": np.round(before, 6).tolist(),
                 "to": np.round(to, 6).tolist() if spot is not None else None,
+                **({"refused": refused} if refused else {}),
             }
         )
 
     def episode_record(self) -> dict[str, Any]:
-        """``{"planned_steps": [...], "events": [{step, object, spot, from, to}, ...]}`` (spot None: skipped)."""
+        """``{"planned_steps": [...], "events": [{step, object, spot, from, to}, ...]}``.
+
+        A skipped disturbance has ``spot`` None: no spot fitted, or the env refused the move
+        (then ``refused`` holds its message).
+        """
         return {"planned_steps": sorted(self._steps), "events": list(self._records)}
 
     def summary(self, results: Sequence[Any]) -> dict[str, Any]:

@@ -296,3 +296,25 @@ def test_a_spot_overlapping_another_object_is_skipped(make_env):
         green = env.unwrapped.workspace.range_of("green_cube").pose(green_x, 0.60)
         env.reset(seed=0, options={keys.OPT_OBJECT_POSES: {"red_cube": red, "green_cube": green}})
         assert proto._target(env, "red_cube", 0)[0] == expected
+
+
+def test_a_move_the_env_refuses_is_recorded_as_skipped_not_raised(make_env):
+    import mujoco
+
+    env = make_env(ENV, workspace="evaluation")
+    env.reset(seed=0)
+    base = env.unwrapped
+    proto = Disturbances(1, radius=0.03)
+    proto.plan(env, [])
+    ep = EvalEpisode(0, 0, {})
+    proto.on_reset(env, ep, None)
+    step = proto.moments(0)[0][0]
+    # The cube up at 0.6 m, above the workspace's top (0.45 m): move_object refuses any pose there.
+    body = base._pose_body_ids["cube"]
+    adr = base.model.jnt_qposadr[base.model.body_jntadr[body]]
+    base.data.qpos[adr + 2] = 0.6
+    mujoco.mj_forward(base.model, base.data)
+    proto.on_step(env, ep, step, None, {})
+    (event,) = proto.episode_record()["events"]
+    assert event["spot"] is None and event["to"] is None and "top of the workspace" in event["refused"]
+    assert base.object_poses()["cube"][2] == pytest.approx(0.6)  # not moved
