@@ -256,6 +256,15 @@ def test_protocol_arguments_are_checked_against_the_env(make_env):
         evaluate(ENV, "random", 1, progress=False, protocols=[YawOffsets([1]), YawOffsets([2])])
 
 
+def test_a_protocol_keyword_that_contradicts_env_kwargs_is_refused(tmp_path):
+    path = tmp_path / "o.json"
+    path.write_text("[]")
+    with pytest.raises(ValueError, match="protocol 'obstacles' sets gym.make obstacles=.*env_kwargs has 'other.json'"):
+        evaluate(
+            ENV, "random", 1, env_kwargs={"obstacles": "other.json"}, progress=False, protocols=[ObstacleCourse(path)]
+        )
+
+
 def test_evaluate_cli_prints_success_per_yaw_offset(capsys):
     assert (
         main(
