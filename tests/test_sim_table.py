@@ -347,6 +347,8 @@ def test_report_only_writes_the_section_and_the_budget_plot_from_the_cell_files(
 def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsys, no_camera):
     forbid(monkeypatch, *HEAVY)
     argv = ["--quick", "--dry-run", "--results-dir", str(tmp_path / "r"), "--data-dir", str(tmp_path / "d")]
+    # The runs folder too: the checkout's own runs/sim_table may hold a table run's trained cells.
+    argv += ["--runs-dir", str(tmp_path / "runs")]
     assert sim_table.main([*argv, "--env", "PickCube"]) == 0
     out = capsys.readouterr().out
     assert "1 tasks x 5 settings x 3 seeds = 15 cells" in out
