@@ -166,8 +166,10 @@ def main() -> None:
         result = measure(env_id, a.n, Path(a.out_dir) / name)
         (results_dir / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
         print(json.dumps(result, indent=2))
-    for path in sorted(results_dir.glob("*.json")):
+    commands = []
+    for path in sorted(results_dir.glob("[A-Z]*[a-z].json")):  # the per-task files (not *_policies.json)
         r = json.loads(path.read_text())
+        commands.append(f"python benchmarks/obstacles.py --env {r['env_id']} --n {r['n']}")
         for arm, label in (("obstacle_augmented", "obstacle-augmented"), ("plain_demogen", "plain DemoGen")):
             s = r[arm]
             rows.append(
@@ -185,7 +187,7 @@ def main() -> None:
         "| task | data | demos | open-loop success | contacts | episodes with contacts | Chamfer (mm) | "
         "re-planned demos |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
     )
-    write_section(SECTION, f"python benchmarks/obstacles.py --env {' '.join(a.env)} --n {a.n}", body)
+    write_section(SECTION, "; ".join(commands), body)
 
 
 if __name__ == "__main__":
