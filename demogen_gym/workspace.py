@@ -140,7 +140,7 @@ class ObjectRange:
             InvalidPoseError: if the pose is not 7 finite numbers.
             WorkspaceError: naming the object, the value and the allowed range.
         """
-        p = np.asarray(pose, dtype=np.float64).reshape(-1)
+        p = np.array(pose, dtype=np.float64).reshape(-1)  # a copy: the caller's array is not normalised in place
         if p.shape != (POSE_DIM,) or not np.all(np.isfinite(p)):
             raise InvalidPoseError(
                 f"object {self.name!r}: pose must be 7 finite numbers [x, y, z, qw, qx, qy, qz], "

@@ -62,3 +62,10 @@ def test_impossible_workspace_fails_clearly():
     tight = Workspace((ObjectRange("a", (0, 0), (0, 0), 0.0), ObjectRange("b", (0, 0), (0, 0), 0.0)), max_tries=5)
     with pytest.raises(WorkspaceError, match="no non-overlapping placement"):
         tight.sample(np.random.default_rng(0))
+
+
+def test_validate_leaves_the_callers_pose_untouched():
+    # The returned pose has a unit quaternion; the array passed in keeps what the caller wrote.
+    pose = np.array([0.0, 0.7, 0.02, 2.0, 0.0, 0.0, 0.0])
+    out = ObjectRange("cube", (0.0, 0.7), (0.2, 0.2), z=0.02).validate(pose)
+    assert pose[3] == 2.0 and out[3] == 1.0
