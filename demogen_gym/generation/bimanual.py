@@ -67,7 +67,7 @@ __all__ = [
 ARM_NAMES = ("left", "right")
 """The arms a bimanual layout must have."""
 RELEASE_THRESHOLD = 0.05
-"""EE-to-release-spot distance (m) of a placing skill."""
+"""How far (m) from where it let go the EE is still in the placing skill."""
 
 
 @dataclass(frozen=True)
@@ -142,8 +142,9 @@ def parse_bimanual(
     Args:
         source: a source demo of a two-arm layout.
         point_labels: ``(T, N)`` the source's per-frame point labels (k for object k-1, 0 robot).
-        threshold: EE-to-object distance (m, nearest first-frame point) of a grasping skill.
-        release_threshold: EE-to-release-spot distance (m) of a placing skill.
+        threshold: a grasping skill is the frames around the gripper's closing while the EE
+            stays within this distance (m) of where it closed.
+        release_threshold: the same around its opening, for the placing skill.
         lag: the arms' tracking lag for synthesis; None fits each arm's response.
 
     Raises:
@@ -196,7 +197,7 @@ def _arm_view(
     cols_a = _arm_columns(source.action_layout, arm)
     cols_p = _arm_columns(source.agent_pos_layout, arm)
     actions, agent_pos = source.actions[:, cols_a], source.agent_pos[:, cols_p]
-    closed = actions[:, 7] > 0
+    closed = SINGLE_ARM.closed(actions)
     # The arm's slots per frame, padded to a fixed M by repeating them (synthesis moves copies alike).
     own = [np.flatnonzero(point_arm[t] == index) for t in range(t_len)]
     counts = np.array([len(o) for o in own])
