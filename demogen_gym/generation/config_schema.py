@@ -84,6 +84,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
 }
 """Per key: a check and what is allowed (the message)."""
 
+
 def _fail(key: str, value: Any, allowed: str) -> ConfigError:
     return ConfigError(f"{key} must be {allowed}, got {value!r}")
 
