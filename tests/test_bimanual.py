@@ -305,3 +305,28 @@ def test_generated_demos_succeed_open_loop_in_the_simulator(bimanual_source, tmp
             writer.append(episode_from_generated(generate_bimanual_one(parsed, t), source.first_frame_labels, seed=i))
     report = validate_dataset(out, progress=False)
     assert report["successes"] == 3, report["per_episode"]
+
+
+@pytest.mark.slow
+def test_dp3_trains_on_generated_16d_demos_and_acts_in_the_env(bimanual_source, tmp_path):
+    """train.py and evaluate.py on the 16-D layout: a tiny DP3 run end to end (no success asked)."""
+    import json
+
+    import torch
+
+    from demogen_gym.evaluation import main as evaluate_main
+    from demogen_gym.generation.cli import main as generate_main
+    from demogen_gym.training import main as train_main
+
+    path, _, _ = bimanual_source
+    generated, run = tmp_path / "generated.zarr", tmp_path / "run"
+    assert generate_main(["--source", str(path), "--n", "4", "--seed", "0", "--out", str(generated)]) == 0
+    train = ["--dataset", str(generated), "--config", "cpu", "--obs-action-pairs", "256", "--out", str(run)]
+    assert train_main([*train, "--no-progress"]) == 0
+    config = torch.load(run / "ckpt.pt", map_location="cpu", weights_only=False)["config"]
+    assert config["action_dim"] == config["agent_pos_dim"] == BIMANUAL_DIM  # sized from the dataset's layout
+    report = tmp_path / "report.json"
+    argv = ["--env", ENV_ID, "--policy", str(run / "ckpt.pt"), "--episodes", "1", "--report", str(report)]
+    assert evaluate_main([*argv, "--no-progress", "--max-episode-steps", "20"]) == 0
+    result = json.loads(report.read_text())
+    assert result["env_id"] == ENV_ID and result["episodes"] == 1 and len(result["results"]) == 1
