@@ -12,6 +12,11 @@ over the generation range, replayed open-loop by ``validate.py``'s library call;
 Usage: python benchmarks/bimanual.py [--seeds 50] [--workspace evaluation generation]
        python benchmarks/bimanual.py --picture docs/images/bimanual_basket.png
        python benchmarks/bimanual.py --generate 50 --workdir DIR [--draw-generated]
+       python benchmarks/bimanual.py --policies --workdir DIR [--pairs 10000] [--episodes 10]
+
+``--policies`` (after ``--generate``, same ``--workdir``) trains DP3 (cpu preset) for the same
+budget on the one source and on the generated demos, and evaluates both on the evaluation
+range ("Bimanual policies" section, ``results/bimanual/policies.json``).
 """
 
 from __future__ import annotations
@@ -250,6 +255,49 @@ def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
     print(f"picture -> {out}")
 
 
+def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0) -> None:
+    """DP3 from the one source vs from its generated demos, same budget, evaluated in the sim."""
+    from demogen_gym.evaluation import evaluate
+    from demogen_gym.training import main as train_main
+
+    rows, results = [], {}
+    for name, data in (("1 source", "source.zarr"), ("DemoGen (1 source -> generated)", "generated.zarr")):
+        run = workdir / f"dp3_{data.split('.')[0]}"
+        t0 = time.perf_counter()
+        argv = ["--dataset", str(workdir / data), "--config", "cpu", "--obs-action-pairs", str(pairs)]
+        if train_main([*argv, "--seed", str(seed), "--out", str(run), "--no-progress"]) != 0:
+            raise SystemExit(f"training on {data} failed")
+        train_s = time.perf_counter() - t0
+        report = evaluate(ENV_ID, str(run / "ckpt.pt"), episodes, seed=seed, progress=False)
+        results[name] = {
+            "dataset": data,
+            "success_rate": report.success_rate,
+            "episodes": episodes,
+            "train_seconds": round(train_s, 1),
+            "eval_seconds": round(report.seconds, 1),
+        }
+        rows.append(
+            f"| {name} | {100 * report.success_rate:.0f} % of {episodes} | {train_s:.0f} | {report.seconds:.0f} |"
+        )
+        print(rows[-1], flush=True)
+    OUT.with_name("policies.json").write_text(
+        json.dumps({"env_id": ENV_ID, "machine": machine(), "pairs": pairs, "results": results}, indent=2) + "\n"
+    )
+    body = [
+        f"DP3 (cpu preset, {pairs} obs-action pairs each, seed {seed}) on the seed-0 source alone and on the "
+        f"demos `--generate` made from it; evaluated on {episodes} configurations of the evaluation range. "
+        "A quick CPU budget: a first comparison, not the paper's training.",
+        "",
+        "| training data | success | train (s) | eval (s) |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        "Figures in `benchmarks/results/bimanual/policies.json`.",
+    ]
+    command = f"python benchmarks/bimanual.py --policies --workdir DIR --pairs {pairs} --episodes {episodes}"
+    write_section("Bimanual policies", command, "\n".join(body))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=50)
@@ -260,7 +308,13 @@ def main() -> None:
     parser.add_argument(
         "--draw-generated", action="store_true", help="only redraw the generated-demos picture from --workdir"
     )
+    parser.add_argument("--policies", action="store_true", help="DP3 from the source vs from the generated demos")
+    parser.add_argument("--pairs", type=int, default=10000, help="--policies: training budget per policy")
+    parser.add_argument("--episodes", type=int, default=10, help="--policies: evaluation episodes per policy")
     args = parser.parse_args()
+    if args.policies:
+        policies(args.workdir, args.pairs, args.episodes)
+        return
     if args.draw_generated:
         generated_picture(args.workdir, GENERATED_PICTURE)
         return
