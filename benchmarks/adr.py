@@ -144,8 +144,12 @@ def validity(tasks: list[str], n: int, work: Path) -> dict[str, Any]:
     return result
 
 
-def policy(task: str, n: int, budget: int, episodes: int, work: Path) -> dict[str, Any]:
-    """DP3 on plain DemoGen vs DemoGen + ADR data, evaluated with ``--disturb 2`` and without."""
+def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_only: bool = False) -> dict[str, Any]:
+    """DP3 on plain DemoGen vs DemoGen + ADR data, evaluated with ``--disturb 2`` and without.
+
+    With ``report_only`` nothing runs: the JSON and the section are rewritten from the reports
+    a finished run left in ``work``.
+    """
     log = work / f"policy_{task}.log"
     source = _source(task, work, log)
     kept: dict[str, Path] = {}
@@ -174,16 +178,25 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path) -> dict[st
         args += ["--seed", "0", "--report", str(report), "--device", "cpu", "--no-progress"]
         if disturb:
             args += ["--disturb", str(disturb)]
-        _run(args, work / f"eval_{task}_{setting}_d{disturb}.log")
+        if not report_only:
+            _run(args, work / f"eval_{task}_{setting}_d{disturb}.log")
         r = json.loads(report.read_text())
         return {"success_rate": r["success_rate"], "episodes": r["episodes"], "protocols": r.get("protocols", {})}
 
     settings = ("demogen", "adr")
-    with ThreadPoolExecutor(2) as pool:  # one process per setting: the two CPU cores
-        list(pool.map(prepare, settings))
-        runs = dict(zip(settings, pool.map(train, settings), strict=True))
-        jobs = {(s, d): pool.submit(evaluate, s, runs[s]["ckpt"], d) for s in settings for d in (2, 0)}
-        evals = {key: job.result() for key, job in jobs.items()}
+    if report_only:
+        stored = json.loads((RESULTS_DIR / f"policy_{task}.json").read_text())
+        for setting in settings:
+            report = json.loads((work / f"{task}_{setting}_{n}.report.json").read_text())
+            data_rows[setting] = {"generated": report["episodes"], "kept": report["successes"]}
+        runs = {s: {"ckpt": "", "train_s": stored["train_s"][s]} for s in settings}
+        evals = {(s, d): evaluate(s, "", d) for s in settings for d in (2, 0)}
+    else:
+        with ThreadPoolExecutor(2) as pool:  # one process per setting: the two CPU cores
+            list(pool.map(prepare, settings))
+            runs = dict(zip(settings, pool.map(train, settings), strict=True))
+            jobs = {(s, d): pool.submit(evaluate, s, runs[s]["ckpt"], d) for s in settings for d in (2, 0)}
+            evals = {key: job.result() for key, job in jobs.items()}
     result = {
         "task": task,
         "n": n,
@@ -193,7 +206,7 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path) -> dict[st
         "data": data_rows,
         "train_s": {s: runs[s]["train_s"] for s in settings},
         "success_rate": {s: {f"disturb_{d}": evals[(s, d)]["success_rate"] for d in (2, 0)} for s in settings},
-        "disturbance_protocol": evals[("adr", 2)]["protocols"].get("disturbances"),
+        "disturbance_protocol": {s: evals[(s, 2)]["protocols"].get("disturbances") for s in settings},
     }
     _write(f"policy_{task}.json", result)
     sr = result["success_rate"]
@@ -202,15 +215,28 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path) -> dict[st
         f"{n} DemoGen demos from one source, plain or with ADR (`[adr]` = `{json.dumps(ADR)}`), only the ones that "
         f"succeed open-loop kept; {episodes} evaluation episodes (seed 0) with `evaluate.py --disturb 2` and without.",
         "",
-        "| data | demos kept | success, --disturb 2 | success, no disturbance |",
-        "|---|---|---|---|",
+        "| data | demos kept | success, --disturb 2 | of which both disturbances applied | success, no disturbance |",
+        "|---|---|---|---|---|",
     ]
     for s, label in (("demogen", "DemoGen"), ("adr", "DemoGen + ADR")):
-        d = data_rows[s]
+        d, proto = data_rows[s], result["disturbance_protocol"][s] or {}
+        full = proto.get("fully_disturbed_episodes", 0)
+        wins = round(full * (proto.get("success_rate_fully_disturbed") or 0.0))
         lines.append(
             f"| {label} | {d['kept']}/{d['generated']} | {100 * sr[s]['disturb_2']:.0f} % | "
-            f"{100 * sr[s]['disturb_0']:.0f} % |"
+            f"{wins}/{full} succeed | {100 * sr[s]['disturb_0']:.0f} % |"
         )
+    gain = 100 * (sr["adr"]["disturb_2"] - sr["demogen"]["disturb_2"])
+    loss = 100 * (sr["demogen"]["disturb_0"] - sr["adr"]["disturb_0"])
+    lines += [
+        "",
+        f"Goals: ADR >= 30 points higher under disturbance: {'met' if gain >= 30 else 'missed'} ({gain:+.0f} points); "
+        f"no loss without disturbance: {'met' if loss <= 0 else 'missed'} ({-loss:+.0f} points). One training seed, "
+        f"{episodes} episodes each (a success rate's standard error is up to "
+        f"{100 * (0.25 / episodes) ** 0.5:.0f} points). The protocol moves the cube at steps drawn in 10-60 % of "
+        "the episode limit, also while it is held; ADR demos are disturbed only from the approach's start to the "
+        "grasp.",
+    ]
     command = f"python benchmarks/adr.py policy --task {task} --n {n} --budget {budget} --episodes {episodes}"
     if WRITE:
         write_section(f"Disturbance resistance (ADR): DP3 on {task}", command, "\n".join(lines))
@@ -295,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=300)
     p.add_argument("--budget", type=int, default=30_000)
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--report-only", action="store_true", help="rewrite the JSON and section from a finished run")
     g = sub.add_parser("picture", help="docs/images/adr_pick_cube.png: one ADR demo, displacements marked")
     g.add_argument("--task", choices=sorted(TASKS), default="PickCube")
     g.add_argument("--out", default=str(ROOT / "docs" / "images" / "adr_pick_cube.png"))
@@ -312,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.stage == "validity":
         out = validity(a.tasks, a.n, work)
     else:
-        out = policy(a.task, a.n, a.budget, a.episodes, work)
+        out = policy(a.task, a.n, a.budget, a.episodes, work, a.report_only)
     print(json.dumps(out, indent=1))
     return 0
 
