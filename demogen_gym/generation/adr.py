@@ -80,8 +80,8 @@ class AdrConfig:
         window: ``(lo, hi)`` fractions of the approach (then of each re-approach) within
             which a disturbance frame is drawn uniformly.
         hold_steps: frames the EE holds still after each disturbance before re-approaching.
-        workspace: the range displaced poses must stay in (the dataset's generation range);
-            None checks only the overlap with other objects.
+        workspace: the range displaced poses must stay in, clear of the other objects (the
+            dataset's generation range; ``generate.py`` sets it); None accepts any spot.
     """
 
     disturbances: int = 1
@@ -205,12 +205,8 @@ def _displace(
         new = target.copy()
         new[obj, :2] += dist * np.array([np.cos(angle), np.sin(angle)])
         poses = dict(zip(names, new, strict=True))
-        if cfg.workspace is None:
-            if all(
-                np.linalg.norm(new[obj, :2] - new[j, :2]) > 1e-3 for j in range(len(new)) if j != obj
-            ):  # no range known: only keep objects apart
-                return new
-            continue
+        if cfg.workspace is None:  # no range known (library use without a dataset): any spot
+            return new
         try:
             cfg.workspace.validate(poses)
         except WorkspaceError:
