@@ -162,15 +162,24 @@ def pipeline(n: int, workdir: Path, png: Path | None) -> None:
     print(body)
 
 
-def policy(pairs: int, workdir: Path, episodes: int = 20) -> None:
-    """DP3 from the one source vs from its DemoGen demos: train each, evaluate each; write the figures."""
-    settings = {"1 source": workdir / "source.zarr", "DemoGen (1 source)": workdir / "generated_ok.zarr"}
+def policy(pairs: int, workdir: Path, episodes: int = 20, only: str | None = None) -> None:
+    """DP3 from the one source vs from its DemoGen demos: train each, evaluate each; write the figures.
+
+    ``only`` (``"source"`` or ``"demogen"``) trains just that setting. The default 30k-pair run
+    writes ``policy.json`` and the "Adroit relocate DP3" section; another budget or setting
+    its own file and section, named by both.
+    """
+    named = {"source": ("1 source", "source.zarr"), "demogen": ("DemoGen (1 source)", "generated_ok.zarr")}
+    settings = {name: workdir / file for key, (name, file) in named.items() if only in (None, key)}
+    suffix = "" if pairs == 30000 and only is None else f"_{pairs}" + (f"_{only}" if only else "")
+    out = POLICY_OUT.with_name(f"policy{suffix}.json")
+    section = "Adroit relocate DP3" + (f" ({pairs} pairs{', ' + only + ' only' if only else ''})" if suffix else "")
     missing = [str(p) for p in settings.values() if not p.exists()]
     if missing:
         raise SystemExit(f"run --pipeline with --workdir {workdir} first: missing {missing}")
     rows, figures = [], {"env_id": AdroitRelocate.env_id, "pairs": pairs, "episodes": episodes, "settings": {}}
     for i, (name, data) in enumerate(settings.items()):
-        run = workdir / f"dp3_{i}"
+        run = workdir / f"dp3_{i}{suffix}"
         t0 = time.perf_counter()
         _run("train.py", "--dataset", str(data), "--config", "cpu", "--obs-action-pairs", str(pairs), "--seed", "0",
              "--out", str(run), "--no-progress")  # fmt: skip
@@ -185,20 +194,21 @@ def policy(pairs: int, workdir: Path, episodes: int = 20) -> None:
         rows.append(
             f"| {name} | {round(rate * episodes)}/{episodes} ({100 * rate:.0f} %) | {t1 - t0:.0f} | {t2 - t1:.0f} |"
         )
-        POLICY_OUT.write_text(json.dumps(figures, indent=2))
+        out.write_text(json.dumps(figures, indent=2))
     body = "\n".join(
         [
             f"DP3 (`--config cpu`, seed 0, {pairs} obs-action pairs) on `{AdroitRelocate.env_id}`, trained on the one "
             "source demo or on the DemoGen demos generated from it that succeed open-loop, evaluated with "
             f"`scripts/evaluate.py` on {episodes} fixed evaluation-range configurations (seed 0). One training "
-            f"seed: a quick CPU check, not the paper's protocol. Figures in `{POLICY_OUT.relative_to(ROOT)}`.",
+            f"seed: a quick CPU check, not the paper's protocol. Figures in `{out.relative_to(ROOT)}`.",
             "",
             "| training data | success | train (s) | evaluate (s) |",
             "|---|---|---|---|",
             *rows,
         ]
     )
-    write_section("Adroit relocate DP3", f"python benchmarks/adroit.py --policy {pairs} --workdir DIR", body)
+    command = f"python benchmarks/adroit.py --policy {pairs} --workdir DIR" + (f" --only {only}" if only else "")
+    write_section(section, command, body)
     print(body)
 
 
@@ -209,11 +219,12 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, default=None, help="where the pipeline's datasets go (a temp dir)")
     parser.add_argument("--png", type=Path, default=None, help="picture of the source and generated demos")
     parser.add_argument("--policy", type=int, default=None, metavar="PAIRS", help="DP3: 1 source vs DemoGen")
+    parser.add_argument("--only", choices=("source", "demogen"), default=None, help="with --policy: one setting")
     args = parser.parse_args()
     if args.policy is not None:
         if args.workdir is None:
             parser.error("--policy needs the --workdir of a --pipeline run")
-        policy(args.policy, args.workdir)
+        policy(args.policy, args.workdir, only=args.only)
         return
     if args.pipeline is not None:
         if args.workdir is None:
