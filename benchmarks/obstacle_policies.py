@@ -2,14 +2,17 @@
 
 Takes the two datasets ``benchmarks/obstacles.py`` writes for a task (``obstacle.zarr``: motions
 planned around the obstacle, its points fused into the clouds; ``plain.zarr``: the same targets,
-plain DemoGen), trains DP3 on each (``scripts/train.py``, preset ``cpu``, the same obs-action
+plain DemoGen), trains DP3 on each and on both together (``mixed``: a policy that has seen the
+scene with and without the obstacle) (``scripts/train.py``, preset ``cpu``, the same obs-action
 pair budget and seed) and evaluates both policies on the same evaluation configurations
 (``scripts/evaluate.py --episodes E --seed 0``) with the obstacle in the simulation
 (``--obstacles``: success, and contacts of the robot or an object with it) and without it.
 Writes ``benchmarks/results/obstacles/<task>_policies.json`` and a section of RESULTS.md.
 
 Usage: python benchmarks/obstacle_policies.py --data-dir /tmp/demogen_obstacles/PickCube [--pairs 30000]
-    [--episodes 20] [--env DemoGen/PickCube-v0]
+    [--episodes 20] [--env DemoGen/PickCube-v0] [--arms obstacle plain mixed]
+
+``--arms`` runs only those settings and keeps the other settings' figures already in the JSON.
 """
 
 from __future__ import annotations
@@ -29,6 +32,14 @@ from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 
 SECTION = "Obstacle augmentation: DP3 with and without the obstacle"
+ARMS = ("obstacle", "plain", "mixed")
+"""Training data per setting: the obstacle-augmented demos, the plain ones, both together."""
+ARM_DATA = {"obstacle": ("obstacle",), "plain": ("plain",), "mixed": ("obstacle", "plain")}
+ARM_LABELS = {
+    "obstacle": "obstacle-augmented DemoGen",
+    "plain": "plain DemoGen",
+    "mixed": "both together (200 demos)",
+}
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -53,23 +64,30 @@ def main() -> None:
     parser.add_argument("--env", default="DemoGen/PickCube-v0")
     parser.add_argument("--pairs", type=int, default=30_000, help="training budget (obs-action pairs)")
     parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS), help="settings to (re)run")
     a = parser.parse_args()
     data = Path(a.data_dir)
     py = sys.executable
     obstacles_file = data / "obstacles.json"
     obstacles_file.write_text(json.dumps(load_dataset(data / "obstacle.zarr").attrs[keys.ATTR_OBSTACLES]))
-    result: dict[str, Any] = {"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()}
+    name = a.env.split("/")[1].split("-")[0]
+    out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
+    result: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
+    if result and (result.get("env_id"), result.get("pairs"), result.get("episodes")) != (a.env, a.pairs, a.episodes):
+        result = {}  # another protocol: the earlier settings' figures are not comparable
+    result.update({"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()})
     result["obstacles"] = json.loads(obstacles_file.read_text())
     # The two trainings, then the four evaluations, run side by side (a training killed
     # part-way resumes from its last checkpoint when the script is run again).
-    arms = ("obstacle", "plain")
+    arms = tuple(a.arms)
     t0 = time.perf_counter()
     _run_all(
-        [[py, "scripts/train.py", "--dataset", str(data / f"{arm}.zarr"), "--config", "cpu",
+        [[py, "scripts/train.py", *[x for d in ARM_DATA[arm] for x in ("--dataset", str(data / f"{d}.zarr"))],
+          "--config", "cpu",
           "--obs-action-pairs", str(a.pairs), "--seed", "0", "--out", str(data / f"dp3_{arm}"), "--no-progress"]
          for arm in arms]
     )  # fmt: skip
-    result["train_s_both"] = time.perf_counter() - t0
+    result[f"train_s_{'_'.join(arms)}"] = time.perf_counter() - t0
     conditions = (("with_obstacle", ["--obstacles", str(obstacles_file)]), ("without_obstacle", []))
     _run_all(
         [[py, "scripts/evaluate.py", "--env", a.env, "--policy", str(data / f"dp3_{arm}" / "ckpt.pt"), "--episodes",
@@ -81,12 +99,13 @@ def main() -> None:
         for where, _ in conditions:
             r = json.loads((data / f"dp3_{arm}" / f"eval_{where}.json").read_text())
             result[f"{arm}_{where}"] = {"success_rate": r["success_rate"], "obstacles": _obstacle_summary(r)}
-    name = a.env.split("/")[1].split("-")[0]
-    out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
     rows = []
-    for arm, label in (("obstacle", "obstacle-augmented DemoGen"), ("plain", "plain DemoGen")):
+    for arm in ARMS:
+        if f"{arm}_with_obstacle" not in result:
+            continue
+        label = ARM_LABELS[arm]
         w, wo = result[f"{arm}_with_obstacle"], result[f"{arm}_without_obstacle"]
         o = w["obstacles"] or {}
         rows.append(
@@ -95,7 +114,8 @@ def main() -> None:
         )
     body = (
         f"{a.env}, DP3 preset `cpu`, {a.pairs} obs-action pairs, training seed 0, on the two 100-demo datasets of "
-        f"the section above; {a.episodes} evaluation episodes (configuration seed 0) per column. Avoided: episodes "
+        f"the section above (and on both together); {a.episodes} evaluation episodes (configuration seed 0) per "
+        "column. Avoided: episodes "
         "without any contact of the robot or an object with the obstacle (the paper: 22/25). One training seed: a "
         "first reading, not a table.\n\n| training data | success, obstacle present | avoided | success without "
         "contact | success, obstacle absent |\n|---|---|---|---|---|\n" + "\n".join(rows)
