@@ -204,9 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1 per try)")
     parser.add_argument("--out", required=True, help="output .zarr path")
     parser.add_argument("--max-tries", type=int, default=None, help="give up after this many episodes (3x --episodes)")
-    parser.add_argument(
-        "--env-kwargs", default="{}", help='JSON dict for gym.make, e.g. \'{"ranges": "generation"}\''
-    )
+    parser.add_argument("--env-kwargs", default="{}", help='JSON dict for gym.make, e.g. \'{"ranges": "generation"}\'')
     parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
     parser.add_argument("--png", default=None, help="also save a picture of the first episode here")
     args = parser.parse_args(argv)
