@@ -255,7 +255,7 @@ def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
     print(f"picture -> {out}")
 
 
-def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0) -> None:
+def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0, warmup: int | None = None) -> None:
     """DP3 from the one source vs from its generated demos, same budget, evaluated in the sim."""
     from demogen_gym.evaluation import evaluate
     from demogen_gym.training import main as train_main
@@ -265,6 +265,8 @@ def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0) -> None:
         run = workdir / f"dp3_{data.split('.')[0]}"
         t0 = time.perf_counter()
         argv = ["--dataset", str(workdir / data), "--config", "cpu", "--obs-action-pairs", str(pairs)]
+        if warmup is not None:  # a short budget would otherwise end inside the preset's 500-step warm-up
+            argv += ["--set", f"lr_warmup_steps={warmup}"]
         if train_main([*argv, "--seed", str(seed), "--out", str(run), "--no-progress"]) != 0:
             raise SystemExit(f"training on {data} failed")
         train_s = time.perf_counter() - t0
@@ -284,7 +286,8 @@ def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0) -> None:
         json.dumps({"env_id": ENV_ID, "machine": machine(), "pairs": pairs, "results": results}, indent=2) + "\n"
     )
     body = [
-        f"DP3 (cpu preset, {pairs} obs-action pairs each, seed {seed}) on the seed-0 source alone and on the "
+        f"DP3 (cpu preset{'' if warmup is None else f', {warmup}-step warm-up'}, {pairs} obs-action pairs each, "
+        f"seed {seed}) on the seed-0 source alone and on the "
         f"demos `--generate` made from it; evaluated on {episodes} configurations of the evaluation range. "
         "A quick CPU budget: a first comparison, not the paper's training.",
         "",
@@ -295,6 +298,7 @@ def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0) -> None:
         "Figures in `benchmarks/results/bimanual/policies.json`.",
     ]
     command = f"python benchmarks/bimanual.py --policies --workdir DIR --pairs {pairs} --episodes {episodes}"
+    command += "" if warmup is None else f" --warmup {warmup}"
     write_section("Bimanual policies", command, "\n".join(body))
 
 
@@ -311,9 +315,10 @@ def main() -> None:
     parser.add_argument("--policies", action="store_true", help="DP3 from the source vs from the generated demos")
     parser.add_argument("--pairs", type=int, default=10000, help="--policies: training budget per policy")
     parser.add_argument("--episodes", type=int, default=10, help="--policies: evaluation episodes per policy")
+    parser.add_argument("--warmup", type=int, help="--policies: DP3 lr warm-up steps (the preset's by default)")
     args = parser.parse_args()
     if args.policies:
-        policies(args.workdir, args.pairs, args.episodes)
+        policies(args.workdir, args.pairs, args.episodes, warmup=args.warmup)
         return
     if args.draw_generated:
         generated_picture(args.workdir, GENERATED_PICTURE)
