@@ -147,3 +147,22 @@ def test_missing_backend_is_one_line_at_make() -> None:
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1, proc.stdout
     assert "install the robosuite extra: pip install demogen-gym[robosuite]" in lines[0]
+
+
+@pytest.mark.parametrize("env_id", ["DemoGen/AdroitRelocate-v0", "DemoGen/BimanualBasket-v0"])
+def test_make_task_env_builds_the_own_entry_point_tasks(env_id):
+    # sim_recording and the other library paths build unwrapped envs through make_task_env:
+    # it must give the env gym.make wraps, on the range asked for, for every backend.
+    pytest.importorskip("robosuite" if "Bimanual" in env_id else "gymnasium_robotics")
+    from demogen_gym.envs.factory import make_task_env
+
+    env = make_task_env(env_id, ranges="generation")
+    made = gym.make(env_id, ranges="generation")
+    try:
+        assert type(env) is type(made.unwrapped) and env.range_name == "generation"
+        assert env.workspace.to_list() == made.unwrapped.workspace.to_list()
+        with pytest.raises(ValueError, match="takes no obstacles"):
+            make_task_env(env_id, obstacles=[{"type": "box", "centre": [0, 0.6, 0.05], "size": [0.02, 0.02, 0.02]}])
+    finally:
+        env.close()
+        made.close()

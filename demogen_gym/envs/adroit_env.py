@@ -460,21 +460,11 @@ def make_adroit_env(
     Raises:
         DependencyNotInstalled: gymnasium-robotics is not installed (one line naming the extra).
     """
-    from demogen_gym.envs.factory import camera_spec, point_cloud_stack
-    from demogen_gym.envs.registry import require_backend
+    from demogen_gym.envs.factory import make_task_env, point_cloud_stack
 
-    require_backend(task)
     if task != AdroitRelocate.env_id:
         raise ValueError(f"make_adroit_env builds {AdroitRelocate.env_id!r}, got task={task!r}")
-    env = AdroitRelocateEnv(
-        AdroitRelocate(),
-        ranges=ranges,
-        workspace=workspace,
-        camera=None if camera is None else camera_spec(camera),
-        rgb=rgb,
-        labels=point_labels,
-        terminate_on_success=terminate_on_success,
-        render_mode=render_mode,
-        show_arm=show_arm,
+    env = make_task_env(
+        task, ranges, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm, workspace=workspace
     )
     return point_cloud_stack(env, num_points, crop, dbscan)

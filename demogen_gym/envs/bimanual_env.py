@@ -34,6 +34,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -51,6 +52,7 @@ from demogen_gym.envs.robosuite_env import (
     RobosuiteTask,
     _controller_config,
 )
+from demogen_gym.envs.task import range_name
 from demogen_gym.exceptions import InvalidPoseError
 from demogen_gym.layout import BIMANUAL, Layout
 from demogen_gym.pointcloud import Bounds
@@ -316,7 +318,7 @@ class BimanualBasketEnv(MujocoTaskEnv):
 
     Args:
         task: the task record (a :class:`BimanualBasket`).
-        workspace: ``"evaluation"`` (default) or ``"generation"`` object ranges.
+        ranges: ``"evaluation"`` (default) or ``"generation"`` object ranges.
         camera: the depth camera (the task's by default).
         rgb: also render colour.
         labels: also render per-pixel object labels.
@@ -342,7 +344,7 @@ class BimanualBasketEnv(MujocoTaskEnv):
     def __init__(
         self,
         task: BimanualBasket | None = None,
-        workspace: str = "evaluation",
+        ranges: str | None = None,
         camera: CameraSpec | None = None,
         rgb: bool = False,
         labels: bool = False,
@@ -352,13 +354,21 @@ class BimanualBasketEnv(MujocoTaskEnv):
         kp: float = 300.0,
         ik_iterations: int = 20,
         show_arm: bool = False,
+        workspace: str | None = None,
     ) -> None:
         self.metadata = {**self.metadata, "render_fps": control_freq}
         self._control_freq = control_freq
         self._kp = kp
         self._ik_iterations = ik_iterations
         super().__init__(
-            task or BimanualBasket(), workspace, camera, rgb, labels, terminate_on_success, render_mode, show_arm
+            task or BimanualBasket(),
+            range_name(ranges, workspace),
+            camera,
+            rgb,
+            labels,
+            terminate_on_success,
+            render_mode,
+            show_arm,
         )
 
     # --- construction ------------------------------------------------------------------
@@ -560,7 +570,7 @@ class BimanualBasketEnv(MujocoTaskEnv):
 
 
 def make_bimanual_env(
-    workspace: str = "evaluation",
+    ranges: str | None = None,
     num_points: int = 512,
     rgb: bool = False,
     point_labels: bool = False,
@@ -570,7 +580,8 @@ def make_bimanual_env(
     terminate_on_success: bool = True,
     render_mode: str | None = None,
     show_arm: bool = False,
-) -> BimanualBasketEnv:
+    workspace: str | None = None,
+) -> gym.Env:
     """Entry point of ``DemoGen/BimanualBasket-v0``: the task env plus the point-cloud stack.
 
     The keywords are those of :func:`~demogen_gym.envs.factory.make_env` (obstacles aside).
@@ -578,17 +589,17 @@ def make_bimanual_env(
     Raises:
         DependencyNotInstalled: robosuite or mink is not installed.
     """
-    from demogen_gym.envs.factory import camera_spec, point_cloud_stack
-    from demogen_gym.envs.registry import require_backend
+    from demogen_gym.envs.factory import make_task_env, point_cloud_stack
 
-    require_backend(BimanualBasket.env_id)
-    env = BimanualBasketEnv(
+    env = make_task_env(
+        BimanualBasket.env_id,
+        ranges,
+        camera,
+        rgb,
+        point_labels,
+        terminate_on_success,
+        render_mode,
+        show_arm,
         workspace=workspace,
-        camera=None if camera is None else camera_spec(camera),
-        rgb=rgb,
-        labels=point_labels,
-        terminate_on_success=terminate_on_success,
-        render_mode=render_mode,
-        show_arm=show_arm,
     )
     return point_cloud_stack(env, num_points, crop, dbscan)

@@ -51,7 +51,7 @@ def make_task_env(
     obstacles: str | Sequence[Mapping[str, Any]] | None = None,
     workspace: str | None = None,
 ) -> gym.Env:
-    """The unwrapped task env of ``env_id`` (raw depth observations), MetaWorld or robosuite.
+    """The unwrapped task env of ``env_id`` (raw depth observations), of whichever backend.
 
     The keywords are :func:`make_env`'s.
 
@@ -60,7 +60,27 @@ def make_task_env(
     """
     # Before any simulator import: a missing backend is one DependencyNotInstalled line.
     require_backend(env_id)
-    if env_id in ENVS and ENVS[env_id].backend == "robosuite":
+    backend = ENVS[env_id].backend if env_id in ENVS else None
+    if backend in ("gymnasium_robotics", "robosuite_bimanual"):
+        # The dexterous and two-arm tasks: one task each, no obstacle geoms (yet).
+        if obstacles is not None:
+            raise ValueError(f"{env_id} takes no obstacles= (only the MetaWorld and single-arm robosuite tasks do)")
+        common = {
+            "camera": None if camera is None else camera_spec(camera),  # None: the task's own camera
+            "rgb": rgb,
+            "labels": labels,
+            "terminate_on_success": terminate_on_success,
+            "render_mode": render_mode,
+            "show_arm": show_arm,
+        }
+        if backend == "gymnasium_robotics":
+            from demogen_gym.envs.adroit_env import AdroitRelocateEnv
+
+            return AdroitRelocateEnv(ranges=range_name(ranges, workspace), **common)
+        from demogen_gym.envs.bimanual_env import BimanualBasketEnv
+
+        return BimanualBasketEnv(ranges=range_name(ranges, workspace), **common)
+    if backend == "robosuite":
         from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS, RobosuiteTaskEnv
 
         return RobosuiteTaskEnv(
