@@ -415,14 +415,9 @@ class AdroitRelocateEnv(MujocoTaskEnv):
         mujoco.mj_forward(self.model, self.data)
         info = self._info(clipped=clipped)
         info[keys.EE_TARGET] = np.concatenate([pos, self._target_quat])
-        success = info[keys.IS_SUCCESS]
-        terminated = self._end_step(success and self.terminate_on_success)
-        return self._observe(), float(success), terminated, False, info
+        return self._step_result(info)
 
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _close_backend(self) -> None:
         self._adroit.close()
 
     # --- helpers ------------------------------------------------------------------

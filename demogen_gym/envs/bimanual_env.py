@@ -530,14 +530,9 @@ class BimanualBasketEnv(MujocoTaskEnv):
         info = self._info(clipped=clipped)
         info[keys.EE_TARGET] = np.concatenate(targets)
         info.update(self._ik_info(results))
-        success = info[keys.IS_SUCCESS]
-        terminated = self._end_step(success and self.terminate_on_success)
-        return self._observe(), float(success), terminated, False, info
+        return self._step_result(info)
 
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _close_backend(self) -> None:
         self._rs.close()
 
     # --- helpers -------------------------------------------------------------------------------

@@ -341,6 +341,25 @@ class MujocoTaskEnv(gym.Env):
         self._gripper_command = target.gripper
         return pos, bool(np.any(pos != target.position))
 
+    def _step_result(self, info: dict[str, Any]) -> tuple[dict[str, NDArray], float, bool, bool, dict[str, Any]]:
+        """What ``step`` returns once the backend has advanced the simulation and filled ``info``.
+
+        Every backend ends its step the same way (reward 1 on success, termination at success
+        when asked, never truncated here: the TimeLimit wrapper does that).
+        """
+        success = info[keys.IS_SUCCESS]
+        terminated = self._end_step(success and self.terminate_on_success)
+        return self._observe(), float(success), terminated, False, info
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._close_backend()
+
+    def _close_backend(self) -> None:
+        """Release the backend's simulator (a hook: MetaWorld, robosuite, Adroit each close their own)."""
+
     def render(self) -> NDArray | None:
         if self._renderer is None or self.render_mode is None:
             return None

@@ -589,14 +589,9 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
         info[INFO_IK_ERROR] = result.position_error
         info[INFO_IK_ORIENTATION_ERROR] = result.orientation_error
         info[INFO_IK_REACHED] = result.reached
-        success = info[keys.IS_SUCCESS]
-        terminated = self._end_step(success and self.terminate_on_success)
-        return self._observe(), float(success), terminated, False, info
+        return self._step_result(info)
 
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+    def _close_backend(self) -> None:
         self._rs.close()
 
     # --- helpers ------------------------------------------------------------------
