@@ -35,11 +35,9 @@ gymnasium-robotics' own.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -68,7 +66,6 @@ __all__ = [
     "SUCCESS_DISTANCE",
     "AdroitRelocate",
     "AdroitRelocateEnv",
-    "make_adroit_env",
 ]
 
 BASE_JOINTS = ("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz")
@@ -432,34 +429,3 @@ class AdroitRelocateEnv(MujocoTaskEnv):
             keys.OBJECT_POSES: self.object_poses(),
             keys.ACTION_CLIPPED: clipped,
         }
-
-
-def make_adroit_env(
-    task: str = AdroitRelocate.env_id,
-    ranges: str | None = None,
-    num_points: int = 512,
-    rgb: bool = False,
-    point_labels: bool = False,
-    dbscan: bool = False,
-    crop: tuple[Sequence[float], Sequence[float]] | None = None,
-    camera: CameraSpec | Mapping[str, Any] | None = None,
-    terminate_on_success: bool = True,
-    render_mode: str | None = None,
-    show_arm: bool = False,
-    workspace: str | None = None,
-) -> gym.Env:
-    """Entry point of ``DemoGen/AdroitRelocate-v0``: the task env plus the point-cloud stack.
-
-    The keywords are :func:`~demogen_gym.envs.factory.make_env`'s (see there).
-
-    Raises:
-        DependencyNotInstalled: gymnasium-robotics is not installed (one line naming the extra).
-    """
-    from demogen_gym.envs.factory import make_task_env, point_cloud_stack
-
-    if task != AdroitRelocate.env_id:
-        raise ValueError(f"make_adroit_env builds {AdroitRelocate.env_id!r}, got task={task!r}")
-    env = make_task_env(
-        task, ranges, camera, rgb, point_labels, terminate_on_success, render_mode, show_arm, workspace=workspace
-    )
-    return point_cloud_stack(env, num_points, crop, dbscan)

@@ -30,11 +30,10 @@ from __future__ import annotations
 
 import copy
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -83,7 +82,6 @@ __all__ = [
     "GOAL_XY",
     "ITEM_HALF",
     "WALL",
-    "make_bimanual_env",
 ]
 
 ARMS: tuple[str, ...] = BIMANUAL.arms
@@ -562,39 +560,3 @@ class BimanualBasketEnv(MujocoTaskEnv):
         info[keys.INFO_IK_ORIENTATION_ERROR] = max(info[f"{a}_{keys.INFO_IK_ORIENTATION_ERROR}"] for a in ARMS)
         info[keys.INFO_IK_REACHED] = all(info[f"{a}_{keys.INFO_IK_REACHED}"] for a in ARMS)
         return info
-
-
-def make_bimanual_env(
-    ranges: str | None = None,
-    num_points: int = 512,
-    rgb: bool = False,
-    point_labels: bool = False,
-    dbscan: bool = False,
-    crop: tuple[Sequence[float], Sequence[float]] | None = None,
-    camera: CameraSpec | Mapping[str, Any] | None = None,
-    terminate_on_success: bool = True,
-    render_mode: str | None = None,
-    show_arm: bool = False,
-    workspace: str | None = None,
-) -> gym.Env:
-    """Entry point of ``DemoGen/BimanualBasket-v0``: the task env plus the point-cloud stack.
-
-    The keywords are those of :func:`~demogen_gym.envs.factory.make_env` (obstacles aside).
-
-    Raises:
-        DependencyNotInstalled: robosuite or mink is not installed.
-    """
-    from demogen_gym.envs.factory import make_task_env, point_cloud_stack
-
-    env = make_task_env(
-        BimanualBasket.env_id,
-        ranges,
-        camera,
-        rgb,
-        point_labels,
-        terminate_on_success,
-        render_mode,
-        show_arm,
-        workspace=workspace,
-    )
-    return point_cloud_stack(env, num_points, crop, dbscan)

@@ -1,6 +1,6 @@
 """Builds a registered DemoGen env: the task env plus the point-cloud wrapper stack.
 
-``gym.make("DemoGen/PickCube-v0", **kwargs)`` (and every robosuite id) calls :func:`make_env`; every
+``gym.make("DemoGen/PickCube-v0", **kwargs)`` (and every other sim id) calls :func:`make_env`; every
 keyword below can be passed through ``gym.make`` and is recorded in ``env.spec.kwargs``
 (so collected datasets can rebuild exactly the env they came from).
 """
@@ -141,7 +141,7 @@ def make_env(
     obstacles: str | Sequence[Mapping[str, Any]] | None = None,
     workspace: str | None = None,
 ) -> gym.Env:
-    """Entry point of the ``DemoGen/<Task>-v0`` ids, MetaWorld and robosuite.
+    """Entry point of the ``DemoGen/<Task>-v0`` sim ids, whatever their backend.
 
     Args:
         task: the env id of the task (set by the registration).

@@ -116,19 +116,19 @@ ENVS: dict[str, EnvEntry] = {
         _sim("RobosuiteLift", "robosuite_lift", "robosuite", 120),
         _sim("RobosuiteStack", "robosuite_stack", "robosuite", 200),
         _sim("RobosuiteNutAssembly", "robosuite_nut_assembly", "robosuite", 250),
-        # The Adroit hand (31-D actions: hand-base pose + 24 joint targets); its own entry point.
+        # The Adroit hand (31-D actions: hand-base pose + 24 joint targets); make_env builds it.
         EnvEntry(
             "DemoGen/AdroitRelocate-v0",
-            "demogen_gym.envs.adroit_env:make_adroit_env",
+            _MAKE_ENV,
             "gymnasium_robotics",
             "demogen_gym.envs.adroit_env:AdroitRelocate",
             "demogen_gym.policies.adroit_relocate:AdroitRelocateExpert",
             250,
         ),
-        # Two arms (16-D actions: left EE pose + gripper, right EE pose + gripper); its own entry point.
+        # Two arms (16-D actions: left EE pose + gripper, right EE pose + gripper); make_env builds it.
         EnvEntry(
             "DemoGen/BimanualBasket-v0",
-            "demogen_gym.envs.bimanual_env:make_bimanual_env",
+            _MAKE_ENV,
             "robosuite_bimanual",
             "demogen_gym.envs.bimanual_env:BimanualBasket",
             "demogen_gym.policies.bimanual_basket:BimanualBasketExpert",
