@@ -8,9 +8,12 @@ section of ``benchmarks/RESULTS.md``:
   (the ``[adr]`` table below), replayed open-loop in the sim with every stored disturbance
   re-created by ``move_object`` (``validate.py``): the share that succeeds;
 * ``policy``: on one task, plain DemoGen and DemoGen + ADR data from the same source (same
-  targets), each validated and only successes kept, DP3 trained on each (the ``cpu`` preset
-  of the quick table, the same budget of obs-action pairs), evaluated with
-  ``evaluate.py --disturb 2`` (the paper's protocol) and without disturbance.
+  targets; ADR disturbed up to the grasp, and ADR disturbed on through the skill, the cube
+  also taken out of the gripper: ``span = "skill"``), each validated and only successes kept,
+  DP3 trained on each (the ``cpu`` preset of the quick table, the same budget of obs-action
+  pairs), evaluated with ``evaluate.py --disturb 2`` (the paper's protocol) and without
+  disturbance. A finished training (``train_log.json`` beside its checkpoint) is reused;
+  the evaluations always run again, so every setting's figures come from one evaluation code.
 
 Example:
     python benchmarks/adr.py validity --tasks PickCube ButtonSmall --n 100
@@ -42,8 +45,17 @@ TASKS = {
     "HandlePress": "DemoGen/HandlePress-v0",
 }
 ADR = {"disturbances": 2, "radius": 0.05, "window": [0.05, 1.0], "hold_steps": 3}
-"""The ``[adr]`` table of every ADR dataset here: two displacements of 2.5-5 cm per demo, anywhere
-from the approach's start up to the grasp, each followed by a 3-step hold."""
+"""The ``[adr]`` table of the validity figures and the ``adr`` setting: two displacements of 2.5-5 cm
+per demo, anywhere from the approach's start up to the grasp, each followed by a 3-step hold."""
+ADR_TABLES = {"adr": ADR, "adr_skill": {**ADR, "span": "skill"}}
+"""The ``[adr]`` table of each ADR setting of the policy stage; ``adr_skill`` disturbs on through
+the first skill (the cube also taken out of the closed gripper, then grasped again)."""
+SETTINGS = ("demogen", "adr", "adr_skill")
+LABELS = {
+    "demogen": "DemoGen",
+    "adr": "DemoGen + ADR (up to the grasp)",
+    "adr_skill": "DemoGen + ADR (through the skill)",
+}
 QUICK_SET = ("lr_warmup_steps=50", "lr=0.001")
 """The quick table's overrides of the ``cpu`` preset (benchmarks/simtable/core.py)."""
 
@@ -66,12 +78,15 @@ def _source(task: str, work: Path, log: Path) -> Path:
     return path
 
 
-def _generate(source: Path, out: Path, n: int, adr: bool, log: Path) -> Path:
-    """``n`` demos at the seed-0 random targets; ADR ones when ``adr`` (same targets either way)."""
+def _generate(source: Path, out: Path, n: int, adr: bool | dict[str, Any], log: Path) -> Path:
+    """``n`` demos at the seed-0 random targets; ADR ones (``ADR``, or the table given) when ``adr``.
+
+    The targets are the same either way.
+    """
     args = ["scripts/generate.py", "--source", str(source), "--n", str(n), "--seed", "0", "--out", str(out)]
     if adr:
         config = out.with_suffix(".json")
-        config.write_text(json.dumps({"adr": ADR}))
+        config.write_text(json.dumps({"adr": ADR if adr is True else adr}))
         args += ["--config", str(config)]
     _run([*args, "--commit-seconds", "5"], log)
     return out
@@ -144,7 +159,15 @@ def validity(tasks: list[str], n: int, work: Path) -> dict[str, Any]:
     return result
 
 
-def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_only: bool = False) -> dict[str, Any]:
+def policy(
+    task: str,
+    n: int,
+    budget: int,
+    episodes: int,
+    work: Path,
+    report_only: bool = False,
+    settings: tuple[str, ...] = SETTINGS,
+) -> dict[str, Any]:
     """DP3 on plain DemoGen vs DemoGen + ADR data, evaluated with ``--disturb 2`` and without.
 
     With ``report_only`` nothing runs: the JSON and the section are rewritten from the reports
@@ -156,7 +179,7 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
     data_rows: dict[str, Any] = {}
 
     def prepare(setting: str) -> None:
-        data = _generate(source, work / f"{task}_{setting}_{n}.zarr", n, adr=setting == "adr", log=log)
+        data = _generate(source, work / f"{task}_{setting}_{n}.zarr", n, adr=ADR_TABLES.get(setting, False), log=log)
         keep = work / f"{task}_{setting}_{n}_ok.zarr"
         report = _validate(data, log, keep)
         kept[setting] = keep
@@ -168,6 +191,9 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
         args += ["--obs-action-pairs", str(budget), "--out", str(out), "--device", "cpu", "--no-progress"]
         for override in QUICK_SET:
             args += ["--set", override]
+        done = out / "train_log.json"
+        if done.is_file() and (out / "ckpt.pt").is_file():  # a finished training: reuse it
+            return {"ckpt": str(out / "ckpt.pt"), "train_s": float(json.loads(done.read_text()).get("seconds", 0.0))}
         t0 = time.perf_counter()
         _run(args, work / f"train_{task}_{setting}.log")
         return {"ckpt": str(out / "ckpt.pt"), "train_s": time.perf_counter() - t0}
@@ -183,7 +209,6 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
         r = json.loads(report.read_text())
         return {"success_rate": r["success_rate"], "episodes": r["episodes"], "protocols": r.get("protocols", {})}
 
-    settings = ("demogen", "adr")
     if report_only:
         stored = json.loads((RESULTS_DIR / f"policy_{task}.json").read_text())
         for setting in settings:
@@ -192,7 +217,7 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
         runs = {s: {"ckpt": "", "train_s": stored["train_s"][s]} for s in settings}
         evals = {(s, d): evaluate(s, "", d) for s in settings for d in (2, 0)}
     else:
-        with ThreadPoolExecutor(2) as pool:  # one process per setting: the two CPU cores
+        with ThreadPoolExecutor(2) as pool:  # two processes at a time: the two CPU cores
             list(pool.map(prepare, settings))
             runs = dict(zip(settings, pool.map(train, settings), strict=True))
             jobs = {(s, d): pool.submit(evaluate, s, runs[s]["ckpt"], d) for s in settings for d in (2, 0)}
@@ -202,7 +227,7 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
         "n": n,
         "budget": budget,
         "episodes": episodes,
-        "adr": ADR,
+        "adr": {s: ADR_TABLES[s] for s in settings if s in ADR_TABLES},
         "data": data_rows,
         "train_s": {s: runs[s]["train_s"] for s in settings},
         "success_rate": {s: {f"disturb_{d}": evals[(s, d)]["success_rate"] for d in (2, 0)} for s in settings},
@@ -212,13 +237,15 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
     sr = result["success_rate"]
     lines = [
         f"{task}: DP3 (`cpu` preset, overrides {', '.join(QUICK_SET)}, {budget:,} obs-action pairs, seed 0) trained on "
-        f"{n} DemoGen demos from one source, plain or with ADR (`[adr]` = `{json.dumps(ADR)}`), only the ones that "
-        f"succeed open-loop kept; {episodes} evaluation episodes (seed 0) with `evaluate.py --disturb 2` and without.",
+        f"{n} DemoGen demos from one source, plain or with ADR (`[adr]` = `{json.dumps(ADR)}`; through the skill: "
+        f'the same with `span = "skill"`), only the ones that succeed open-loop kept; {episodes} evaluation '
+        "episodes (seed 0) with `evaluate.py --disturb 2` and without.",
         "",
         "| data | demos kept | success, --disturb 2 | of which both disturbances applied | success, no disturbance |",
         "|---|---|---|---|---|",
     ]
-    for s, label in (("demogen", "DemoGen"), ("adr", "DemoGen + ADR")):
+    for s in settings:
+        label = LABELS[s]
         d, proto = data_rows[s], result["disturbance_protocol"][s] or {}
         full = proto.get("fully_disturbed_episodes", 0)
         wins = round(full * (proto.get("success_rate_fully_disturbed") or 0.0))
@@ -226,16 +253,20 @@ def policy(task: str, n: int, budget: int, episodes: int, work: Path, report_onl
             f"| {label} | {d['kept']}/{d['generated']} | {100 * sr[s]['disturb_2']:.0f} % | "
             f"{wins}/{full} succeed | {100 * sr[s]['disturb_0']:.0f} % |"
         )
-    gain = 100 * (sr["adr"]["disturb_2"] - sr["demogen"]["disturb_2"])
-    loss = 100 * (sr["demogen"]["disturb_0"] - sr["adr"]["disturb_0"])
+    goals = []
+    for s in (x for x in settings if x != "demogen" and "demogen" in settings):
+        gain = 100 * (sr[s]["disturb_2"] - sr["demogen"]["disturb_2"])
+        loss = 100 * (sr["demogen"]["disturb_0"] - sr[s]["disturb_0"])
+        goals.append(
+            f"{LABELS[s]}: >= 30 points higher under disturbance {'met' if gain >= 30 else 'missed'} "
+            f"({gain:+.0f} points), no loss without disturbance {'met' if loss <= 0 else 'missed'} "
+            f"({-loss:+.0f} points)"
+        )
     lines += [
         "",
-        f"Goals: ADR >= 30 points higher under disturbance: {'met' if gain >= 30 else 'missed'} ({gain:+.0f} points); "
-        f"no loss without disturbance: {'met' if loss <= 0 else 'missed'} ({-loss:+.0f} points). One training seed, "
-        f"{episodes} episodes each (a success rate's standard error is up to "
-        f"{100 * (0.25 / episodes) ** 0.5:.0f} points). The protocol moves the cube at steps drawn in 10-60 % of "
-        "the episode limit, also while it is held; ADR demos are disturbed only from the approach's start to the "
-        "grasp.",
+        f"Goals: {'; '.join(goals)}. One training seed, {episodes} episodes each (a success rate's standard error is "
+        f"up to {100 * (0.25 / episodes) ** 0.5:.0f} points). The protocol moves the cube at steps drawn in 10-60 % "
+        "of the episode limit, wherever it is then (on the table, in the closing gripper, lifted).",
     ]
     command = f"python benchmarks/adr.py policy --task {task} --n {n} --budget {budget} --episodes {episodes}"
     if WRITE:
@@ -322,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--budget", type=int, default=30_000)
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--report-only", action="store_true", help="rewrite the JSON and section from a finished run")
+    p.add_argument("--settings", nargs="+", choices=SETTINGS, default=list(SETTINGS), help="data settings compared")
     g = sub.add_parser("picture", help="docs/images/adr_pick_cube.png: one ADR demo, displacements marked")
     g.add_argument("--task", choices=sorted(TASKS), default="PickCube")
     g.add_argument("--out", default=str(ROOT / "docs" / "images" / "adr_pick_cube.png"))
@@ -339,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.stage == "validity":
         out = validity(a.tasks, a.n, work)
     else:
-        out = policy(a.task, a.n, a.budget, a.episodes, work, a.report_only)
+        out = policy(a.task, a.n, a.budget, a.episodes, work, a.report_only, tuple(a.settings))
     print(json.dumps(out, indent=1))
     return 0
 

@@ -157,17 +157,23 @@ def main() -> None:
     parser.add_argument("--env", nargs="+", default=["DemoGen/PickCube-v0"], choices=sorted(OBSTACLES))
     parser.add_argument("--n", type=int, default=100)
     parser.add_argument("--out-dir", default="/tmp/demogen_obstacles", help="working datasets")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the section from the result files")
     a = parser.parse_args()
     results_dir = ROOT / "benchmarks" / "results" / "obstacles"
     results_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for env_id in a.env:
+    for env_id in [] if a.report_only else a.env:
         name = env_id.split("/")[1].split("-")[0]
         result = measure(env_id, a.n, Path(a.out_dir) / name)
         (results_dir / f"{name}.json").write_text(json.dumps(result, indent=2) + "\n")
         print(json.dumps(result, indent=2))
-    commands = []
-    for path in sorted(results_dir.glob("[A-Z]*[a-z].json")):  # the per-task files (not *_policies.json)
+    write_report(results_dir)
+
+
+def write_report(results_dir: Path) -> None:
+    """The section, from every task's result file."""
+    rows, commands = [], []
+    # The per-task files only: <Task>.json, not <Task>_policies.json.
+    for path in sorted(p for p in results_dir.glob("*.json") if "_" not in p.stem):
         r = json.loads(path.read_text())
         commands.append(f"python benchmarks/obstacles.py --env {r['env_id']} --n {r['n']}")
         for arm, label in (("obstacle_augmented", "obstacle-augmented"), ("plain_demogen", "plain DemoGen")):

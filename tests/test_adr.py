@@ -236,3 +236,49 @@ def test_reapproach_from_below_rises_before_it_moves_over():
     above = _reapproach(goal, held * [1, 1, 0, 1, 1, 1, 1, 1] + [0, 0, 0.05, 0, 0, 0, 0, 0], speed=0.01)
     steps = np.diff(above[:, :3], axis=0)
     np.testing.assert_allclose(steps, np.broadcast_to(steps[0], steps.shape), atol=1e-12)
+
+
+def test_span_skill_takes_the_object_out_of_the_closed_gripper_and_grasps_again(pick_source):
+    # Frame 45 of the PickCube source's demo is past its grasp (the gripper closes ~frame 30):
+    # only span "skill" may disturb there, and the demo then lets go, rises and grasps again.
+    adr = AdrConfig(disturbances=1, radius=0.05, hold_steps=3, times=(45,), span="skill")
+    parsed, targets, plain, demos = _adr_demos(pick_source, 3, adr)
+    for target, base, demo in zip(targets, plain, demos, strict=True):
+        (f, _, *pose) = demo.disturbances[0]
+        f = int(f)
+        held = demo.actions[f - 1]
+        assert held[7] > 0, "the disturbance must find the gripper closed"
+        np.testing.assert_array_equal(demo.actions[:f], base.actions[:f])
+        for t in range(f, f + adr.hold_steps):  # holds, still closed
+            np.testing.assert_array_equal(demo.actions[t], held)
+        after = demo.actions[f + adr.hold_steps :]
+        first_close = int(np.flatnonzero(after[:, 7] > 0)[0])
+        assert first_close > 0 and (after[:first_close, 7] < 0).all()  # open from the first re-approach command
+        # From the grasp height it rises straight up before it moves over.
+        top = int(np.flatnonzero(after[:first_close, 2] >= after[:first_close, 2].max() - 1e-6)[0])
+        assert after[top, 2] > held[2] + 1e-3
+        np.testing.assert_allclose(after[:top, :2], np.broadcast_to(held[:2], (top, 2)), atol=1e-9)
+        # The new grasp is the skill adapted to the displaced cube.
+        base_close = int(np.flatnonzero(base.actions[:, 7] > 0)[0])
+        np.testing.assert_allclose(
+            after[first_close, :3] - np.asarray(pose)[:3], base.actions[base_close, :3] - target[0, :3], atol=1e-5
+        )
+    with pytest.raises(GenerationError, match=r"adr.times\[0\] = 45 is outside the reach"):
+        _adr_demos(pick_source, 1, replace(adr, span="reach"))
+
+
+def test_span_skill_demos_succeed_in_the_sim(pick_source, tmp_path):
+    out = tmp_path / "adr_skill.zarr"
+    cfg = {"adr": {"disturbances": 1, "radius": 0.05, "times": [50], "hold_steps": 3, "span": "skill"}}
+    run_generation(GenerateArgs(str(pick_source), 4, seed=0, config=cfg), out, progress=False)
+    ds = load_dataset(out)
+    rows = disturbance_rows(ds.meta, keys.META_DISTURBANCES)
+    assert all(ds.episode(i).action[int(rows[i, 1]) - 1, 7] > 0 for i in range(4))  # each out of the gripper
+    report = validate_dataset(out, chamfer_every=0, progress=False)
+    assert report["disturbed_episodes"] == 4 and report["successes"] == 4, report["per_episode"]
+
+
+def test_bad_span_is_one_line():
+    with pytest.raises(ConfigError) as caught:
+        validate_config({"adr": {"span": "lift"}})
+    assert str(caught.value) == "adr.span must be one of ['reach', 'skill'], got 'lift'"

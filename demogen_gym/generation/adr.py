@@ -14,12 +14,23 @@ configuration the object passes through:
 3. a motion interpolated (lerp + slerp) from that pose to the pose at which the demo for the
    *displaced* configuration ends its approach (the pose it settles at before the skill's
    lead-in), at the source approach's speed — rising straight up first when the EE is below
-   that pose (displaced during the skill's descent);
+   that pose (displaced during the skill's descent, or out of the closed gripper), the
+   gripper commanded as that demo's approach has it (open: a grasp the object was taken out
+   of is released as the EE rises);
 4. the rest of that demo: its settle hold, the skill's lead-in, the skill adapted to the new
    pose, and everything after it.
 
+Where a disturbance may fall is ``span``: ``"reach"`` (the default) from the approach's start
+up to the grasp (the frame the gripper closes); ``"skill"`` on through the first skill, so the
+object may also be taken out of the closed gripper, on the table or lifted, and put down on the
+table nearby: the demo then shows the EE let go, rise and grasp again. Evaluation's
+``--disturb`` moves the object at any moment, held or not (measured on PickCube: a policy
+dithering over the cube is often disturbed between its grasp and its lift), which a
+``"reach"``-only policy has never seen.
+
 Repeated disturbances (``disturbances > 1``) are drawn inside the re-approach of the
-previous one (step 3), so each finds the EE moving towards the object. Observations are
+previous one (step 3) and, with ``span = "skill"``, the skill after it, so each finds the EE
+moving towards the object or holding it. Observations are
 synthesised for the whole composed action sequence (the arm's tracking response sees the
 hold and the re-approach as the sim will) once per object configuration, and each frame
 takes the cloud of the configuration in force at it: from frame ``f`` on, the object's
@@ -54,14 +65,20 @@ from demogen_gym.workspace import Workspace
 
 __all__ = ["AdrConfig", "adr_config_from_table", "disturb_demo", "disturbance_rows", "ADR_KEYS", "DISTURBANCE_DIM"]
 
-ADR_KEYS = ("disturbances", "radius", "times", "window", "hold_steps")
+ADR_KEYS = ("disturbances", "radius", "times", "window", "hold_steps", "span")
 """The keys of the generation config's ``[adr]`` table."""
+SPANS = ("reach", "skill")
+"""Where disturbances may fall: up to the grasp, or on through the first skill (see the module docstring)."""
 DISTURBANCE_DIM = 9
 """A disturbance of one demo: ``[frame, object index, x, y, z, qw, qx, qy, qz]``."""
 _POSE = slice(0, 7)
 _MAX_TRIES = 200
 _MIN_REAPPROACH = 3
 """Fewest frames of a re-approach: even a tiny displacement is reached by a motion, not a jump."""
+_FINGER_CLEARANCE = 0.015
+"""Gap (m) beyond the object's footprint radius between the EE and an object taken out of the
+closed gripper: measured on PickCube, a cube put down 3 cm from the closed fingers (its radius
+0.03 m) caught on one and was dragged up as the EE rose, in 1 of 4 demos."""
 
 
 @dataclass(frozen=True)
@@ -74,12 +91,15 @@ class AdrConfig:
             ``[radius / 2, radius]`` and a uniform direction, within the generation range
             and clear of the other objects.
         times: the disturbance frames, one per disturbance, increasing; frame ``times[0]``
-            must fall in the undisturbed demo's approach and ``times[d]`` in the
-            re-approach after disturbance ``d - 1`` (frames of the composed demo). None
-            draws them in ``window``.
-        window: ``(lo, hi)`` fractions of the approach (then of each re-approach) within
-            which a disturbance frame is drawn uniformly.
+            must fall in the undisturbed demo's span and ``times[d]`` in the span after
+            disturbance ``d - 1`` (its re-approach, and the skill with ``span = "skill"``;
+            frames of the composed demo). None draws them in ``window``.
+        window: ``(lo, hi)`` fractions of the span (the approach, then each re-approach, up
+            to the grasp or through the skill) within which a disturbance frame is drawn
+            uniformly.
         hold_steps: frames the EE holds still after each disturbance before re-approaching.
+        span: ``"reach"``: disturbances up to the grasp; ``"skill"``: on through the first
+            skill, the object also taken out of the gripper (see the module docstring).
         workspace: the range displaced poses must stay in, clear of the other objects (the
             dataset's generation range; ``generate.py`` sets it); None accepts any spot.
     """
@@ -89,6 +109,7 @@ class AdrConfig:
     times: tuple[int, ...] | None = None
     window: tuple[float, float] = (0.2, 0.8)
     hold_steps: int = 5
+    span: str = "reach"
     workspace: Workspace | None = None
 
     def __post_init__(self) -> None:
@@ -98,6 +119,8 @@ class AdrConfig:
             raise ConfigError(f"adr.radius must be a number of metres in (0, 1), got {self.radius!r}")
         if isinstance(self.hold_steps, bool) or not isinstance(self.hold_steps, int) or self.hold_steps < 0:
             raise ConfigError(f"adr.hold_steps must be a non-negative integer, got {self.hold_steps!r}")
+        if self.span not in SPANS:
+            raise ConfigError(f"adr.span must be one of {list(SPANS)}, got {self.span!r}")
         lo, hi = _pair(self.window)
         if not 0 <= lo < hi <= 1:
             raise ConfigError(f"adr.window must be [lo, hi] with 0 <= lo < hi <= 1, got {list(self.window)}")
@@ -133,7 +156,7 @@ def adr_config_from_table(table: Mapping[str, Any], workspace: Workspace | None 
         raise ConfigError(f"unknown adr keys {unknown}; allowed: {list(ADR_KEYS)}")
     if "times" in table and "window" in table:
         raise ConfigError("adr: give either times or window, not both")
-    kwargs: dict[str, Any] = {k: table[k] for k in ("disturbances", "radius", "hold_steps") if k in table}
+    kwargs: dict[str, Any] = {k: table[k] for k in ("disturbances", "radius", "hold_steps", "span") if k in table}
     if "window" in table:
         kwargs["window"] = _pair(table["window"])
     if "times" in table:
@@ -170,12 +193,19 @@ def _reach_end(actions: NDArray[Any], skill: Segment) -> int:
     return skill.start + int(closes[0]) if len(closes) else skill.start
 
 
+def _span_end(actions: NDArray[Any], skill: Segment, span: str) -> int:
+    """The last frame a disturbance may fall on: the grasp (``"reach"``) or the skill's last frame."""
+    return _reach_end(actions, skill) if span == "reach" else max(skill.start, skill.end - 1)
+
+
 def _reapproach(held: NDArray[np.float64], goal: NDArray[np.float64], speed: float) -> NDArray[np.float64]:
     """Commands strictly between ``held`` and ``goal``: lerp + slerp at ``speed`` m per command.
 
     From below the goal's height (a disturbance during the skill's descent) the EE first rises
     straight up to it: a diagonal from there sweeps the open fingers through where the object
     was and, measured on PickCube, pushed the displaced cube away in 3 of 300 demos.
+    Everything but the pose (the gripper) is commanded as at ``goal`` from the first command
+    on: a gripper closed on the object that was taken away opens as the EE rises.
     """
     waypoints = [held[_POSE]]
     if held[2] < goal[2] - 1e-3:
@@ -190,15 +220,25 @@ def _reapproach(held: NDArray[np.float64], goal: NDArray[np.float64], speed: flo
         # which the next demo's commands start with.
         alphas = (np.arange(m) + 1) / (m + 1) if last else (np.arange(m) + 1) / m
         parts.append(interpolate_pose_vectors(a, b, alphas))
-    out = np.repeat(held[None], sum(len(p) for p in parts), axis=0)
+    out = np.repeat(goal[None], sum(len(p) for p in parts), axis=0)
     out[:, _POSE] = np.concatenate(parts)
     return out
 
 
 def _displace(
-    target: NDArray[np.float64], obj: int, names: Sequence[str], cfg: AdrConfig, rng: np.random.Generator
+    target: NDArray[np.float64],
+    obj: int,
+    names: Sequence[str],
+    cfg: AdrConfig,
+    rng: np.random.Generator,
+    clear_of: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """``target`` with object ``obj`` moved by a random x-y displacement of ``[r/2, r]``."""
+    """``target`` with object ``obj`` moved by a random x-y displacement of ``[r/2, r]``.
+
+    With ``clear_of`` (the x-y of a closed gripper the object is taken out of) and a known
+    range, the new spot also keeps the object's footprint and :data:`_FINGER_CLEARANCE` away
+    from it.
+    """
     for _ in range(_MAX_TRIES):
         angle = rng.uniform(0.0, 2 * np.pi)
         dist = rng.uniform(cfg.radius / 2, cfg.radius)
@@ -207,6 +247,10 @@ def _displace(
         poses = dict(zip(names, new, strict=True))
         if cfg.workspace is None:  # no range known (library use without a dataset): any spot
             return new
+        if clear_of is not None:
+            gap = cfg.workspace.range_of(names[obj]).radius + _FINGER_CLEARANCE
+            if np.linalg.norm(new[obj, :2] - clear_of[:2]) < gap:
+                continue
         try:
             cfg.workspace.validate(poses)
         except WorkspaceError:
@@ -214,7 +258,9 @@ def _displace(
         return new
     raise GenerationError(
         f"ADR: found no displacement of object {names[obj]!r} from {np.round(target[obj, :2], 4).tolist()} "
-        f"within radius {cfg.radius} m that stays in the generation range, in {_MAX_TRIES} tries"
+        f"within radius {cfg.radius} m that stays in the generation range"
+        + ("" if clear_of is None else " and clear of the closed gripper")
+        + f", in {_MAX_TRIES} tries"
     )
 
 
@@ -266,8 +312,9 @@ def disturb_demo(
     actions = np.asarray(demo.actions, np.float64)
     frames = np.asarray(demo.source_frame, np.int64)
     segs = list(demo.segments)
-    # A disturbance may come anywhere in the reach: from the approach's start up to the grasp.
-    lo, hi = segs[0].start, _reach_end(demo.actions, segs[si])
+    # A disturbance may come anywhere in the span: from the approach's start up to the grasp,
+    # or through the first skill.
+    lo, hi = segs[0].start, _span_end(demo.actions, segs[si], cfg.span)
     phases: list[tuple[int, NDArray[np.float64]]] = [(0, target)]
     rows = []
     current = target
@@ -277,16 +324,18 @@ def disturb_demo(
             if not lo < f <= hi:
                 raise GenerationError(
                     f"adr.times[{d}] = {f} is outside the {'reach' if d == 0 else 're-approach'} "
-                    f"frames ({lo}, {hi}] of this demo (the approach up to the grasp)"
+                    f"frames ({lo}, {hi}] of this demo (the approach up to "
+                    f"{'the grasp' if cfg.span == 'reach' else 'the end of the first skill'})"
                 )
         else:
             a = lo + int(np.floor(cfg.window[0] * (hi - lo)))
             b = lo + int(np.ceil(cfg.window[1] * (hi - lo)))
             f = min(int(rng.integers(max(a, lo + 1), max(b, lo + 1) + 1)), hi)
-        current = _displace(current, obj, source.object_names, cfg, rng)
+        held = actions[f - 1]
+        closed = held[_POSE.stop] > 0  # taken out of the closed gripper (span "skill")
+        current = _displace(current, obj, source.object_names, cfg, rng, clear_of=held[:2] if closed else None)
         nxt = make_demo(current)
         nxt_entry = _approach_end(nxt, segments, settle, lead)
-        held = actions[f - 1]
         goal = np.asarray(nxt.actions[nxt_entry], np.float64)
         reapproach = _reapproach(held, goal, speed)
         m = len(reapproach)
@@ -294,7 +343,9 @@ def disturb_demo(
         # The robot's points come from source approach frames (object at rest, gripper open,
         # to-do: the object's points follow its new pose): the held frame, or the approach's
         # last when the hold is inside the skill, then on towards where the next demo's
-        # approach ends.
+        # approach ends. A skill frame would not do: its object points sit in the gripper,
+        # where the object no longer is. So a hold with the gripper closed (span "skill")
+        # shows it open, for those hold_steps frames.
         src_held = min(int(frames[f - 1]), approach_src.end - 1)
         src_hold = np.full(cfg.hold_steps, src_held)
         src_re = np.round(np.linspace(src_held, nxt.source_frame[nxt_entry], m + 2)[1:-1]).astype(np.int64)
@@ -309,7 +360,7 @@ def disturb_demo(
         segs += [Segment(sg.kind, sg.start + shift, sg.end + shift, sg.obj) for sg in nxt.segments[1:]]
         rows.append(np.concatenate([[f, obj], current[obj]]))
         phases.append((f, current))
-        lo, hi = f + cfg.hold_steps, _reach_end(nxt.actions, nxt.segments[si]) + shift
+        lo, hi = f + cfg.hold_steps, _span_end(nxt.actions, nxt.segments[si], cfg.span) + shift
     out_segments = segs
     agent = clouds = stages = None
     for p, (start, config) in enumerate(phases):
