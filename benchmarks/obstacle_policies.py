@@ -12,7 +12,8 @@ Writes ``benchmarks/results/obstacles/<task>_policies.json`` and a section of RE
 Usage: python benchmarks/obstacle_policies.py --data-dir /tmp/demogen_obstacles/PickCube [--pairs 30000]
     [--episodes 20] [--env DemoGen/PickCube-v0] [--arms obstacle plain mixed]
 
-``--arms`` runs only those settings and keeps the other settings' figures already in the JSON.
+``--arms`` runs only those settings and keeps the other settings' figures already in the JSON;
+``--report-only`` rewrites the section from the JSON.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ ARM_DATA = {"obstacle": ("obstacle",), "plain": ("plain",), "mixed": ("obstacle"
 ARM_LABELS = {
     "obstacle": "obstacle-augmented DemoGen",
     "plain": "plain DemoGen",
-    "mixed": "both together (200 demos)",
+    "mixed": "both together",
 }
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,18 +66,23 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=30_000, help="training budget (obs-action pairs)")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS), help="settings to (re)run")
+    parser.add_argument("--report-only", action="store_true", help="rewrite the section from the JSON")
     a = parser.parse_args()
+    name = a.env.split("/")[1].split("-")[0]
+    out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
+    if a.report_only:
+        write_report(json.loads(out.read_text()))
+        return
     data = Path(a.data_dir)
     py = sys.executable
     obstacles_file = data / "obstacles.json"
     obstacles_file.write_text(json.dumps(load_dataset(data / "obstacle.zarr").attrs[keys.ATTR_OBSTACLES]))
-    name = a.env.split("/")[1].split("-")[0]
-    out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
     result: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     if result and (result.get("env_id"), result.get("pairs"), result.get("episodes")) != (a.env, a.pairs, a.episodes):
         result = {}  # another protocol: the earlier settings' figures are not comparable
     result.update({"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()})
     result["obstacles"] = json.loads(obstacles_file.read_text())
+    result["demos"] = {d: load_dataset(data / f"{d}.zarr").num_episodes for d in ("obstacle", "plain")}
     # The two trainings, then the four evaluations, run side by side (a training killed
     # part-way resumes from its last checkpoint when the script is run again).
     arms = tuple(a.arms)
@@ -101,27 +107,36 @@ def main() -> None:
             result[f"{arm}_{where}"] = {"success_rate": r["success_rate"], "obstacles": _obstacle_summary(r)}
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
+    write_report(result)
+
+
+def write_report(result: dict[str, Any]) -> None:
+    """The RESULTS section, from the JSON ``main`` writes."""
+    episodes = result["episodes"]
+    demos = result.get("demos", {"obstacle": 100, "plain": 100})  # before the key: the 100-demo run
+    n_demos = {arm: sum(demos[d] for d in ARM_DATA[arm]) for arm in ARMS}
     rows = []
     for arm in ARMS:
         if f"{arm}_with_obstacle" not in result:
             continue
-        label = ARM_LABELS[arm]
+        label = f"{ARM_LABELS[arm]} ({n_demos[arm]} demos)"
         w, wo = result[f"{arm}_with_obstacle"], result[f"{arm}_without_obstacle"]
         o = w["obstacles"] or {}
         rows.append(
-            f"| {label} | {100 * w['success_rate']:.0f} % | {o.get('avoided')}/{a.episodes} | "
+            f"| {label} | {100 * w['success_rate']:.0f} % | {o.get('avoided')}/{episodes} | "
             f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % |"
         )
     body = (
-        f"{a.env}, DP3 preset `cpu`, {a.pairs} obs-action pairs, training seed 0, on the two 100-demo datasets of "
-        f"the section above (and on both together); {a.episodes} evaluation episodes (configuration seed 0) per "
-        "column. Avoided: episodes "
+        f"{result['env_id']}, DP3 preset `cpu`, {result['pairs']} obs-action pairs, training seed 0, on the two "
+        f"datasets of the section above ({demos['obstacle']} obstacle-augmented, {demos['plain']} plain demos, and "
+        f"on both together); {episodes} evaluation episodes (configuration seed 0) per column. Avoided: episodes "
         "without any contact of the robot or an object with the obstacle (the paper: 22/25). One training seed: a "
         "first reading, not a table.\n\n| training data | success, obstacle present | avoided | success without "
         "contact | success, obstacle absent |\n|---|---|---|---|---|\n" + "\n".join(rows)
     )
-    command = f"python benchmarks/obstacle_policies.py --data-dir DIR --env {a.env} --pairs {a.pairs}"
-    write_section(SECTION, f"{command} --episodes {a.episodes}", body)
+    command = "python benchmarks/obstacle_policies.py --data-dir DIR"
+    command += f" --env {result['env_id']} --pairs {result['pairs']}"
+    write_section(SECTION, f"{command} --episodes {episodes}", body)
 
 
 if __name__ == "__main__":
