@@ -42,6 +42,9 @@ ARM_LABELS = {
     "mixed": "both together",
 }
 ROOT = Path(__file__).resolve().parents[1]
+QUICK_SET = ("lr_warmup_steps=50", "lr=0.001")
+"""The quick table's overrides of the ``cpu`` preset (benchmarks/simtable/core.py): its 500-step
+warm-up and lr 1e-4 leave a 938-step (30k-pair) run under-trained."""
 
 
 def _run_all(cmds: list[list[str]]) -> None:
@@ -80,7 +83,10 @@ def main() -> None:
     result: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     if result and (result.get("env_id"), result.get("pairs"), result.get("episodes")) != (a.env, a.pairs, a.episodes):
         result = {}  # another protocol: the earlier settings' figures are not comparable
+    if result and result.get("overrides") != list(QUICK_SET):
+        result = {}  # trained with other settings: not comparable
     result.update({"env_id": a.env, "pairs": a.pairs, "episodes": a.episodes, "commit": commit()})
+    result["overrides"] = list(QUICK_SET)
     result["obstacles"] = json.loads(obstacles_file.read_text())
     result["demos"] = {d: load_dataset(data / f"{d}.zarr").num_episodes for d in ("obstacle", "plain")}
     # The two trainings, then the four evaluations, run side by side (a training killed
@@ -89,7 +95,7 @@ def main() -> None:
     t0 = time.perf_counter()
     _run_all(
         [[py, "scripts/train.py", *[x for d in ARM_DATA[arm] for x in ("--dataset", str(data / f"{d}.zarr"))],
-          "--config", "cpu",
+          "--config", "cpu", *[x for o in QUICK_SET for x in ("--set", o)],
           "--obs-action-pairs", str(a.pairs), "--seed", "0", "--out", str(data / f"dp3_{arm}"), "--no-progress"]
          for arm in arms]
     )  # fmt: skip
@@ -127,7 +133,8 @@ def write_report(result: dict[str, Any]) -> None:
             f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % |"
         )
     body = (
-        f"{result['env_id']}, DP3 preset `cpu`, {result['pairs']} obs-action pairs, training seed 0, on the two "
+        f"{result['env_id']}, DP3 preset `cpu` (overrides {', '.join(result.get('overrides', [])) or 'none'}), "
+        f"{result['pairs']} obs-action pairs, training seed 0, on the two "
         f"datasets of the section above ({demos['obstacle']} obstacle-augmented, {demos['plain']} plain demos, and "
         f"on both together); {episodes} evaluation episodes (configuration seed 0) per column. Avoided: episodes "
         "without any contact of the robot or an object with the obstacle (the paper: 22/25). One training seed: a "
