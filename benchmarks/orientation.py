@@ -204,13 +204,28 @@ def picture(source: Path, generated: Path, out: Path, yaws_deg: tuple[float, ...
 
 
 POLICY_OUT = Path(__file__).parent / "results" / "orientation" / "dp3_yaw_offsets.json"
-POLICY_DATASETS = {"noyaw": None, "yaw45": {"object_yaw": [-45, 45]}}
-"""The two DP3 training sets: DemoGen from one PickCube source without and with yaw (+-45 deg
-holds every distinct cube: it repeats every 90)."""
 
 
-def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[float]) -> dict:
-    """PickCube: DP3 (cpu preset, the quick table's settings) on DemoGen data without vs with yaw.
+def _policy_out(env_id: str) -> Path:
+    """The JSON of the DP3 stage on one task (PickCube keeps its first file name)."""
+    name = env_id.split("/")[1].split("-")[0]
+    return POLICY_OUT if name == "PickCube" else POLICY_OUT.with_name(f"{POLICY_OUT.stem}_{name}.json")
+
+
+def policy_stage(
+    work: Path,
+    n: int,
+    pairs: int,
+    episodes: int,
+    offsets: list[float],
+    env_id: str = "DemoGen/PickCube-v0",
+    yaw: tuple[float, float] = (-45.0, 45.0),
+) -> dict:
+    """DP3 (cpu preset, the quick table's settings) on DemoGen data without vs with yaw.
+
+    On PickCube with +-45 degrees (every distinct cube) by default; ``env_id`` and ``yaw`` pick
+    another task and range (HandlePress: its toaster's +-30, where an unrotated press misses;
+    see :func:`unrotated_replay`).
 
     Each step is skipped when its output exists (a rerun resumes): the source (seed 0),
     ``n`` generated demos per set (random targets, seed 0), their open-loop successes
@@ -224,12 +239,15 @@ def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[fl
     from demogen_gym.evaluation_protocols import YawOffsets
     from demogen_gym.training import main as train_main
 
-    env_id = "DemoGen/PickCube-v0"
+    if env_id != "DemoGen/PickCube-v0":  # PickCube's files stay where its first run left them
+        work = work / env_id.split("/")[1].split("-")[0]
+        work.mkdir(parents=True, exist_ok=True)
     src = work / "src_pick.zarr"
     if not src.exists():
         collect(env_id, 1, 0, src, progress=False)
     out: dict = {"env_id": env_id, "n": n, "pairs": pairs, "episodes": episodes, "offsets": offsets, "runs": {}}
-    for name, config in POLICY_DATASETS.items():
+    datasets = {"noyaw": None, f"yaw{yaw[1]:g}": {"object_yaw": [float(yaw[0]), float(yaw[1])]}}
+    for name, config in datasets.items():
         gen, ok, run = work / f"gen_{name}.zarr", work / f"ok_{name}.zarr", work / "runs" / name
         if not gen.exists():
             run_generation(GenerateArgs(str(src), n, "random", seed=0, config=config), gen, progress=False)
@@ -267,25 +285,104 @@ def policy_stage(work: Path, n: int, pairs: int, episodes: int, offsets: list[fl
     return out
 
 
-def write_policy_section(out: dict, command: str) -> None:
-    """The JSON and the RESULTS.md section of :func:`policy_stage`."""
-    POLICY_OUT.parent.mkdir(parents=True, exist_ok=True)
-    POLICY_OUT.write_text(json.dumps(out, indent=1))
-    offs = [str(float(o)) for o in out["offsets"]]
-    lines = ["| training data | kept demos | " + " | ".join(f"yaw +{float(o):g} deg" for o in offs) + " |"]
-    lines.append("|---|---|" + "---|" * len(offs))
-    for r in out["runs"].values():
-        label = "DemoGen, no yaw" if r["object_yaw_deg"] is None else f"DemoGen, object_yaw {r['object_yaw_deg']}"
-        rates = [r["success_by_yaw_offset"].get(o) for o in offs]
-        cells = " | ".join("n/a" if v is None else f"{100 * v:.0f} %" for v in rates)
-        lines.append(f"| {label} | {r['kept_demos']} | {cells} |")
+def write_policy_section(out: dict | None, command: str) -> None:
+    """The JSON of :func:`policy_stage` (``out``; None: none new) and the RESULTS.md section from every task's."""
+    if out is not None:
+        path = _policy_out(out["env_id"])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        out["command"] = command
+        path.write_text(json.dumps(out, indent=1))
+    parts = []
+    for path in sorted(POLICY_OUT.parent.glob(f"{POLICY_OUT.stem}*.json")):
+        r_out = json.loads(path.read_text())
+        offs = [str(float(o)) for o in r_out["offsets"]]
+        lines = [f"**{r_out['env_id']}** (`{r_out.get('command', command)}`)", ""]
+        lines.append("| training data | kept demos | " + " | ".join(f"yaw {float(o):+g} deg" for o in offs) + " |")
+        lines.append("|---|---|" + "---|" * len(offs))
+        for r in r_out["runs"].values():
+            label = "DemoGen, no yaw" if r["object_yaw_deg"] is None else f"DemoGen, object_yaw {r['object_yaw_deg']}"
+            rates = [r["success_by_yaw_offset"].get(o) for o in offs]
+            cells = " | ".join("n/a" if v is None else f"{100 * v:.0f} %" for v in rates)
+            lines.append(f"| {label} | {r['kept_demos']} | {cells} |")
+        parts.append(
+            "\n".join(lines) + f"\n\n{r_out['n']} generated demos per set, {r_out['pairs']} obs-action pairs, "
+            f"{r_out['episodes']} evaluation configurations per offset."
+        )
     body = (
-        f"PickCube, one seed-0 source (yaw 0), {out['n']} generated demos per set (the open-loop successes kept), "
-        f"DP3 `cpu` preset, {out['pairs']} obs-action pairs, seed 0; `evaluate.py --yaw-offsets` on "
-        f"{out['episodes']} evaluation configurations, each object turned by the offset from its planned yaw "
-        "(the cube repeats every 90 degrees: +90 looks like 0, +135 like +45).\n\n" + "\n".join(lines)
+        "One seed-0 source per task (yaw 0), DemoGen demos generated from it without and with `object_yaw` "
+        "(the open-loop successes kept), DP3 `cpu` preset with the quick table's overrides (lr 1e-3, 50 warm-up "
+        "steps), seed 0; `evaluate.py --yaw-offsets`: each object turned by the offset from its planned yaw "
+        "(PickCube's cube repeats every 90 degrees: +90 looks like 0, +135 like +45).\n\n" + "\n\n".join(parts)
     )
-    write_section("Orientation: DP3 with and without yaw augmentation", command, body)
+    write_section("Orientation: DP3 with and without yaw augmentation", "see each task's command", body)
+
+
+REPLAY_OUT = Path(__file__).parent / "results" / "orientation" / "unrotated_replay.json"
+
+
+def unrotated_replay(env_id: str, n: int, offsets: list[float], work: Path) -> dict:
+    """Does the task need a turned skill? Unrotated DemoGen demos replayed with the object turned.
+
+    ``n`` plain DemoGen demos (no ``object_yaw``) from one seed-0 source, each replayed open-loop
+    with its first object turned about z by each offset (``check_range=False``: beyond the
+    evaluation range's yaw). Where they still succeed, the task does not need the skill turned
+    with the object, and yaw augmentation can only add variety the policy must fit.
+    """
+    import gymnasium as gym
+
+    from demogen_gym.dataset import load_dataset
+
+    name = env_id.split("/")[1].split("-")[0]
+    folder = work / "unrotated" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    src, gen = folder / "src.zarr", folder / f"gen_{n}.zarr"
+    if not src.exists():
+        collect(env_id, 1, 0, src, progress=False)
+    if not gen.exists():
+        run_generation(GenerateArgs(str(src), n, "random", seed=0), gen, progress=False)
+    ds = load_dataset(gen)
+    env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
+    env.render_observations = False
+    obj = env.object_names[0]
+    wins: dict[str, int] = {}
+    try:
+        for deg in offsets:
+            half = np.radians(deg) / 2
+            turn = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
+            won = 0
+            for i in range(ds.num_episodes):
+                ep = ds.episode(i)
+                target = np.array(ep.extras[keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]], float)
+                poses = {nm: target[k].tolist() for k, nm in enumerate(env.object_names)}
+                poses[obj] = [*target[0, :3], *quat_multiply(turn, target[0, 3:])]
+                env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses, keys.OPT_CHECK_RANGE: False})
+                won += any(env.step(a)[4][keys.IS_SUCCESS] for a in ep.action)
+            wins[f"{deg:g}"] = int(won)
+            print(f"{env_id} {obj} turned {deg:+g} deg: {won}/{ds.num_episodes} unrotated demos succeed", flush=True)
+    finally:
+        env.close()
+    return {"env_id": env_id, "object": obj, "demos": ds.num_episodes, "successes_by_offset": wins}
+
+
+def write_replay_section(rows: list[dict], command: str) -> None:
+    """The JSON (rows of other tasks kept) and the RESULTS.md section of :func:`unrotated_replay`."""
+    old = json.loads(REPLAY_OUT.read_text()) if REPLAY_OUT.exists() else {"rows": []}
+    new = {r["env_id"] for r in rows}
+    rows = [r for r in old["rows"] if r["env_id"] not in new] + rows
+    REPLAY_OUT.parent.mkdir(parents=True, exist_ok=True)
+    REPLAY_OUT.write_text(json.dumps({"rows": rows, "command": command}, indent=1))
+    lines = ["| task | object | offsets (deg): unrotated demos that succeed |", "|---|---|---|"]
+    for r in rows:
+        cells = ", ".join(f"{float(k):+g}: {v}/{r['demos']}" for k, v in r["successes_by_offset"].items())
+        lines.append(f"| {r['env_id']} | {r['object']} | {cells} |")
+    body = (
+        "Plain DemoGen demos (no `object_yaw`: the skill keeps the source's orientation) replayed open-loop with "
+        "the object turned about z by each offset. Where they succeed, the task does not need its skill turned "
+        "with the object (PickCube: the open fingers close on a turned cube and square it), so yaw augmentation "
+        "cannot add a skill the policy lacks; where they fail (HandlePress beyond +-15 deg: the handle leaves the "
+        "unturned press), it can.\n\n" + "\n".join(lines)
+    )
+    write_section("Orientation: does the task need a turned skill", command, body)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -328,12 +425,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pairs", type=int, default=30_000, help="DP3 training budget (obs-action pairs)")
     parser.add_argument("--episodes", type=int, default=20, help="evaluation configurations per yaw offset")
     parser.add_argument("--offsets", type=float, nargs="+", default=[0.0, 45.0, 90.0, 135.0])
+    parser.add_argument("--policy-env", default="DemoGen/PickCube-v0", help="the DP3 stage's task")
+    parser.add_argument(
+        "--policy-yaw", nargs=2, type=float, default=[-45.0, 45.0], metavar=("LO", "HI"), help="its object_yaw"
+    )
+    parser.add_argument(
+        "--unrotated-replay",
+        action="store_true",
+        help="replay unrotated demos with the object turned by each --offsets, per --env (instead)",
+    )
     a = parser.parse_args(argv)
+    if a.unrotated_replay:
+        rows = [unrotated_replay(e, a.n, a.offsets, Path(a.work)) for e in a.env or ["DemoGen/PickCube-v0"]]
+        if not a.no_write:
+            write_replay_section(rows, "python benchmarks/orientation.py " + " ".join(argv or sys.argv[1:]))
+        return 0
     if a.policy:
-        out = policy_stage(Path(a.work), a.n, a.pairs, a.episodes, a.offsets)
+        out = policy_stage(Path(a.work), a.n, a.pairs, a.episodes, a.offsets, a.policy_env, tuple(a.policy_yaw))
         if not a.no_write:
             command = (
-                f"python benchmarks/orientation.py --policy --n {a.n} --pairs {a.pairs} --episodes {a.episodes} "
+                f"python benchmarks/orientation.py --policy --policy-env {a.policy_env} --policy-yaw "
+                f"{' '.join(f'{y:g}' for y in a.policy_yaw)} --n {a.n} --pairs {a.pairs} --episodes {a.episodes} "
                 f"--offsets {' '.join(f'{o:g}' for o in a.offsets)}"
             )
             write_policy_section(out, command)
