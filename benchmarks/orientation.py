@@ -344,9 +344,13 @@ def unrotated_replay(env_id: str, n: int, offsets: list[float], work: Path) -> d
     env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
     env.render_observations = False
     obj = env.object_names[0]
+    lo, hi = env.workspace.range_of(obj).yaw_limit
     wins: dict[str, int] = {}
     try:
         for deg in offsets:
+            if not lo - 1e-9 <= np.radians(deg) <= hi + 1e-9:
+                print(f"{env_id}: {deg:+g} deg is beyond {obj}'s yaw_limit, skipped", flush=True)
+                continue
             half = np.radians(deg) / 2
             turn = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
             won = 0
