@@ -20,6 +20,7 @@ from demogen_gym.generation.obstacles import (
     visible_points,
 )
 from demogen_gym.generation.visibility import PinholeCamera
+from demogen_gym.pose import pose_to_matrix
 
 # A wall between PickCube's start pose (0, 0.6, 0.15) and the near half of its workspace.
 WALL = {"type": "box", "low": [-0.06, 0.45, 0.0], "high": [0.06, 0.48, 0.1]}
@@ -266,6 +267,42 @@ def test_planning_keeps_the_hand_and_the_held_cube_clear(pick_source, tmp_path):
         )
     assert worst["body"] >= 0.02 - 1e-9
     assert worst["ee"] < 0.02  # planning the EE point alone brings the fingers nearer than the clearance
+
+
+# benchmarks/obstacles.py's PickCube cylinder, and the target (demo 224 of its 300) whose first
+# plan kept the commanded hand 20.8 mm clear while the tracked left finger touched the cylinder.
+CYLINDER = [{"type": "cylinder", "centre": [0.0, 0.49, 0.07], "radius": 0.025, "height": 0.14}]
+CORNER_TARGET = [[-0.11602828796278229, 0.37494503106753235, 0.02, 1.0, 0.0, 0.0, 0.0]]
+
+
+def test_tracked_hand_keeps_half_the_clearance_through_another_plan(pick_source, monkeypatch):
+    """The arm trails its commands and cuts a plan's corners: generation re-plans until the tracked hand keeps clear."""
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation import pipeline
+    from demogen_gym.generation.dataset_io import sources_from_dataset
+    from demogen_gym.generation.motion_planning import Obstacles
+    from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source
+
+    source = sources_from_dataset(load_dataset(pick_source))[0]
+    parsed = parse_source(source, GenerationConfig())
+    obstacles = Obstacles(boxes=load_obstacles(CYLINDER), clearance=0.02)
+    config = GenerationConfig(obstacles=obstacles, seed=224)  # generate.py seeds target i's planner with seed + i
+    body = pipeline.source_body_points(source, parsed.segments, parsed.analysis.lag)
+    checked = Obstacles(boxes=obstacles.boxes, clearance=0.02, body=body)
+
+    def tracked_gap(demo):
+        return pipeline._tracked_gap(checked, demo.agent_pos, demo.segments, source)
+
+    target = np.asarray(CORNER_TARGET)
+    monkeypatch.setattr(pipeline, "_CLEARANCE_TRIES", 1)
+    first = generate_one(parsed, target, config)
+    monkeypatch.undo()
+    kept = generate_one(parsed, target, config)
+    assert tracked_gap(first) < 0.01 <= tracked_gap(kept)  # one plan: the tracked finger within 1 cm; kept: >= half
+    # Every plan keeps the commanded hand clear; the kept one is another draw.
+    for demo in (first, kept):
+        assert checked.pose_distance(pose_to_matrix(demo.actions[:, :7].astype(float))).min() >= 0.02 - 1e-9
+    assert not np.array_equal(first.actions, kept.actions)
 
 
 def test_fused_obstacle_is_in_every_frame_and_matches_the_sim(pick_source, tmp_path):

@@ -24,6 +24,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from demogen_gym.exceptions import PlanningError
 from demogen_gym.generation.action_adaptation import adapt_actions, adapt_actions_batch, batchable, object_transforms
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
 from demogen_gym.generation.motion_planning import Obstacles, source_body_points
@@ -38,7 +39,7 @@ from demogen_gym.generation.parsing import parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.generation.visibility import VISIBILITY_MODES
-from demogen_gym.pose import quat_conjugate, quat_multiply
+from demogen_gym.pose import pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = [
     "GenerationConfig",
@@ -148,30 +149,51 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
     transforms = object_transforms(source.object_poses, target)
     # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
     transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
-    adapted = adapt_actions(
-        source.actions,
-        parsed.segments,
-        transforms,
-        config.motion_length,
-        obstacles,
-        config.planning_bounds,
-        config.seed,
-        source_matrices=parsed.analysis.ee_source,
-        transform_quats=transform_quats,
-        settle=config.settle_steps,
-        lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
-        layout=source.action_layout,
-    )
-    agent, clouds, stages = synthesize_observations(
-        source,
-        parsed.analysis,
-        adapted.actions,
-        adapted.source_frame,
-        transforms,
-        adapted.matrices,
-        segments=adapted.segments,
-        camera=source.camera if config.visibility == "camera" else None,
-    )
+    best = None
+    for attempt in range(_CLEARANCE_TRIES if obstacles is not None else 1):
+        try:
+            adapted = adapt_actions(
+                source.actions,
+                parsed.segments,
+                transforms,
+                config.motion_length,
+                obstacles,
+                config.planning_bounds,
+                config.seed + _RETRY_SEED * attempt,
+                source_matrices=parsed.analysis.ee_source,
+                transform_quats=transform_quats,
+                settle=config.settle_steps,
+                lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
+                layout=source.action_layout,
+            )
+        except PlanningError:
+            if attempt == 0:
+                raise
+            continue
+        agent, clouds, stages = synthesize_observations(
+            source,
+            parsed.analysis,
+            adapted.actions,
+            adapted.source_frame,
+            transforms,
+            adapted.matrices,
+            segments=adapted.segments,
+            camera=source.camera if config.visibility == "camera" else None,
+        )
+        if obstacles is None:
+            break
+        gap = _tracked_gap(obstacles, agent, adapted.segments, source)
+        if best is None or gap > best[0]:
+            best = (gap, adapted, agent, clouds, stages)
+        if gap >= obstacles.clearance / 2:
+            break
+        # The arm trails its commands and cuts the planned path's corners (measured on
+        # PickCube: a plan 20.8 mm clear left the tracked left finger touching the cylinder,
+        # in 1 of 300 demos). A grown clearance would swallow the motions' fixed start and
+        # end poses, so another RRT-Connect draw is tried, and the plan whose tracked hand
+        # keeps farthest clear is kept.
+    if best is not None:
+        _, adapted, agent, clouds, stages = best
     if obstacles is not None and obstacles.insert_points and obstacles.boxes:
         clouds = fuse_obstacle_points(clouds, _obstacle_view(source, obstacles), source.camera)
     return GeneratedDemo(
@@ -184,6 +206,30 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
         stages=stages,
         source_frame=adapted.source_frame,
     )
+
+
+_CLEARANCE_TRIES = 4
+"""Plans per demo at most (other planner seeds) until the tracked hand keeps half the clearance."""
+_RETRY_SEED = 7919
+"""Planner seed step between those tries (a prime: no overlap with the per-motion seed offsets)."""
+
+
+def _tracked_gap(
+    obstacles: Obstacles, agent: NDArray[np.floating], segments: Sequence[Segment], source: SourceDemo
+) -> float:
+    """Smallest distance of the hand body to the obstacles over the motions, along the *tracked* EE.
+
+    ``agent`` is the synthesised proprio: the EE as the arm's tracking response predicts it
+    from the commands (the sim's EE, not the planned one). Skills are not re-planned, only
+    moved with their object, so only motion frames count.
+    """
+    frames = np.concatenate([np.arange(sg.start, sg.end) for sg in segments if sg.kind == "motion"] or [[]])
+    frames = frames.astype(np.int64)
+    if not len(frames):
+        return float("inf")
+    pose = source.agent_pos_layout.pose_parts[0].slice
+    poses = np.asarray(agent, float)[frames, pose]
+    return float(obstacles.pose_distance(pose_to_matrix(poses)).min())
 
 
 def _obstacle_view(source: SourceDemo, obstacles: Obstacles) -> NDArray[np.float32]:
