@@ -13,7 +13,10 @@ Usage: python benchmarks/obstacle_policies.py --data-dir /tmp/demogen_obstacles/
     [--episodes 20] [--env DemoGen/PickCube-v0] [--arms obstacle plain mixed]
 
 ``--arms`` runs only those settings and keeps the other settings' figures already in the JSON;
-``--report-only`` rewrites the section from the JSON.
+``--report-only`` rewrites the section from the JSON. ``--phantom`` evaluates the trained
+policies once more with the obstacle seen but not solid (its geoms rendered, their collisions
+off): a policy that succeeds then and fails without the obstacle fails on what it sees, not on
+what it meets.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.evaluation_protocols import ObstacleCourse  # noqa: E402
+from demogen_gym.generation.obstacles import ContactCounter  # noqa: E402
 
 SECTION = "Obstacle augmentation: DP3 with and without the obstacle"
 ARMS = ("obstacle", "plain", "mixed")
@@ -57,6 +62,43 @@ def _run_all(cmds: list[list[str]]) -> None:
         raise SystemExit(f"commands failed with exit codes {codes}")
 
 
+class PhantomObstacles(ObstacleCourse):
+    """The obstacles rendered in every cloud, but not solid: their geoms collide with nothing."""
+
+    name = "phantom_obstacles"
+
+    def on_reset(self, env: Any, episode: Any, obs: Any) -> None:
+        """Turn the obstacle geoms' collisions off (the model is the env's: once per episode is cheap)."""
+        super().on_reset(env, episode, obs)
+        model = env.unwrapped.model
+        ids = ContactCounter(model).geom_ids
+        model.geom_contype[ids] = 0
+        model.geom_conaffinity[ids] = 0
+
+
+def phantom(data: Path, env_id: str, episodes: int, out: Path) -> None:
+    """Evaluate every trained arm in ``data`` with the obstacle seen but not solid; add the figures to ``out``."""
+    from demogen_gym.evaluation import evaluate
+
+    result = json.loads(out.read_text())
+    for arm in ARMS:
+        ckpt = data / f"dp3_{arm}" / "ckpt.pt"
+        if not ckpt.exists():
+            continue
+        report = evaluate(
+            env_id,
+            str(ckpt),
+            episodes=episodes,
+            seed=0,
+            protocols=[PhantomObstacles(str(data / "obstacles.json"))],
+            report=data / f"dp3_{arm}" / "eval_phantom.json",
+            progress=False,
+        )
+        result[f"{arm}_phantom"] = {"success_rate": report.success_rate}
+        print(f"{arm}: obstacle seen, not solid: {100 * report.success_rate:.0f} %", flush=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+
+
 def _obstacle_summary(report: dict[str, Any]) -> dict[str, Any] | None:
     """The obstacle protocol's summary of an evaluation report (mean contacts, avoided episodes), if any."""
     return report.get("protocols", {}).get("obstacles")
@@ -70,10 +112,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--arms", nargs="+", choices=ARMS, default=list(ARMS), help="settings to (re)run")
     parser.add_argument("--report-only", action="store_true", help="rewrite the section from the JSON")
+    parser.add_argument("--phantom", action="store_true", help="evaluate the trained arms with the obstacle not solid")
     a = parser.parse_args()
     name = a.env.split("/")[1].split("-")[0]
     out = ROOT / "benchmarks" / "results" / "obstacles" / f"{name}_policies.json"
-    if a.report_only:
+    if a.phantom:
+        phantom(Path(a.data_dir), a.env, a.episodes, out)
+    if a.report_only or a.phantom:
         write_report(json.loads(out.read_text()))
         return
     data = Path(a.data_dir)
@@ -128,18 +173,23 @@ def write_report(result: dict[str, Any]) -> None:
         label = f"{ARM_LABELS[arm]} ({n_demos[arm]} demos)"
         w, wo = result[f"{arm}_with_obstacle"], result[f"{arm}_without_obstacle"]
         o = w["obstacles"] or {}
+        ph = result.get(f"{arm}_phantom")
         rows.append(
             f"| {label} | {100 * w['success_rate']:.0f} % | {o.get('avoided')}/{episodes} | "
-            f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % |"
+            f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % | "
+            + ("…" if ph is None else f"{100 * ph['success_rate']:.0f} %")
+            + " |"
         )
     body = (
         f"{result['env_id']}, DP3 preset `cpu` (overrides {', '.join(result.get('overrides', [])) or 'none'}), "
         f"{result['pairs']} obs-action pairs, training seed 0, on the two "
         f"datasets of the section above ({demos['obstacle']} obstacle-augmented, {demos['plain']} plain demos, and "
         f"on both together); {episodes} evaluation episodes (configuration seed 0) per column. Avoided: episodes "
-        "without any contact of the robot or an object with the obstacle (the paper: 22/25). One training seed: a "
-        "first reading, not a table.\n\n| training data | success, obstacle present | avoided | success without "
-        "contact | success, obstacle absent |\n|---|---|---|---|---|\n" + "\n".join(rows)
+        "without any contact of the robot or an object with the obstacle (the paper: 22/25). Seen, not solid "
+        "(`--phantom`): the obstacle rendered in the clouds, its collisions off. One training seed: a first "
+        "reading, not a table.\n\n| training data | success, obstacle present | avoided | success without "
+        "contact | success, obstacle absent | success, obstacle seen, not solid |\n|---|---|---|---|---|---|\n"
+        + "\n".join(rows)
     )
     command = "python benchmarks/obstacle_policies.py --data-dir DIR"
     command += f" --env {result['env_id']} --pairs {result['pairs']}"
