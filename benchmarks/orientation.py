@@ -314,7 +314,11 @@ def write_policy_section(out: dict | None, command: str) -> None:
         "steps), seed 0; `evaluate.py --yaw-offsets`: each object turned by the offset from its planned yaw "
         "(PickCube's cube repeats every 90 degrees: +90 looks like 0, +135 like +45).\n\n" + "\n\n".join(parts)
     )
-    write_section("Orientation: DP3 with and without yaw augmentation", "see each task's command", body)
+    write_section(
+        "Orientation: DP3 with and without yaw augmentation",
+        "python benchmarks/orientation.py --policy [--policy-env ID --policy-yaw LO HI] (each task: its command below)",
+        body,
+    )
 
 
 REPLAY_OUT = Path(__file__).parent / "results" / "orientation" / "unrotated_replay.json"
