@@ -24,9 +24,10 @@ Where a disturbance may fall is ``span``: ``"reach"`` (the default) from the app
 up to the grasp (the frame the gripper closes); ``"skill"`` on through the first skill, so the
 object may also be taken out of the closed gripper, on the table or lifted, and put down on the
 table nearby: the demo then shows the EE let go, rise and grasp again. Evaluation's
-``--disturb`` moves the object at any moment, held or not (measured on PickCube: a policy
-dithering over the cube is often disturbed between its grasp and its lift), which a
-``"reach"``-only policy has never seen.
+``--disturb`` moves the object at any moment, held or not, which a ``"reach"``-only policy
+has never seen. Measured on PickCube (DP3, quick budget, one seed; benchmarks/RESULTS.md), the
+protocol still found the cube on the table at 50 of 50 disturbances, and ``"skill"`` data
+scored below ``"reach"`` data under it (20 % vs 37 %): ``"reach"`` stays the default.
 
 Repeated disturbances (``disturbances > 1``) are drawn inside the re-approach of the
 previous one (step 3) and, with ``span = "skill"``, the skill after it, so each finds the EE
