@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from _results import write_section  # noqa: E402
+from simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
 
 RESULTS_DIR = ROOT / "benchmarks" / "results" / "adr"
 TASKS = {
@@ -56,8 +57,6 @@ LABELS = {
     "adr": "DemoGen + ADR (up to the grasp)",
     "adr_skill": "DemoGen + ADR (through the skill)",
 }
-QUICK_SET = ("lr_warmup_steps=50", "lr=0.001")
-"""The quick table's overrides of the ``cpu`` preset (benchmarks/simtable/core.py)."""
 
 
 def _run(args: list[str], log: Path) -> None:

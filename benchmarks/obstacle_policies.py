@@ -32,6 +32,7 @@ from typing import Any
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import commit, write_section  # noqa: E402
+from benchmarks.simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.evaluation_protocols import ObstacleCourse  # noqa: E402
@@ -47,9 +48,6 @@ ARM_LABELS = {
     "mixed": "both together",
 }
 ROOT = Path(__file__).resolve().parents[1]
-QUICK_SET = ("lr_warmup_steps=50", "lr=0.001")
-"""The quick table's overrides of the ``cpu`` preset (benchmarks/simtable/core.py): its 500-step
-warm-up and lr 1e-4 leave a 938-step (30k-pair) run under-trained."""
 
 
 def _run_all(cmds: list[list[str]]) -> None:

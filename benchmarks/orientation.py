@@ -26,6 +26,7 @@ import zarr
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _results import write_section  # noqa: E402
+from simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
 
 import demogen_gym  # noqa: E402,F401
 from demogen_gym import keys  # noqa: E402
@@ -257,7 +258,8 @@ def policy_stage(
             train_main(
                 [
                     *("--dataset", str(ok), "--config", "cpu", "--obs-action-pairs", str(pairs), "--seed", "0"),
-                    *("--set", "lr_warmup_steps=50", "--set", "lr=1e-3", "--out", str(run), "--no-progress"),
+                    *[x for o in QUICK_SET for x in ("--set", o)],
+                    *("--out", str(run), "--no-progress"),
                 ]
             )
         report_path = work / f"eval_{name}.json"  # what evaluate.py --report writes, reread on a rerun

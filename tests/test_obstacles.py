@@ -303,6 +303,22 @@ def test_tracked_hand_keeps_half_the_clearance_through_another_plan(pick_source,
     for demo in (first, kept):
         assert checked.pose_distance(pose_to_matrix(demo.actions[:, :7].astype(float))).min() >= 0.02 - 1e-9
     assert not np.array_equal(first.actions, kept.actions)
+    # The per-plan check predicts the proprio alone: the very values the full synthesis gives.
+    from demogen_gym.generation.action_adaptation import object_transforms
+    from demogen_gym.generation.observation_synthesis import synthesize_observations, synthesize_proprio
+    from demogen_gym.pose import quat_conjugate, quat_multiply
+
+    transforms = object_transforms(source.object_poses, target)
+    quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
+    obstacles_with_body = Obstacles(boxes=obstacles.boxes, clearance=0.02, body=body)
+    plan = pipeline._plan(parsed, transforms, quats, config, obstacles_with_body)
+    np.testing.assert_array_equal(plan.actions.astype(np.float32), kept.actions)
+    full = synthesize_observations(
+        source, parsed.analysis, plan.actions, plan.source_frame, transforms, plan.matrices, segments=plan.segments
+    )[0]
+    np.testing.assert_array_equal(
+        synthesize_proprio(source, parsed.analysis, plan.actions, plan.source_frame, plan.matrices), full
+    )
 
 
 def test_fused_obstacle_is_in_every_frame_and_matches_the_sim(pick_source, tmp_path):

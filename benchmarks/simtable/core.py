@@ -98,6 +98,8 @@ STUDY_BUDGETS = (15_000, 30_000, 60_000, 120_000)
 # the paper's budget lr 1e-4 leaves DP3 far from converged (PickCube on DemoGen data: final loss 0.0030 at
 # 1e-4, 0.0006 at 1e-3), so the quick plan trains at 1e-3.
 QUICK_OVERRIDES: dict[str, Any] = {"lr_warmup_steps": 50, "lr": 1e-3}
+QUICK_SET = tuple(f"{k}={v}" for k, v in QUICK_OVERRIDES.items())
+"""The same as ``train.py --set`` values, for the benchmarks that train through the CLI."""
 # At the quick budget DP3 needs more distinct configurations than the paper's 100 / 200 demos (PickCube, seed 0,
 # 30k pairs, 10 episodes: 93 kept demos -> 0 %, 284 -> 40 %); generation is cheap, so the quick plan makes 3x.
 QUICK_GENERATED_SCALE = 3

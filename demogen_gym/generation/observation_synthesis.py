@@ -74,6 +74,7 @@ __all__ = [
     "analyse_source",
     "estimate_tracking_lag",
     "synthesize_observations",
+    "synthesize_proprio",
     "synthesize_observations_batch",
     "segment_transforms",
     "hidden_points",
@@ -356,6 +357,42 @@ def _synthesize(
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.int8], NDArray[np.float64]]:
     """Proprio, clouds, stages and segment transforms ``(M, T', K + 1, 4, 4)`` of M demos."""
     m_len, n = actions.shape[:2]
+    agent, change = _proprio(source, analysis, actions, source_frame, action_matrices)
+    transforms = np.where(_is_identity(transforms)[..., None, None], np.eye(4), transforms)
+    seg_T = _segment_transforms(analysis, source_frame, change.reshape(m_len, n, 4, 4), transforms, segments)
+    k1 = seg_T.shape[2]
+    s = np.tile(source_frame, m_len)
+    clouds = transform_segments(source.point_clouds, s, analysis.group, seg_T.reshape(m_len * n, k1, 4, 4))
+    stages = analysis.stage[source_frame]
+    return agent.reshape(m_len, n, -1), clouds.reshape(m_len, n, *clouds.shape[1:]), stages, seg_T
+
+
+def synthesize_proprio(
+    source: SourceDemo,
+    analysis: SourceAnalysis,
+    actions: NDArray[np.float64],
+    source_frame: NDArray[np.int64],
+    action_matrices: NDArray[np.float64] | None = None,
+) -> NDArray[np.float32]:
+    """The ``agent_pos`` ``(T', D)`` of :func:`synthesize_observations` alone: the EE as the arm will track it.
+
+    For checks that need the predicted EE but not the clouds (the obstacle planner's
+    tracked-hand check), at a fraction of the cost; the same formulas, so the same values.
+    """
+    pose_part = _parts(source)[0].slice
+    mats = pose_to_matrix(actions[:, pose_part]) if action_matrices is None else action_matrices
+    return _proprio(source, analysis, actions[None], source_frame, mats[None])[0]
+
+
+def _proprio(
+    source: SourceDemo,
+    analysis: SourceAnalysis,
+    actions: NDArray[np.float64],
+    source_frame: NDArray[np.int64],
+    action_matrices: NDArray[np.float64],
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """Proprio ``(M * T', D)`` of M demos, and the robot points' change ``(M * T', 4, 4)``."""
+    m_len, n = actions.shape[:2]
     action_pose, proprio_pose, copied = _parts(source)
     POS, QUAT = proprio_pose.position, proprio_pose.quaternion  # noqa: N806 -- the pose module's names
     offset = (np.arange(m_len) * n)[:, None]
@@ -382,7 +419,6 @@ def _synthesize(
     # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
     still = _is_identity(change)
     change[still] = np.eye(4)
-    transforms = np.where(_is_identity(transforms)[..., None, None], np.eye(4), transforms)
     q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
     obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
     # The proprio's other parts (gripper opening, finger joints) are the source frame's.
@@ -390,12 +426,7 @@ def _synthesize(
     agent[:, proprio_pose.slice] = np.concatenate([obs_pos, obs_quat], 1)
     agent[:, copied] = source.agent_pos[s][:, copied]
     agent[still] = source.agent_pos[s[still]]
-
-    seg_T = _segment_transforms(analysis, source_frame, change.reshape(m_len, n, 4, 4), transforms, segments)
-    k1 = seg_T.shape[2]
-    clouds = transform_segments(source.point_clouds, s, analysis.group, seg_T.reshape(m_len * n, k1, 4, 4))
-    stages = analysis.stage[source_frame]
-    return agent.reshape(m_len, n, -1), clouds.reshape(m_len, n, *clouds.shape[1:]), stages, seg_T
+    return agent, change
 
 
 def _segment_transforms(

@@ -25,7 +25,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.exceptions import PlanningError
-from demogen_gym.generation.action_adaptation import adapt_actions, adapt_actions_batch, batchable, object_transforms
+from demogen_gym.generation.action_adaptation import (
+    AdaptedActions,
+    adapt_actions,
+    adapt_actions_batch,
+    batchable,
+    object_transforms,
+)
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
 from demogen_gym.generation.motion_planning import Obstacles, source_body_points
 from demogen_gym.generation.observation_synthesis import (
@@ -33,6 +39,7 @@ from demogen_gym.generation.observation_synthesis import (
     analyse_source,
     synthesize_observations,
     synthesize_observations_batch,
+    synthesize_proprio,
 )
 from demogen_gym.generation.obstacles import fuse_obstacle_points, visible_points
 from demogen_gym.generation.parsing import parse_segments
@@ -149,7 +156,48 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
     transforms = object_transforms(source.object_poses, target)
     # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
     transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
-    best = None
+    adapted = _plan(parsed, transforms, transform_quats, config, obstacles)
+    agent, clouds, stages = synthesize_observations(
+        source,
+        parsed.analysis,
+        adapted.actions,
+        adapted.source_frame,
+        transforms,
+        adapted.matrices,
+        segments=adapted.segments,
+        camera=source.camera if config.visibility == "camera" else None,
+    )
+    if obstacles is not None and obstacles.insert_points and obstacles.boxes:
+        clouds = fuse_obstacle_points(clouds, _obstacle_view(source, obstacles), source.camera)
+    return GeneratedDemo(
+        actions=adapted.actions.astype(np.float32),
+        agent_pos=agent,
+        point_clouds=clouds,
+        target_poses=target,
+        source_index=source.index,
+        segments=adapted.segments,
+        stages=stages,
+        source_frame=adapted.source_frame,
+    )
+
+
+def _plan(
+    parsed: ParsedSource,
+    transforms: NDArray[np.float64],
+    transform_quats: NDArray[np.float64],
+    config: GenerationConfig,
+    obstacles: Obstacles | None,
+) -> AdaptedActions:
+    """The adapted actions of one target; around obstacles, the plan whose *tracked* hand keeps clearest.
+
+    The arm trails its commands and cuts a plan's corners (measured on PickCube: a plan 20.8 mm
+    clear left the tracked left finger touching the cylinder, in 1 of 300 demos). A grown
+    clearance would swallow the motions' fixed start and end poses, so further RRT-Connect
+    draws are tried (up to :data:`_CLEARANCE_TRIES`) until the EE the synthesis predicts keeps
+    half the clearance; the clearest plan is kept. Only the proprio is predicted per plan.
+    """
+    source = parsed.source
+    best: tuple[float, AdaptedActions] | None = None
     for attempt in range(_CLEARANCE_TRIES if obstacles is not None else 1):
         try:
             adapted = adapt_actions(
@@ -170,42 +218,16 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
             if attempt == 0:
                 raise
             continue
-        agent, clouds, stages = synthesize_observations(
-            source,
-            parsed.analysis,
-            adapted.actions,
-            adapted.source_frame,
-            transforms,
-            adapted.matrices,
-            segments=adapted.segments,
-            camera=source.camera if config.visibility == "camera" else None,
-        )
         if obstacles is None:
-            break
+            return adapted
+        agent = synthesize_proprio(source, parsed.analysis, adapted.actions, adapted.source_frame, adapted.matrices)
         gap = _tracked_gap(obstacles, agent, adapted.segments, source)
         if best is None or gap > best[0]:
-            best = (gap, adapted, agent, clouds, stages)
+            best = (gap, adapted)
         if gap >= obstacles.clearance / 2:
             break
-        # The arm trails its commands and cuts the planned path's corners (measured on
-        # PickCube: a plan 20.8 mm clear left the tracked left finger touching the cylinder,
-        # in 1 of 300 demos). A grown clearance would swallow the motions' fixed start and
-        # end poses, so another RRT-Connect draw is tried, and the plan whose tracked hand
-        # keeps farthest clear is kept.
-    if best is not None:
-        _, adapted, agent, clouds, stages = best
-    if obstacles is not None and obstacles.insert_points and obstacles.boxes:
-        clouds = fuse_obstacle_points(clouds, _obstacle_view(source, obstacles), source.camera)
-    return GeneratedDemo(
-        actions=adapted.actions.astype(np.float32),
-        agent_pos=agent,
-        point_clouds=clouds,
-        target_poses=target,
-        source_index=source.index,
-        segments=adapted.segments,
-        stages=stages,
-        source_frame=adapted.source_frame,
-    )
+    assert best is not None  # attempt 0 either planned or raised
+    return best[1]
 
 
 _CLEARANCE_TRIES = 4
@@ -223,12 +245,12 @@ def _tracked_gap(
     from the commands (the sim's EE, not the planned one). Skills are not re-planned, only
     moved with their object, so only motion frames count.
     """
-    frames = np.concatenate([np.arange(sg.start, sg.end) for sg in segments if sg.kind == "motion"] or [[]])
-    frames = frames.astype(np.int64)
-    if not len(frames):
+    motion = np.zeros(len(agent), bool)
+    for sg in segments:
+        motion[sg.start : sg.end] |= sg.kind == "motion"
+    if not motion.any():
         return float("inf")
-    pose = source.agent_pos_layout.pose_parts[0].slice
-    poses = np.asarray(agent, float)[frames, pose]
+    poses = np.asarray(agent, float)[motion, source.agent_pos_layout.pose_parts[0].slice]
     return float(obstacles.pose_distance(pose_to_matrix(poses)).min())
 
 
