@@ -334,14 +334,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def section_name(plan: Plan) -> str:
+    """The RESULTS section of ``plan``'s table: one per budget protocol, so that each keeps its own.
+
+    The mode's own protocol (quick: a flat budget; paper: its epoch floor) writes
+    :data:`SECTION`; a table with another epoch floor (``--quick --min-epochs 2``) writes a
+    section of its own beside it instead of replacing it.
+    """
+    default = 0 if plan.mode == "quick" else PAPER_MIN_EPOCHS
+    return SECTION if plan.min_epochs == default else f"{SECTION}, at least {plan.min_epochs} epochs"
+
+
 def report(args: argparse.Namespace, options: Options, tokens: Sequence[str]) -> str:
     """Write the RESULTS section (table, and budget study if it has cells) and the plot; returns a summary line."""
     table, study = plan_from_args(args, study=False), plan_from_args(args, study=True)
     records, study_records = load_cells(table, options.results), load_cells(study, options.results)
+    name = section_name(table)
+    if name != SECTION:  # the budget study lives in the mode's own section only
+        study_records = {}
     plot_path = Path(args.plot) if args.plot else Path(__file__).with_name(f"sim_table_budget_{table.mode}.png")
     plot = study_plot(study, study_records, plot_path)
     body = section_text(table, records, commands(tokens), study, study_records, plot)
-    write_section(SECTION, reproduce_command(tokens), body, Path(args.results))
+    write_section(name, reproduce_command(tokens), body, Path(args.results))
     return (
         f"table {len(records)}/{len(table.cells())} cells, budget study {len(study_records)}/{len(study.cells())} "
         f"cells from {options.results} -> {args.results}" + (f", {plot}" if plot else "")

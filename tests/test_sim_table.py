@@ -382,6 +382,32 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
     assert core.run(plan, options(tmp_path)) == first
 
 
+def test_an_epoch_floor_table_writes_its_own_section_beside_the_flat_budget_one(tmp_path, monkeypatch, no_camera):
+    """``--quick --min-epochs 2`` is another protocol: its report must not replace the 30k table."""
+    forbid(monkeypatch, *HEAVY)
+    parser = sim_table.build_parser()
+    results, out = tmp_path / "results", tmp_path / "RESULTS.md"
+    floor = ["--quick", "--min-epochs", "2", "--env", "StackCube", "--settings", "demogen", "sources25"]
+    flat = sim_table.plan_from_args(parser.parse_args(["--quick"]))
+    floored = sim_table.plan_from_args(parser.parse_args(floor))
+    for plan, rate in ((flat, 0.4), (floored, 0.95)):
+        for cell in plan.cells():
+            if core.short(cell.task) == "StackCube" and cell.setting == "demogen" and cell.seed == 0:
+                core.write_json(core.cell_path(results, plan, cell), fake_record(plan, cell, rate))
+    common = ["--report-only", "--results-dir", str(results), "--results", str(out), "--plot", str(tmp_path / "p.png")]
+    for _ in range(2):  # each section replaces only itself
+        assert sim_table.main(["--quick", *common]) == 0
+        assert sim_table.main([*floor, *common]) == 0
+    text = out.read_text()
+    name = sim_table.section_name(floored)
+    assert name == f"{sim_table.SECTION}, at least 2 epochs" and sim_table.section_name(flat) == sim_table.SECTION
+    assert text.count(f"## {sim_table.SECTION}\n") == 1 and text.count(f"## {name}\n") == 1
+    flat_part, floor_part = text.split(f"## {name}\n")
+    assert "| StackCube | 5/5 (1/3 seeds) |" not in flat_part and "40/40 (1/3 seeds)" in flat_part
+    assert "95/95 (1/3 seeds)" in floor_part and "40/40" not in floor_part
+    assert "2 passes over the task's largest dataset" in floor_part and "--min-epochs 2" in floor_part
+
+
 def test_paper_protocol_on_a_tiny_budget_through_the_command_line(tmp_path, monkeypatch):
     """The paper mode (min-epochs budget, paper horizons, 'paper' results folder) with a narrowed U-Net."""
     narrow = [f"--set={k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in TINY.items()]

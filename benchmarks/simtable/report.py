@@ -311,7 +311,8 @@ def study_plot(plan: Plan, records: Records, path: Path) -> Path | None:
         ax.set_ylabel("success (%)")
         ax.set_title(f"{short(task)}: avg over seeds, band min-max")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8, loc="lower right")
+    # The legend goes on the panel with the most settings drawn: the first may have none yet.
+    max(axes[0], key=lambda a: len(a.get_lines())).legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
