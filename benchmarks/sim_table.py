@@ -62,6 +62,7 @@ from _results import RESULTS, write_section  # noqa: E402
 from simtable.core import (  # noqa: E402
     ALL_TASKS,
     DATA_DIR,
+    EPOCH_DATASETS,
     PAPER_MIN_EPOCHS,
     QUICK_GENERATED_SCALE,
     QUICK_OVERRIDES,
@@ -77,7 +78,6 @@ from simtable.core import (  # noqa: E402
     cached_data,
     cell_state,
     data_identity,
-    epoch_datasets,
     load_cells,
     n_objects,
     prepare_data,
@@ -191,7 +191,7 @@ def describe(plan: Plan, options: Options) -> str:
         lines.append(f"{short(task)} ({n_objects(task)} object(s)): data {', '.join(data)}")
         if plan.min_epochs:
             built = cached_data(plan, options.data, task)
-            if all(name in built for name in epoch_datasets(plan)):
+            if all(name in built for name in EPOCH_DATASETS):
                 b = resolved_budget(plan, Cell(task, plan.settings[0], 0, plan.budgets[0]), built)
                 lines.append(f"  resolved budget {b:,} pairs = {plan.steps(b):,} steps per cell")
             else:

@@ -222,6 +222,20 @@ def test_min_epochs_raises_every_setting_to_the_same_budget(tmp_path, fake_train
     assert core.cell_path(opts.results, plan, plan.cells()[0]).name == "source1_seed0_200_e10.json"
 
 
+def test_a_min_epochs_cell_has_one_budget_and_hash_whichever_settings_a_run_has(tmp_path):
+    """A table filled by ``--settings sources25`` then the rest must not mix budgets under one hash."""
+    full = tiny_plan(settings=core.SETTINGS, min_epochs=10)
+    alone = tiny_plan(settings=("sources25",), min_epochs=10)
+    (cell,) = alone.cells()
+    assert core.config_hash(alone, cell) == core.config_hash(full, cell)
+    assert "generated_ok" in alone.datasets() and "sources_10" in alone.datasets()  # built for the budget
+    assert core.resolved_budget(alone, cell, FAKE_DATA) == core.resolved_budget(full, cell, FAKE_DATA) == 12_000
+    few = {k: v for k, v in FAKE_DATA.items() if k != "generated_ok"}
+    with pytest.raises(ValueError, match=r"10-epoch budget of PickCube needs the data \['generated_ok'\] built"):
+        core.resolved_budget(alone, cell, few)
+    assert tiny_plan(settings=("sources25",)).datasets() == ["sources_25"]  # no epoch floor: its own data only
+
+
 def test_shards_partition_the_cells(tmp_path, monkeypatch, no_camera):
     plan = core.Plan("quick", (TASK, STACK), core.SETTINGS, (0, 1, 2), "cpu")
     seen = []
@@ -421,7 +435,11 @@ def test_paper_protocol_on_a_tiny_budget_through_the_command_line(tmp_path, monk
     (path,) = (tmp_path / "r" / "paper" / "PickCube").glob("*.json")
     record = json.loads(path.read_text())
     assert path.name == "source1_seed0_64_e2.json" and record["config_name"] == "paper"
-    assert record["train"]["budget"] == 2 * record["data"]["pairs"] and record["train"]["epochs"] >= 2
+    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(argv))
+    built = core.cached_data(plan, tmp_path / "d", plan.tasks[0])
+    largest = max(built[name]["pairs"] for name in core.EPOCH_DATASETS)  # 25 sources here (--generated 2)
+    train = record["train"]
+    assert train["budget"] == 2 * largest and train["epochs"] >= train["budget"] / record["data"]["pairs"]
     assert record["identity"]["config"]["horizon"] == 4 and record["identity"]["config"]["batch_size"] == 16
     forbid(monkeypatch, *HEAVY)
     assert sim_table.main(argv) == 0  # resumable: the finished cell is skipped

@@ -73,6 +73,14 @@ SETTING_DATA = {
     "sources10": "sources_10",
     "sources25": "sources_25",
 }
+# The datasets whose size sets a min_epochs budget: every setting's, whichever settings a run
+# has, so that a run of `--settings sources25` gives its cells the budget (and config hash) of
+# a run of every setting; a table filled over several runs must not mix budgets. The
+# camera-aware data are left out: they hold the same demos as the plain DemoGen data
+# (visibility changes the points, not the actions, so the same demos pass the open-loop
+# check), which keeps every cell's budget the same whether or not camera-aware synthesis
+# exists yet.
+EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s != "demogen_camera")
 # The synthesis of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis, every
 # transformed point kept; "camera": only what the camera would see from its viewpoint).
 VISIBILITY = {"generated_ok": "none", "generated_camera_ok": "camera"}
@@ -223,6 +231,8 @@ class Plan:
     def datasets(self) -> list[str]:
         """Datasets the settings need, in build order (the DemoGen data need the one source)."""
         need = {SETTING_DATA[s] for s in self.settings}
+        if self.min_epochs:  # the budget is set by the largest of every setting's data, run or not
+            need.update(EPOCH_DATASETS)
         if need & set(VISIBILITY):
             need.add("source_1")
         return [d for d in DATASETS if d in need]
@@ -300,7 +310,7 @@ def cell_identity(plan: Plan, cell: Cell) -> dict[str, Any]:
         "config": plan.config().to_dict(),
         "budget": cell.budget,
         "min_epochs": plan.min_epochs,
-        "min_epochs_over": epoch_datasets(plan) if plan.min_epochs else None,
+        "min_epochs_over": list(EPOCH_DATASETS) if plan.min_epochs else None,
         "episodes": plan.episodes,
         "eval_seed": plan.eval_seed,
         "max_episode_steps": plan.max_episode_steps,
@@ -512,20 +522,11 @@ def resolved_budget(plan: Plan, cell: Cell, data: dict[str, dict[str, Any]]) -> 
     """The budget the cell trains for: its own, raised to ``min_epochs`` passes over the task's largest dataset."""
     if not plan.min_epochs:
         return cell.budget
-    largest = max(data[name]["pairs"] for name in epoch_datasets(plan) if name in data)
+    missing = [name for name in EPOCH_DATASETS if name not in data]
+    if missing:  # a budget over fewer datasets would be another budget under the same config hash
+        raise ValueError(f"the {plan.min_epochs}-epoch budget of {short(cell.task)} needs the data {missing} built")
+    largest = max(data[name]["pairs"] for name in EPOCH_DATASETS)
     return max(cell.budget, plan.min_epochs * largest)
-
-
-def epoch_datasets(plan: Plan) -> list[str]:
-    """The datasets whose size sets a ``min_epochs`` budget.
-
-    The camera-aware data are left out: they hold the same demos as the plain DemoGen data
-    (visibility changes the points, not the actions, so the same demos pass the open-loop
-    check), and leaving them out keeps the budget of every cell the same whether or not
-    camera-aware synthesis exists yet.
-    """
-    names = [SETTING_DATA[s] for s in plan.settings if s != "demogen_camera"]
-    return names or [SETTING_DATA[s] for s in plan.settings]
 
 
 # --- cells -----------------------------------------------------------------------------
