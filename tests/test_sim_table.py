@@ -396,6 +396,25 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
     assert core.run(plan, options(tmp_path)) == first
 
 
+def test_the_comparison_pools_the_seeds_both_settings_have_and_tests_the_counts(no_camera):
+    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(["--quick"]))
+    records = {}
+    for cell in plan.cells():
+        name = core.short(cell.task)
+        if name == "PickCube" and cell.setting in ("demogen", "sources25"):
+            rate = {"demogen": 17 / 20, "sources25": 19 / 20}[cell.setting]
+            if cell.setting == "demogen" or cell.seed == 0:  # DemoGen has 3 seeds, 25 sources only seed 0
+                records[cell] = fake_record(plan, cell, rate)
+        if name == "StackCube" and cell.setting in ("demogen", "sources25") and cell.seed < 2:
+            records[cell] = fake_record(plan, cell, 1.0 if cell.setting == "demogen" else 0.0)
+        if name == "BoxLid" and cell.setting == "demogen":  # no 25-source cell: no row
+            records[cell] = fake_record(plan, cell, 1.0)
+    text = "\n".join(report.comparison_text(plan, records))
+    assert "| PickCube | 1 | 17/20 | 19/20 | -10 | 0.60 |" in text  # seed 0 only; p of [[17, 3], [19, 1]]
+    assert "| StackCube | 2 | 40/40 | 0/40 | +100 | 0.00 |" in text
+    assert "BoxLid" not in text and report.comparison_text(plan, {}) == []
+
+
 def test_an_epoch_floor_table_writes_its_own_section_beside_the_flat_budget_one(tmp_path, monkeypatch, no_camera):
     """``--quick --min-epochs 2`` is another protocol: its report must not replace the 30k table."""
     forbid(monkeypatch, *HEAVY)

@@ -86,6 +86,46 @@ def _times(x: float) -> str:
     return f"{x:.1f}x" if x < 10 else f"{x:.0f}x"
 
 
+def comparison_text(plan: Plan, records: Records, a: str = "demogen", b: str = "sources25") -> list[str]:
+    """Setting ``a`` against ``b`` per task: successes pooled over the seeds both have, and Fisher's exact p.
+
+    20 episodes a policy make 17/20 against 19/20 a coin's difference; the two-sided p of
+    Fisher's exact test on the pooled counts says which gaps the seeds done can tell apart
+    from evaluation noise (it leaves out the spread between training seeds, so it is a
+    lower bound on the noise, not a full test). Empty when no task has both settings.
+    """
+    from scipy.stats import fisher_exact
+
+    rows = []
+    for task in plan.tasks:
+        seeds = sorted(
+            {c.seed for c in records if c.task == task and c.setting == a}
+            & {c.seed for c in records if c.task == task and c.setting == b}
+        )
+        if not seeds:
+            continue
+        counts = []
+        for setting in (a, b):
+            evals = [records[c]["eval"] for c in records if c.task == task and c.setting == setting and c.seed in seeds]
+            counts.append((sum(e["successes"] for e in evals), sum(e["episodes"] for e in evals)))
+        (ka, na), (kb, nb) = counts
+        p = float(fisher_exact([[ka, na - ka], [kb, nb - kb]])[1])
+        diff = 100 * (ka / na - kb / nb)
+        rows.append(f"| {short(task)} | {len(seeds)} | {ka}/{na} | {kb}/{nb} | {diff:+.0f} | {p:.2f} |")
+    if not rows:
+        return []
+    return [
+        f"{LABELS[a]} against {LABELS[b]} per task, on the seeds both have: successes pooled over those seeds, "
+        "the difference in points, and the two-sided p of Fisher's exact test on the pooled counts (evaluation "
+        "noise only; p > 0.05: the episodes done cannot tell the two apart).",
+        "",
+        f"| task | seeds | {LABELS[a]} | {LABELS[b]} | difference | Fisher p |",
+        "|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
 def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> str:
     """The table of ``plan`` (one budget): success beside the paper's, generation cost, data, protocol, times.
 
@@ -171,6 +211,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         *rows,
         "",
     ]
+    if "demogen" in plan.settings and "sources25" in plan.settings:
+        lines += comparison_text(plan, mine)
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
         if not visibility_supported():
             lines += [
