@@ -43,13 +43,17 @@ from demogen_gym import keys
 from demogen_gym.camera import MAX_DEPTH, CameraSpec
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.privileged_state import PrivilegedState
-from demogen_gym.envs.rendering import HIDDEN_GROUP, cheapen_visuals, hide_arm
+from demogen_gym.envs.rendering import hide_arm
 from demogen_gym.envs.robosuite_env import (
-    EE_FROM_SITE_QUAT,
+    _ROBOSUITE_KWARGS,
+    _SITE_FROM_EE_QUAT,
     TABLE_TOP,
     RobosuiteObject,
     RobosuiteTask,
+    _adopt_model,
     _controller_config,
+    _finger_opening,
+    _site_ee_pose,
 )
 from demogen_gym.envs.task import range_name
 from demogen_gym.exceptions import InvalidPoseError
@@ -60,8 +64,6 @@ from demogen_gym.pose import (
     POSE_DIM,
     QUAT,
     TOP_DOWN_QUAT,
-    canonical_quat,
-    quat_conjugate,
     quat_multiply,
     quat_to_matrix,
 )
@@ -108,8 +110,6 @@ ITEM_Z = TABLE_TOP + ITEM_HALF
 _ROBOT_OF_ARM = {"right": 0, "left": 1}
 _TABLE_SIZE = (0.8, 1.0, 0.05)
 _BASE_Y = {"right": -0.25, "left": 0.25}
-_SITE_FROM_EE_QUAT = quat_conjugate(EE_FROM_SITE_QUAT)
-_FINGER_SPAN = 0.08
 
 
 @dataclass(frozen=True, eq=False)
@@ -372,28 +372,16 @@ class BimanualBasketEnv(MujocoTaskEnv):
     # --- construction ------------------------------------------------------------------
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         cfg = _controller_config(self._kp)
-        # As the single-arm backend: no robosuite cameras or renderers, no hard reset (the
-        # model, renderer and IK live as long as the env), no joint noise at reset.
+        # Built and readied as the single-arm backend's (see _ROBOSUITE_KWARGS and _adopt_model).
         self._rs = _robosuite_class()(
             camera=self.camera,
             robots=["Panda", "Panda"],
             env_configuration="parallel",
             controller_configs=[cfg, copy.deepcopy(cfg)],
-            has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
-            hard_reset=False,
-            initialization_noise=None,
-            ignore_done=True,
-            horizon=10**9,
             control_freq=self._control_freq,
+            **_ROBOSUITE_KWARGS,
         )
-        model: mujoco.MjModel = self._rs.sim.model._model
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.camera.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.camera.height)
-        cheapen_visuals(model)
-        model.geom_group[model.geom_group != 1] = HIDDEN_GROUP  # visual meshes only, as robosuite_env
-        return model, self._rs.sim.data._data
+        return _adopt_model(self._rs, self.camera)
 
     def _set_spaces(self, num_objects: int) -> None:
         h, w = self.camera.height, self.camera.width
@@ -439,13 +427,11 @@ class BimanualBasketEnv(MujocoTaskEnv):
     # --- state readers -------------------------------------------------------------------
     def arm_ee_pose(self, arm: str) -> NDArray[np.float64]:
         """The EE pose 7-vector of ``arm`` (``"left"`` or ``"right"``) in the world frame."""
-        site = self.ik[arm].frame_pose(self.data)
-        return np.concatenate([site[POS], canonical_quat(quat_multiply(site[QUAT], EE_FROM_SITE_QUAT))])
+        return _site_ee_pose(self.ik[arm], self.data)
 
     def arm_gripper_opening(self, arm: str) -> float:
         """The finger separation of ``arm`` normalised to [0, 1] (1 = fully open)."""
-        q1, q2 = self.data.qpos[self._finger_adr[arm]]
-        return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
+        return _finger_opening(self.data, self._finger_adr[arm])
 
     def ee_pose(self) -> NDArray[np.float64]:
         """The left arm's EE pose (the first in the layout); :meth:`arm_ee_pose` reads either."""

@@ -50,7 +50,7 @@ from demogen_gym.pose import (
 from demogen_gym.workspace import ObjectRange, Workspace
 
 if TYPE_CHECKING:
-    from demogen_gym.ik import IKResult
+    from demogen_gym.ik import IKResult, PoseIK
 
 __all__ = [
     "CAMERA_NAME",
@@ -252,6 +252,51 @@ ROBOSUITE_TASKS: dict[str, type[RobosuiteTask]] = {
     for env_id in ids_of_backend("robosuite")
 }
 """The robosuite task classes by env id."""
+
+
+# What every robosuite env of this package is built with: no robosuite cameras or renderers
+# (we render ourselves: the SceneRenderer of MujocoTaskEnv is the env's only GL context, freed
+# in its own context whenever the env goes, which robosuite's MjRenderContext.__del__ does not
+# do); no hard reset, so the model — and the renderer and IK built on it — live as long as the
+# env; no joint noise at reset (it draws from numpy's global RNG, which breaks seeding); no
+# episode end of robosuite's own (the wrappers' TimeLimit decides).
+_ROBOSUITE_KWARGS: dict[str, Any] = {
+    "has_renderer": False,
+    "has_offscreen_renderer": False,
+    "use_camera_obs": False,
+    "hard_reset": False,
+    "initialization_noise": None,
+    "ignore_done": True,
+    "horizon": 10**9,
+}
+
+
+def _adopt_model(rs: Any, camera: CameraSpec) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """The raw MuJoCo model and data of robosuite env ``rs``, readied for this package's camera.
+
+    The offscreen buffer fits the camera; the visuals are cheapened; only robosuite's visual
+    meshes (group 1) are drawn, as a real camera sees them, not the coarser collision geoms
+    (group 0) nor its EE-target markers (group 2). Geom groups only matter to rendering;
+    physics uses contype/conaffinity.
+    """
+    model: mujoco.MjModel = rs.sim.model._model
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, camera.width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, camera.height)
+    cheapen_visuals(model)
+    model.geom_group[model.geom_group != 1] = HIDDEN_GROUP
+    return model, rs.sim.data._data
+
+
+def _site_ee_pose(ik: PoseIK, data: mujoco.MjData) -> NDArray[np.float64]:
+    """The EE pose 7-vector of a Panda grip site: its position, the EE frame's orientation."""
+    site = ik.frame_pose(data)
+    return np.concatenate([site[POS], canonical_quat(quat_multiply(site[QUAT], EE_FROM_SITE_QUAT))])
+
+
+def _finger_opening(data: mujoco.MjData, finger_adr: Sequence[int]) -> float:
+    """A Panda gripper's finger separation normalised to [0, 1] (1 = fully open)."""
+    q1, q2 = data.qpos[finger_adr]
+    return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
 
 
 def _controller_config(kp: float) -> dict[str, Any]:
@@ -473,34 +518,15 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
 
     def _build_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         cls = _robosuite_subclass(self.task, self.camera, self.obstacles)
-        # No robosuite cameras or renderers (we render ourselves: the SceneRenderer of the
-        # base class is the env's only GL context, freed in its own context whenever the
-        # env goes, which robosuite's MjRenderContext.__del__ does not do); no hard reset, so
-        # the model — and the renderer and IK built on it — live as long as the env; no joint
-        # noise at reset (it draws from numpy's global RNG, which breaks seeding).
         self._rs = cls(
             robots="Panda",
             controller_configs=_controller_config(self._kp),
-            has_renderer=False,
-            has_offscreen_renderer=False,
-            use_camera_obs=False,
             use_object_obs=False,
-            hard_reset=False,
-            initialization_noise=None,
-            ignore_done=True,
-            horizon=10**9,
             reward_shaping=False,
             control_freq=self._control_freq,
+            **_ROBOSUITE_KWARGS,
         )
-        model: mujoco.MjModel = self._rs.sim.model._model
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.camera.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.camera.height)
-        cheapen_visuals(model)
-        # Draw what a real camera sees: robosuite's visual meshes (group 1), not the
-        # coarser collision geoms (group 0) nor its EE-target markers (group 2). Geom
-        # groups only matter to rendering; physics uses contype/conaffinity.
-        model.geom_group[model.geom_group != 1] = HIDDEN_GROUP
-        return model, self._rs.sim.data._data
+        return _adopt_model(self._rs, self.camera)
 
     def _finish_build(self) -> None:
         # Imported here: this module must import (for registration) without mink installed.
@@ -525,13 +551,11 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
     # --- state readers --------------------------------------------------------------
     def ee_pose(self) -> NDArray[np.float64]:
         """Current EE pose 7-vector in the world frame (grip site position, EE-frame orientation)."""
-        site = self.ik.frame_pose(self.data)
-        return np.concatenate([site[POS], canonical_quat(quat_multiply(site[QUAT], EE_FROM_SITE_QUAT))])
+        return _site_ee_pose(self.ik, self.data)
 
     def gripper_opening(self) -> float:
         """Finger separation normalised to [0, 1] (1 = fully open)."""
-        q1, q2 = self.data.qpos[self._finger_adr]
-        return float(np.clip((q1 - q2) / _FINGER_SPAN, 0.0, 1.0))
+        return _finger_opening(self.data, self._finger_adr)
 
     def privileged_state(self) -> PrivilegedState:
         """Simulator state for scripted experts: object poses, EE pose, gripper opening (the task's ``state_type``)."""
