@@ -342,7 +342,9 @@ def section_name(plan: Plan) -> str:
     section of its own beside it instead of replacing it.
     """
     default = 0 if plan.mode == "quick" else PAPER_MIN_EPOCHS
-    return SECTION if plan.min_epochs == default else f"{SECTION}, at least {plan.min_epochs} epochs"
+    if plan.min_epochs == default:
+        return SECTION
+    return f"{SECTION}, at least {plan.min_epochs} epoch{'s' if plan.min_epochs != 1 else ''}"
 
 
 def report(args: argparse.Namespace, options: Options, tokens: Sequence[str]) -> str:

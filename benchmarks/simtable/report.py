@@ -183,9 +183,10 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     )
     commits = sorted({r.get("commit", "?") for r in mine.values()})
     if plan.min_epochs:
+        passes = f"{plan.min_epochs:,} pass{'es' if plan.min_epochs != 1 else ''}"
         budget_line = (
             f"- Budget: per task the same number of obs-action pairs for every setting: the larger of "
-            f"**{budget:,} pairs** and **{plan.min_epochs:,} passes over the task's largest dataset** (so that no "
+            f"**{budget:,} pairs** and **{passes} over the task's largest dataset** (so that no "
             "setting is under-trained; the resolved budget per task is in the data table)."
         )
     else:
