@@ -742,7 +742,9 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
             eta = np.mean(durations) * left / max(options.workers if on_ray else options.jobs, 1)
             print(
                 f"[{i}/{len(jobs)}] {cell.name()}: success {ev['successes']}/{ev['episodes']} (train "
-                f"{tr['steps']} steps {tr['seconds']:.0f} s, eval {ev['seconds']:.0f} s); "
+                f"{tr['steps']} steps"
+                + (f" = {budget_label(tr['budget'])} pairs" if tr.get("budget", cell.budget) != cell.budget else "")
+                + f" {tr['seconds']:.0f} s, eval {ev['seconds']:.0f} s); "
                 f"{hms(time.perf_counter() - t_start)} elapsed, ETA {hms(eta)}",
                 flush=True,
             )
