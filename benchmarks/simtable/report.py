@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import fisher_exact
 
 from simtable.core import (
     LABELS,
@@ -94,21 +95,18 @@ def comparison_text(plan: Plan, records: Records, a: str = "demogen", b: str = "
     from evaluation noise (it leaves out the spread between training seeds, so it is a
     lower bound on the noise, not a full test). Empty when no task has both settings.
     """
-    from scipy.stats import fisher_exact
-
+    evals = {(c.task, c.setting, c.seed): r["eval"] for c, r in records.items()}
     rows = []
     for task in plan.tasks:
         seeds = sorted(
-            {c.seed for c in records if c.task == task and c.setting == a}
-            & {c.seed for c in records if c.task == task and c.setting == b}
+            {s for t, x, s in evals if (t, x) == (task, a)} & {s for t, x, s in evals if (t, x) == (task, b)}
         )
         if not seeds:
             continue
-        counts = []
-        for setting in (a, b):
-            evals = [records[c]["eval"] for c in records if c.task == task and c.setting == setting and c.seed in seeds]
-            counts.append((sum(e["successes"] for e in evals), sum(e["episodes"] for e in evals)))
-        (ka, na), (kb, nb) = counts
+        (ka, na), (kb, nb) = (
+            (sum(evals[task, x, s]["successes"] for s in seeds), sum(evals[task, x, s]["episodes"] for s in seeds))
+            for x in (a, b)
+        )
         p = float(fisher_exact([[ka, na - ka], [kb, nb - kb]])[1])
         diff = 100 * (ka / na - kb / nb)
         rows.append(f"| {short(task)} | {len(seeds)} | {ka}/{na} | {kb}/{nb} | {diff:+.0f} | {p:.2f} |")

@@ -296,8 +296,7 @@ def synthesize_observations(
     Returns:
         ``agent_pos`` ``(T', 8)``, ``point_cloud`` ``(T', N, D)`` and stages ``(T', K)``.
     """
-    pose_part = _parts(source)[0].slice
-    mats = pose_to_matrix(actions[:, pose_part]) if action_matrices is None else action_matrices
+    mats = _action_matrices(source, actions, action_matrices)
     # One demo is a batch of one: the formulas live once, in _synthesize.
     agent, clouds, stages, seg_T = _synthesize(
         source, analysis, actions[None], source_frame, transforms[None], mats[None], segments
@@ -379,9 +378,17 @@ def synthesize_proprio(
     For checks that need the predicted EE but not the clouds (the obstacle planner's
     tracked-hand check), at a fraction of the cost; the same formulas, so the same values.
     """
-    pose_part = _parts(source)[0].slice
-    mats = pose_to_matrix(actions[:, pose_part]) if action_matrices is None else action_matrices
+    mats = _action_matrices(source, actions, action_matrices)
     return _proprio(source, analysis, actions[None], source_frame, mats[None])[0]
+
+
+def _action_matrices(
+    source: SourceDemo, actions: NDArray[np.float64], action_matrices: NDArray[np.float64] | None
+) -> NDArray[np.float64]:
+    """``(T', 4, 4)`` of one demo's EE-pose actions: the given ones, else computed from ``actions``."""
+    if action_matrices is not None:
+        return action_matrices
+    return pose_to_matrix(actions[:, _parts(source)[0].slice])
 
 
 def _proprio(
