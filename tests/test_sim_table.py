@@ -415,6 +415,24 @@ def test_the_comparison_pools_the_seeds_both_settings_have_and_tests_the_counts(
     assert "BoxLid" not in text and report.comparison_text(plan, {}) == []
 
 
+def test_the_goals_say_met_or_missed_only_when_every_metaworld_task_is_in(no_camera):
+    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(["--quick"]))
+    metaworld = [t for t in plan.tasks if t in core.METAWORLD_TASKS]
+    rates = {}
+    for t in metaworld:
+        rates[t, "demogen", 30_000] = [1.0, 0.8]  # avg 90
+        rates[t, "sources25", 30_000] = [0.95]
+        rates[t, "source1", 30_000] = [0.2]  # 90 / 20 = 4.5x
+    rates[core.ROBOSUITE[0], "source1", 30_000] = [1.0]  # robosuite cells do not enter the MetaWorld goals
+    text = "\n".join(report.goals_text(plan, rates, 30_000))
+    assert "90 vs 95 % (-5 points) on the mean over 8 MetaWorld tasks (1-2 seeds per task): **missed**" in text
+    assert "90 vs 20 % = 4.5x on the mean over 8 MetaWorld tasks (1-2 seeds per task): **met**" in text
+    del rates[metaworld[0], "source1", 30_000]  # one task short: no verdict yet
+    text = "\n".join(report.goals_text(plan, rates, 30_000))
+    assert "90 vs 20 % = 4.5x on the mean over 7 MetaWorld tasks" in text and "above it so far (7/8 tasks)" in text
+    assert report.goals_text(plan, {}, 30_000) == []
+
+
 def test_an_epoch_floor_table_writes_its_own_section_beside_the_flat_budget_one(tmp_path, monkeypatch, no_camera):
     """``--quick --min-epochs 2`` is another protocol: its report must not replace the 30k table."""
     forbid(monkeypatch, *HEAVY)

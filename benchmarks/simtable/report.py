@@ -124,6 +124,53 @@ def comparison_text(plan: Plan, records: Records, a: str = "demogen", b: str = "
     ]
 
 
+GOAL_RATIO = 4.0  # the issue's goal: DemoGen from 1 source at least 4x the 1-source setting
+
+
+def _seed_span(counts: Sequence[int]) -> str:
+    lo, hi = min(counts), max(counts)
+    return f"{lo} seed{'s' if hi > 1 else ''}" if lo == hi else f"{lo}-{hi} seeds"
+
+
+def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budget: int) -> list[str]:
+    """The table's two goals checked on the MetaWorld mean: DemoGen >= 25 sources and >= 4x one source.
+
+    Each comparison averages the per-task avg over seeds on the MetaWorld tasks that have both
+    settings; it says met or missed only when all of them are in, "so far" otherwise, so that a
+    partial table never reads as a verdict. Empty when no MetaWorld task has DemoGen.
+    """
+    tasks = [t for t in plan.tasks if t in METAWORLD_TASKS]
+    if "demogen" not in plan.settings or not tasks:
+        return []
+    lines = []
+    for other, goal in (("sources25", ">="), ("source1", f">= {GOAL_RATIO:g}x")):
+        if other not in plan.settings:
+            continue
+        both = [t for t in tasks if (t, "demogen", budget) in rates and (t, other, budget) in rates]
+        if not both:
+            continue
+        a = 100 * float(np.mean([np.mean(rates[t, "demogen", budget]) for t in both]))
+        b = 100 * float(np.mean([np.mean(rates[t, other, budget]) for t in both]))
+        seeds = _seed_span([len(rates[t, s, budget]) for t in both for s in ("demogen", other)])
+        if other == "sources25":
+            met, measure = a >= b, f"{a:.0f} vs {b:.0f} % ({a - b:+.0f} points)"
+        else:
+            ratio = a / b if b > 0 else float("inf")
+            met, measure = ratio >= GOAL_RATIO, f"{a:.0f} vs {b:.0f} % = {ratio:.1f}x"
+        verdict = (
+            f"**{'met' if met else 'missed'}**"
+            if len(both) == len(tasks)
+            else f"{'above' if met else 'below'} it so far ({len(both)}/{len(tasks)} tasks)"
+        )
+        lines.append(
+            f"- {LABELS['demogen']} {goal} {LABELS[other]}: {measure} on the mean over {len(both)} MetaWorld "
+            f"task{'s' if len(both) > 1 else ''} ({seeds} per task): {verdict}."
+        )
+    if not lines:
+        return []
+    return ["Goals (MetaWorld mean of the per-task avg over the seeds done, from the cells above):", "", *lines, ""]
+
+
 def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> str:
     """The table of ``plan`` (one budget): success beside the paper's, generation cost, data, protocol, times.
 
@@ -210,6 +257,7 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         *rows,
         "",
     ]
+    lines += goals_text(plan, rates, budget)
     if "demogen" in plan.settings and "sources25" in plan.settings:
         lines += comparison_text(plan, mine)
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
