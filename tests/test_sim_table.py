@@ -222,6 +222,29 @@ def test_min_epochs_raises_every_setting_to_the_same_budget(tmp_path, fake_train
     assert core.cell_path(opts.results, plan, plan.cells()[0]).name == "source1_seed0_200_e10.json"
 
 
+def test_a_floor_cell_the_floor_does_not_raise_is_the_flat_cell_not_a_second_training(
+    tmp_path, monkeypatch, fake_training, no_camera
+):
+    flat, opts = tiny_plan(budgets=(2000,)), options(tmp_path)
+    floor = tiny_plan(budgets=(2000,), min_epochs=1)  # 1 pass = 1,200 pairs < 2,000: the floor does not bind
+    raised = tiny_plan(budgets=(2000,), min_epochs=2)  # 2,400 > 2,000: another training
+    source, demogen = flat.cells()
+    flat_record = core.run_cell(flat, demogen, FAKE_DATA, opts.results, opts.runs)
+    forbid(monkeypatch, "train", "evaluate")
+    twin = core.run_cell(floor, demogen, FAKE_DATA, opts.results, opts.runs)
+    assert twin["same_as"] == "demogen_seed0_2k.json" and twin["eval"] == flat_record["eval"]
+    assert twin["config_hash"] == core.config_hash(floor, demogen) != flat_record["config_hash"]
+    assert json.loads(core.cell_path(opts.results, floor, demogen).read_text()) == twin
+    assert core.load_cells(floor, opts.results) == {demogen: twin}
+    with pytest.raises(AssertionError, match="train called"):  # no flat cell: computed
+        core.run_cell(floor, source, FAKE_DATA, opts.results, opts.runs)
+    with pytest.raises(AssertionError, match="train called"):  # the floor raises the budget: computed
+        core.run_cell(raised, demogen, FAKE_DATA, opts.results, opts.runs)
+    text = report.table_text(floor, {demogen: twin})
+    assert "1 of the 1 cells are the flat-budget table's own" in text
+    assert "| all tasks |" not in text  # it cost nothing here: no time row
+
+
 def test_a_min_epochs_cell_has_one_budget_and_hash_whichever_settings_a_run_has(tmp_path):
     """A table filled by ``--settings sources25`` then the rest must not mix budgets under one hash."""
     full = tiny_plan(settings=core.SETTINGS, min_epochs=10)

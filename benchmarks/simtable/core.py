@@ -535,6 +535,29 @@ def _data_summary(entry: dict[str, Any]) -> dict[str, Any]:
     return {k: entry[k] for k in keep if k in entry}
 
 
+def flat_twin(plan: Plan, cell: Cell, data: dict[str, dict[str, Any]], results: Path) -> dict[str, Any] | None:
+    """The flat-budget table's record of a floor cell whose floor does not raise its budget, re-keyed; or None.
+
+    Such a cell trains for the same pairs, on the same data, with the same config and seed, and is
+    evaluated on the same episodes as the flat-budget cell (``--quick`` without ``--min-epochs``);
+    DP3 training reproduces bit for bit, so computing it again would repeat the flat cell. The
+    record keeps the flat cell's figures and commit, takes this plan's hash and identity, and
+    names its origin in ``same_as`` (the report counts such cells).
+    """
+    if not plan.min_epochs or resolved_budget(plan, cell, data) != cell.budget:
+        return None
+    flat = replace_plan(plan, min_epochs=0)
+    record = cached_cell(flat, results, cell)
+    if record is None:
+        return None
+    return {
+        **record,
+        "config_hash": config_hash(plan, cell),
+        "identity": cell_identity(plan, cell),
+        "same_as": f"{cell_stem(flat, cell)}.json",
+    }
+
+
 def run_cell(
     plan: Plan,
     cell: Cell,
@@ -551,6 +574,10 @@ def run_cell(
     """
     record = cached_cell(plan, results, cell)
     if record is not None:
+        return record
+    record = flat_twin(plan, cell, data, results)
+    if record is not None:
+        write_json(cell_path(results, plan, cell), record)
         return record
     t_start = time.perf_counter()
     wanted = config_hash(plan, cell)
@@ -736,6 +763,9 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
                 print(f"[{i}/{len(jobs)}] {cell.name()} failed: {error}", flush=True)
                 continue
             records[cell] = record
+            if record.get("same_as"):
+                print(f"[{i}/{len(jobs)}] {cell.name()}: the same cell as {record['same_as']}", flush=True)
+                continue
             durations.append(record["wall_s"])
             ev, tr = record["eval"], record["train"]
             left = len(jobs) - i

@@ -290,6 +290,13 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         "- Each cell is a file `benchmarks/results/sim_table/<mode>/<task>/<setting>_seed<k>_<budget>.json`; this "
         "section is written from those files alone.",
     ]
+    twins = sum(bool(r.get("same_as")) for r in mine.values())
+    if twins:
+        lines.append(
+            f"- {twins} of the {done} cells are the flat-budget table's own (their file says `same_as`): the floor "
+            f"leaves their budget at {budget:,} pairs, so they train and are evaluated exactly as those cells "
+            "(DP3 training reproduces bit for bit), and they are not computed twice."
+        )
     if commands:
         lines += ["", "Commands:", "", *(f"- `{c}`" for c in commands)]
 
@@ -308,7 +315,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         budgets = sorted({r["train"]["budget"] for c, r in mine.items() if c.task == task})
         budget_cell = ", ".join(f"{b:,}" for b in budgets) or MISSING
         data_rows.append(f"| {short(task)} | {n_objects(task)} | {kept} | {budget_cell} | " + " | ".join(pairs) + " |")
-        task_records = [r for c, r in mine.items() if c.task == task]
+        # A cell that is the flat table's own (same_as) cost nothing here: its time is the flat table's.
+        task_records = [r for c, r in mine.items() if c.task == task and not r.get("same_as")]
         if task_records:
             wall = sum(r["wall_s"] for r in task_records)
             grand += wall
@@ -336,7 +344,7 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
             "| task | generate | validate | train / cell | evaluate / cell | wall / cell | cells | total |",
             "|---|---|---|---|---|---|---|---|",
             *time_rows,
-            f"| all tasks | | | | | | {len(mine)} | {hms(grand)} |",
+            f"| all tasks | | | | | | {sum(not r.get('same_as') for r in mine.values())} | {hms(grand)} |",
         ]
     return "\n".join(lines)
 
