@@ -25,7 +25,9 @@ Resuming: a killed run loses only its unfinished cells; a cell whose training fi
 evaluation did not is evaluated without training again, and a cell killed while training
 resumes from its last periodic checkpoint (:func:`demogen_gym.training.train` saves a resumable
 ``ckpt.pt`` every tenth of the run and resumes a partial run with the same arguments), so a kill
-costs at most a tenth of a cell's training.
+costs at most a tenth of a cell's training. A ``--min-epochs`` cell whose floor leaves its budget
+as it is (a one-object task at 30k pairs) is the flat table's cell, and takes that cell's file
+(marked ``same_as``) instead of training it again.
 
 Modes:
 
