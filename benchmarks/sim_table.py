@@ -80,6 +80,7 @@ from simtable.core import (  # noqa: E402
     cached_data,
     cell_state,
     data_identity,
+    flat_twin,
     load_cells,
     n_objects,
     prepare_data,
@@ -191,9 +192,10 @@ def describe(plan: Plan, options: Options) -> str:
                 else f"{name} ({ident['episodes']} from seed {ident['seed']})"
             )
         lines.append(f"{short(task)} ({n_objects(task)} object(s)): data {', '.join(data)}")
+        built = cached_data(plan, options.data, task) if plan.min_epochs else {}
+        floor_known = all(name in built for name in EPOCH_DATASETS)
         if plan.min_epochs:
-            built = cached_data(plan, options.data, task)
-            if all(name in built for name in EPOCH_DATASETS):
+            if floor_known:
                 b = resolved_budget(plan, Cell(task, plan.settings[0], 0, plan.budgets[0]), built)
                 lines.append(f"  resolved budget {b:,} pairs = {plan.steps(b):,} steps per cell")
             else:
@@ -201,10 +203,12 @@ def describe(plan: Plan, options: Options) -> str:
         states: dict[str, list[str]] = {}
         for cell in (c for c in plan.cells() if c.task == task):
             state = cell_state(plan, options.results, options.runs, cell)
+            if state in ("todo", "stale") and floor_known and flat_twin(plan, cell, built, options.results):
+                state = "same"  # the flat table's cell: taken over, not trained
             states_all.append(state)
             states.setdefault(f"{cell.setting} {budget_label(cell.budget)}", []).append(f"seed {cell.seed} {state}")
         lines += [f"  {key:<24} {', '.join(v)}" for key, v in states.items()]
-    counts = {s: states_all.count(s) for s in ("done", "trained", "todo", "stale", "unavailable")}
+    counts = {s: states_all.count(s) for s in ("done", "same", "trained", "todo", "stale", "unavailable")}
     lines.append("cells: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
     return "\n".join(lines)
 

@@ -390,9 +390,26 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsy
     out = capsys.readouterr().out
     assert "1 tasks x 5 settings x 3 seeds = 15 cells" in out
     assert "30,000 (938 steps) obs-action pairs" in out
-    assert "cells: 0 done, 0 trained, 12 todo, 0 stale, 3 unavailable" in out
+    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 3 unavailable" in out
     assert "generated_ok (300 generated, plain, validated)" in out  # the quick plan makes 3x the paper's demos
     assert not any(tmp_path.iterdir())
+
+
+def test_dry_run_names_the_floor_cells_that_are_the_flat_tables(tmp_path, monkeypatch, capsys, no_camera):
+    forbid(monkeypatch, *HEAVY)
+    base = ["--quick", "--env", "PickCube", "--settings", "demogen", "--seeds", "1"]
+    where = ["--results-dir", str(tmp_path / "r"), "--data-dir", str(tmp_path / "d"), "--runs-dir", str(tmp_path / "x")]
+    flat = sim_table.plan_from_args(sim_table.build_parser().parse_args(base))
+    (cell,) = flat.cells()
+    core.write_json(core.cell_path(tmp_path / "r", flat, cell), fake_record(flat, cell, 0.5))
+    built = {name: {"path": name, "pairs": 20_000} for name in core.EPOCH_DATASETS}  # 1 pass < 30k: no raise
+    monkeypatch.setattr(sim_table, "cached_data", lambda plan, data, task: built)
+    assert sim_table.main([*base, *where, "--min-epochs", "1", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "demogen 30k              seed 0 same" in out and "cells: 0 done, 1 same," in out
+    built = {name: {"path": name, "pairs": 40_000} for name in core.EPOCH_DATASETS}  # the floor raises it
+    assert sim_table.main([*base, *where, "--min-epochs", "1", "--dry-run"]) == 0
+    assert "resolved budget 40,000 pairs" in (out := capsys.readouterr().out) and "seed 0 todo" in out
 
 
 def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
