@@ -56,7 +56,14 @@ from demogen_gym import keys
 from demogen_gym.cli_args import env_kwargs_arg, non_negative_arg, positive_arg, registered_env_arg, run_command
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.envs.task import range_name
-from demogen_gym.evaluation_protocols import Disturbances, EpisodeProtocol, EvalEpisode, ObstacleCourse, YawOffsets
+from demogen_gym.evaluation_protocols import (
+    Disturbances,
+    EpisodeProtocol,
+    EvalEpisode,
+    ObjectStages,
+    ObstacleCourse,
+    YawOffsets,
+)
 from demogen_gym.exceptions import PolicySpecError, ProtocolError
 from demogen_gym.policies.loading import (
     POLICY_FORMS,
@@ -499,6 +506,11 @@ def main(argv: list[str] | None = None) -> int:
         "--disturb-radius", type=float, default=None, metavar="M", help="distance of each disturbance (m, 0.05)"
     )
     parser.add_argument("--obstacles", default=None, metavar="FILE", help="add these obstacles to the simulation")
+    parser.add_argument(
+        "--stages",
+        action="store_true",
+        help="record how far each episode got with each object (closest approach, moved, lifted)",
+    )
     add_worker_args(parser)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -522,6 +534,8 @@ def main(argv: list[str] | None = None) -> int:
             protocols.append(Disturbances(args.disturb, **radius))
         if args.obstacles is not None:
             protocols.append(ObstacleCourse(args.obstacles))
+        if args.stages:
+            protocols.append(ObjectStages())
     except ProtocolError as err:
         parser.error(str(err))
 

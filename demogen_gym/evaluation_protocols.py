@@ -13,6 +13,10 @@ does nothing at each hook; the concrete protocols are the paper's:
 * :class:`ObstacleCourse` (``--obstacles FILE``): obstacles added to the simulation, the
   robot's contacts with them counted.
 
+and one that changes nothing but measures: :class:`ObjectStages` (``--stages``), how far
+each episode got towards its objects (closest approach, displacement, lift), so that a
+failure rate comes with where the failures stop.
+
 Everything a protocol decides is a function of the plan and the episode seed, never of
 which worker runs the episode, so a report is the same for any number of workers: per-episode
 state is cleared in :meth:`EpisodeProtocol.on_reset`, and :meth:`EpisodeProtocol.summary`
@@ -48,6 +52,7 @@ __all__ = [
     "YawOffsets",
     "Disturbances",
     "ObstacleCourse",
+    "ObjectStages",
     "TAG_YAW_OFFSET",
 ]
 
@@ -424,3 +429,99 @@ class ObstacleCourse(EpisodeProtocol):
             "avoided": int(sum(c == 0 for c in contacts)),
             "success_without_contact": _rate([r.success and c == 0 for r, c in zip(results, contacts, strict=True)]),
         }
+
+
+# --- stages -------------------------------------------------------------------------
+STAGES: tuple[str, ...] = ("not reached", "reached", "moved", "lifted")
+"""The stages an episode reaches with an object, in order (see :class:`ObjectStages`)."""
+
+
+class ObjectStages(EpisodeProtocol):
+    """How far each episode got with each object, from the simulator's poses: where failures stop.
+
+    At every step it reads the true EE position (``env.unwrapped.ee_pose()``) and the objects'
+    poses (``env.unwrapped.object_poses()``), and keeps per object the closest EE approach to
+    its reference point, its largest displacement from its pose at reset and its largest
+    rise. An episode's stage with an object is the last of :data:`STAGES` it reached:
+    *reached* (EE within ``reach_m``), *moved* (displaced by ``move_m``), *lifted* (raised by
+    ``lift_m``). The summary counts the failed episodes per stage and object, so a rate of 13/20
+    says whether the 7 misses never got to the object, pushed it, or lost it after lifting.
+    The protocol only reads: the episodes run exactly as without it.
+
+    Args:
+        reach_m: closest approach that counts as reaching the object (m).
+        move_m: displacement that counts as moving it (m).
+        lift_m: rise that counts as lifting it (m).
+
+    Raises:
+        ProtocolError: for a threshold that is not a positive finite number.
+    """
+
+    name: ClassVar[str] = "stages"
+
+    def __init__(self, reach_m: float = 0.03, move_m: float = 0.01, lift_m: float = 0.02) -> None:
+        for label, value in (("reach_m", reach_m), ("move_m", move_m), ("lift_m", lift_m)):
+            if not (math.isfinite(value) and value > 0):
+                raise ProtocolError(f"ObjectStages: {label} must be a positive distance in metres, got {value!r}")
+        self.reach_m, self.move_m, self.lift_m = float(reach_m), float(move_m), float(lift_m)
+        self._start: dict[str, NDArray[np.float64]] = {}
+        self._closest: dict[str, float] = {}
+        self._moved: dict[str, float] = {}
+        self._lifted: dict[str, float] = {}
+
+    def on_reset(self, env: gym.Env, episode: EvalEpisode, obs: Any) -> None:
+        """Take the objects' poses at reset; clear the episode's extremes."""
+        self._start = {k: np.asarray(v[:3], dtype=np.float64) for k, v in env.unwrapped.object_poses().items()}
+        self._closest = {k: math.inf for k in self._start}
+        self._moved = dict.fromkeys(self._start, 0.0)
+        self._lifted = dict.fromkeys(self._start, 0.0)
+        self._observe(env)
+
+    def on_step(self, env: gym.Env, episode: EvalEpisode, step: int, obs: Any, info: Mapping[str, Any]) -> None:
+        """Update the extremes with this step's poses."""
+        self._observe(env)
+
+    def _observe(self, env: gym.Env) -> None:
+        ee = np.asarray(env.unwrapped.ee_pose()[:3], dtype=np.float64)
+        for name, pose in env.unwrapped.object_poses().items():
+            xyz, start = np.asarray(pose[:3], dtype=np.float64), self._start[name]
+            self._closest[name] = min(self._closest[name], float(np.linalg.norm(ee - xyz)))
+            self._moved[name] = max(self._moved[name], float(np.linalg.norm(xyz - start)))
+            self._lifted[name] = max(self._lifted[name], float(xyz[2] - start[2]))
+
+    def stage(self, closest: float, moved: float, lifted: float) -> str:
+        """The last of :data:`STAGES` that these extremes (m) reach."""
+        if lifted >= self.lift_m:
+            return STAGES[3]
+        if moved >= self.move_m:
+            return STAGES[2]
+        return STAGES[1] if closest <= self.reach_m else STAGES[0]
+
+    def episode_record(self) -> dict[str, Any]:
+        """Per object: ``closest_mm``, ``moved_mm``, ``lifted_mm`` and the ``stage`` reached."""
+        return {
+            name: {
+                "closest_mm": round(1000 * self._closest[name], 2),
+                "moved_mm": round(1000 * self._moved[name], 2),
+                "lifted_mm": round(1000 * self._lifted[name], 2),
+                "stage": self.stage(self._closest[name], self._moved[name], self._lifted[name]),
+            }
+            for name in self._start
+        }
+
+    def summary(self, results: Sequence[Any]) -> dict[str, Any]:
+        """Per object: the failed episodes per stage, and the median closest approach of failures and successes."""
+        records = [(r.success, r.extra.get(self.name, {})) for r in results]
+        names = sorted({n for _, rec in records for n in rec})
+        out: dict[str, Any] = {
+            "thresholds_mm": {"reach": 1000 * self.reach_m, "move": 1000 * self.move_m, "lift": 1000 * self.lift_m}
+        }
+        for name in names:
+            failed = [rec[name] for ok, rec in records if not ok and name in rec]
+            won = [rec[name] for ok, rec in records if ok and name in rec]
+            out[name] = {
+                "failures_by_stage": {st: sum(r["stage"] == st for r in failed) for st in STAGES},
+                "closest_mm_failed": float(np.median([r["closest_mm"] for r in failed])) if failed else None,
+                "closest_mm_succeeded": float(np.median([r["closest_mm"] for r in won])) if won else None,
+            }
+        return out

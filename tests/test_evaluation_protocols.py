@@ -1,4 +1,4 @@
-"""Episode protocols of evaluate(): yaw offsets, disturbances, obstacle contacts, on the real PickCube env."""
+"""Episode protocols of evaluate(): yaw offsets, disturbances, obstacle contacts, object stages (PickCube)."""
 
 import json
 import math
@@ -13,6 +13,7 @@ from demogen_gym.evaluation_protocols import (
     Disturbances,
     EpisodeProtocol,
     EvalEpisode,
+    ObjectStages,
     ObstacleCourse,
     YawOffsets,
 )
@@ -327,3 +328,30 @@ def test_a_move_the_env_refuses_is_recorded_as_skipped_not_raised(make_env):
     (event,) = proto.episode_record()["events"]
     assert event["spot"] is None and event["to"] is None and "top of the workspace" in event["refused"]
     assert base.object_poses()["cube"][2] == pytest.approx(0.6)  # not moved
+
+
+def test_object_stages_say_how_far_each_episode_got_and_change_nothing():
+    plain = evaluate(ENV, "expert", 2, seed=0, progress=False)
+    staged = evaluate(ENV, "expert", 2, seed=0, progress=False, protocols=[ObjectStages()])
+    assert [(r.success, r.steps) for r in staged.results] == [(r.success, r.steps) for r in plain.results]
+    for r in staged.results:  # the expert picks the cube up: it reached, moved and lifted it
+        (cube,) = r.extra["stages"].values()
+        assert r.success and cube["stage"] == "lifted"
+        assert cube["closest_mm"] < 30 and cube["moved_mm"] >= cube["lifted_mm"] >= 20
+    # Stopped after 5 steps the expert is still above the cube: two failures that never reached it.
+    short = evaluate(ENV, "expert", 2, seed=0, max_episode_steps=5, progress=False, protocols=[ObjectStages()])
+    ((name, summary),) = [(k, v) for k, v in short.protocols["stages"].items() if k != "thresholds_mm"]
+    assert short.success_rate == 0.0
+    assert summary["failures_by_stage"] == {"not reached": 2, "reached": 0, "moved": 0, "lifted": 0}
+    assert summary["closest_mm_failed"] > 30 and summary["closest_mm_succeeded"] is None
+    assert all(r.extra["stages"][name]["moved_mm"] < 1 for r in short.results)
+
+
+def test_object_stages_order_and_thresholds():
+    stages = ObjectStages(reach_m=0.03, move_m=0.01, lift_m=0.02)
+    assert stages.stage(0.05, 0.0, 0.0) == "not reached"
+    assert stages.stage(0.02, 0.005, 0.0) == "reached"
+    assert stages.stage(0.05, 0.012, 0.0) == "moved"  # pushed from afar (by a held object, say): moved all the same
+    assert stages.stage(0.0, 0.03, 0.025) == "lifted"
+    with pytest.raises(ProtocolError, match="ObjectStages: lift_m must be a positive distance in metres, got -1"):
+        ObjectStages(lift_m=-1)
