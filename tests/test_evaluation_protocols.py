@@ -355,3 +355,12 @@ def test_object_stages_order_and_thresholds():
     assert stages.stage(0.0, 0.03, 0.025) == "lifted"
     with pytest.raises(ProtocolError, match="ObjectStages: lift_m must be a positive distance in metres, got -1"):
         ObjectStages(lift_m=-1)
+
+
+def test_evaluate_cli_prints_the_failures_per_stage(capsys, tmp_path):
+    report = tmp_path / "r.json"
+    argv = ["--env", ENV, "--policy", "expert", "--episodes", "1", "--max-episode-steps", "5", "--stages"]
+    assert main([*argv, "--no-progress", "--report", str(report)]) == 0
+    assert '"failures_by_stage": {"not reached": 1, "reached": 0, "moved": 0, "lifted": 0}' in capsys.readouterr().out
+    saved = EvalReport.from_json(json.loads(report.read_text()))
+    assert next(iter(saved.results[0].extra["stages"].values()))["stage"] == "not reached"
