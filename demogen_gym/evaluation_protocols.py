@@ -466,6 +466,7 @@ class ObjectStages(EpisodeProtocol):
         self.reach_m, self.move_m, self.lift_m = float(reach_m), float(move_m), float(lift_m)
         self._start: dict[str, NDArray[np.float64]] = {}
         self._closest: dict[str, float] = {}
+        self._closest_ee: dict[str, NDArray[np.float64]] = {}
         self._moved: dict[str, float] = {}
         self._lifted: dict[str, float] = {}
 
@@ -473,6 +474,7 @@ class ObjectStages(EpisodeProtocol):
         """Take the objects' poses at reset; clear the episode's extremes."""
         self._start = {k: np.asarray(v[:3], dtype=np.float64) for k, v in env.unwrapped.object_poses().items()}
         self._closest = {k: math.inf for k in self._start}
+        self._closest_ee = {k: np.full(3, np.nan) for k in self._start}
         self._moved = dict.fromkeys(self._start, 0.0)
         self._lifted = dict.fromkeys(self._start, 0.0)
         self._observe(env)
@@ -485,7 +487,9 @@ class ObjectStages(EpisodeProtocol):
         ee = np.asarray(env.unwrapped.ee_pose()[:3], dtype=np.float64)
         for name, pose in env.unwrapped.object_poses().items():
             xyz, start = np.asarray(pose[:3], dtype=np.float64), self._start[name]
-            self._closest[name] = min(self._closest[name], float(np.linalg.norm(ee - xyz)))
+            distance = float(np.linalg.norm(ee - xyz))
+            if distance < self._closest[name]:
+                self._closest[name], self._closest_ee[name] = distance, ee
             self._moved[name] = max(self._moved[name], float(np.linalg.norm(xyz - start)))
             self._lifted[name] = max(self._lifted[name], float(xyz[2] - start[2]))
 
@@ -498,9 +502,15 @@ class ObjectStages(EpisodeProtocol):
         return STAGES[1] if closest <= self.reach_m else STAGES[0]
 
     def episode_record(self) -> dict[str, Any]:
-        """Per object: ``closest_mm``, ``moved_mm``, ``lifted_mm`` and the ``stage`` reached."""
+        """Per object: ``closest_mm``, ``moved_mm``, ``lifted_mm``, the ``stage`` reached, and two positions (m).
+
+        The positions are the object's at reset (``start``) and the EE's at its closest approach
+        (``closest_ee``): where a policy that never reached the object went instead.
+        """
         return {
             name: {
+                "start": [round(float(v), 4) for v in self._start[name]],
+                "closest_ee": [round(float(v), 4) for v in self._closest_ee[name]],
                 "closest_mm": round(1000 * self._closest[name], 2),
                 "moved_mm": round(1000 * self._moved[name], 2),
                 "lifted_mm": round(1000 * self._lifted[name], 2),

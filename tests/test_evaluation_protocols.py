@@ -364,3 +364,13 @@ def test_evaluate_cli_prints_the_failures_per_stage(capsys, tmp_path):
     assert '"failures_by_stage": {"not reached": 1, "reached": 0, "moved": 0, "lifted": 0}' in capsys.readouterr().out
     saved = EvalReport.from_json(json.loads(report.read_text()))
     assert next(iter(saved.results[0].extra["stages"].values()))["stage"] == "not reached"
+
+
+def test_object_stages_keep_where_the_ee_came_closest():
+    report = evaluate(ENV, "expert", 1, seed=0, max_episode_steps=5, progress=False, protocols=[ObjectStages()])
+    (cube,) = report.results[0].extra["stages"].values()
+    start, ee = np.array(cube["start"]), np.array(cube["closest_ee"])
+    assert np.allclose(
+        start, np.asarray(report.results[0].object_poses[next(iter(report.results[0].extra["stages"]))])[:3], atol=2e-3
+    )
+    assert abs(1000 * np.linalg.norm(ee - start) - cube["closest_mm"]) < 1.0
