@@ -520,7 +520,11 @@ class ObjectStages(EpisodeProtocol):
         }
 
     def summary(self, results: Sequence[Any]) -> dict[str, Any]:
-        """Per object: the failed episodes per stage, and the median closest approach of failures and successes."""
+        """Per object: failures per stage, median closest approaches, and the mean approach offset.
+
+        The offset is the EE's position at its closest approach minus the object's at reset,
+        averaged over all episodes (mm, xyz).
+        """
         records = [(r.success, r.extra.get(self.name, {})) for r in results]
         names = sorted({n for _, rec in records for n in rec})
         out: dict[str, Any] = {
@@ -529,8 +533,13 @@ class ObjectStages(EpisodeProtocol):
         for name in names:
             failed = [rec[name] for ok, rec in records if not ok and name in rec]
             won = [rec[name] for ok, rec in records if ok and name in rec]
+            offsets = [np.subtract(r["closest_ee"], r["start"]) for r in failed + won if "closest_ee" in r]
             out[name] = {
                 "failures_by_stage": {st: sum(r["stage"] == st for r in failed) for st in STAGES},
+                # A policy that misses to one side in every episode has a bias, not noise.
+                "approach_offset_mm": [round(1000 * float(v), 1) for v in np.mean(offsets, axis=0)]
+                if offsets
+                else None,
                 "closest_mm_failed": float(np.median([r["closest_mm"] for r in failed])) if failed else None,
                 "closest_mm_succeeded": float(np.median([r["closest_mm"] for r in won])) if won else None,
             }

@@ -368,9 +368,9 @@ def test_evaluate_cli_prints_the_failures_per_stage(capsys, tmp_path):
 
 def test_object_stages_keep_where_the_ee_came_closest():
     report = evaluate(ENV, "expert", 1, seed=0, max_episode_steps=5, progress=False, protocols=[ObjectStages()])
-    (cube,) = report.results[0].extra["stages"].values()
+    ((name, cube),) = report.results[0].extra["stages"].items()
     start, ee = np.array(cube["start"]), np.array(cube["closest_ee"])
-    assert np.allclose(
-        start, np.asarray(report.results[0].object_poses[next(iter(report.results[0].extra["stages"]))])[:3], atol=2e-3
-    )
+    assert np.allclose(start, np.asarray(report.results[0].object_poses[name])[:3], atol=2e-3)
     assert abs(1000 * np.linalg.norm(ee - start) - cube["closest_mm"]) < 1.0
+    offset = report.protocols["stages"][name]["approach_offset_mm"]
+    assert np.allclose(offset, 1000 * (ee - start), atol=0.1)  # one episode: its own offset

@@ -1,0 +1,105 @@
+"""benchmarks/failure_stages.py: a table cell's evaluation rerun with the stages protocol, checked against the cell."""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).parents[1]))
+from benchmarks import failure_stages  # noqa: E402
+from demogen_gym import evaluation  # noqa: E402
+from demogen_gym.collect import collect  # noqa: E402
+from demogen_gym.policies.dp3 import get_config  # noqa: E402
+from demogen_gym.training import train  # noqa: E402
+
+torch.set_num_threads(1)
+
+ENV = "DemoGen/PickCube-v0"
+LIMIT = 20  # steps per episode: a barely trained policy fails them all, which is what the stages explain
+
+
+@pytest.fixture(scope="module")
+def table(tmp_path_factory):
+    """A finished cell as sim_table leaves it: the cell file, and the checkpoint in the runs folder."""
+    root = tmp_path_factory.mktemp("stages")
+    collect(ENV, episodes=2, seed=0, out=root / "src.zarr", progress=False)
+    cfg = get_config(
+        "cpu",
+        down_dims=(16, 32),
+        encoder_channels=(16, 32),
+        encoder_output_dim=16,
+        state_mlp_dims=(16,),
+        diffusion_step_embed_dim=16,
+        batch_size=16,
+        lr_warmup_steps=5,
+    )
+    ckpt = train([root / "src.zarr"], root / "train", cfg, obs_action_pairs=20 * 16, seed=0, progress=False).checkpoint
+    run = root / "runs" / "quick" / "PickCube" / "demogen_seed0_30k"
+    run.mkdir(parents=True)
+    shutil.copy(ckpt, run / "ckpt.pt")
+    first = evaluation.evaluate(ENV, str(run / "ckpt.pt"), 2, 0, max_episode_steps=LIMIT, progress=False)
+    cell = {
+        "task": ENV,
+        "setting": "demogen",
+        "seed": 0,
+        "mode": "quick",
+        "commit": "abc1234",
+        "eval": {"per_episode": [int(r.success) for r in first.results]},
+        "identity": {"episodes": 2, "eval_seed": 0, "max_episode_steps": LIMIT},
+    }
+    cells = root / "results" / "quick" / "PickCube"
+    cells.mkdir(parents=True)
+    (cells / "demogen_seed0_30k.json").write_text(json.dumps(cell))
+    # A floor table's cell that is the flat one (same_as): its checkpoint is the flat cell's.
+    (cells / "demogen_seed0_30k_e1.json").write_text(json.dumps({**cell, "same_as": "demogen_seed0_30k.json"}))
+    return root, cells
+
+
+def test_a_cell_is_rerun_with_its_stages_checked_against_its_file_then_skipped(table, tmp_path, monkeypatch, capsys):
+    root, cells = table
+    out, results = tmp_path / "out", tmp_path / "RESULTS.md"
+    argv = ["--runs-dir", str(root / "runs"), "--out", str(out), "--results", str(results)]
+    assert failure_stages.main(["--cells", str(cells / "demogen_seed0_30k_e1.json"), *argv]) == 0
+    (saved,) = failure_stages.load(out)
+    assert saved["per_episode"] == saved["cell_per_episode"]  # deterministic: the same episodes again
+    assert saved["cell"] == "PickCube/demogen_seed0_30k_e1.json" and saved["cell_commit"] == "abc1234"
+    (cube,) = [v for k, v in saved["stages"].items() if k != "thresholds_mm"]
+    assert sum(cube["failures_by_stage"].values()) == 2 - sum(saved["per_episode"])
+    assert len(saved["episodes"]) == 2 and all("closest_mm" in next(iter(e.values())) for e in saved["episodes"])
+    text = results.read_text()
+    assert "## Where the policies fail" in text and "| PickCube/demogen_seed0_30k_e1 (DemoGen (1 source)) |" in text
+    assert "2/2 | cube |" in text  # both episodes as in the cell file
+
+    def boom(*args, **kwargs):
+        raise AssertionError("evaluated again although the rerun file exists")
+
+    monkeypatch.setattr(evaluation, "evaluate", boom)
+    assert failure_stages.main(["--cells", str(cells / "demogen_seed0_30k_e1.json"), *argv]) == 0
+    assert failure_stages.main(["--report-only", *argv]) == 0
+    assert "1 reruns" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{not json", "not a readable cell file"),
+        ('{"task": "x"}', "not a finished sim_table cell (no 'eval' / 'identity')"),
+    ],
+)
+def test_a_bad_cell_file_is_one_line_before_any_work(tmp_path, content, message, capsys):
+    bad = tmp_path / "quick" / "PickCube" / "cell.json"
+    bad.parent.mkdir(parents=True)
+    bad.write_text(content)
+    with pytest.raises(SystemExit) as err:
+        failure_stages.main(["--cells", str(bad), "--runs-dir", str(tmp_path), "--out", str(tmp_path / "o")])
+    assert err.value.code == 2 and message in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_a_cell_without_its_checkpoint_says_so(table, tmp_path, capsys):
+    _, cells = table
+    with pytest.raises(SystemExit):
+        failure_stages.main(["--cells", str(cells / "demogen_seed0_30k.json"), "--runs-dir", str(tmp_path / "none")])
+    assert "demogen_seed0_30k/ckpt.pt is not kept" in capsys.readouterr().err
