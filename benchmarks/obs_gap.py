@@ -87,13 +87,15 @@ def measure(ckpts: dict[str, str], dataset: str, demos: int, every: int, frames:
     # Replay every frame: a demo that succeeds early must not end the episode under it.
     env = gym.make(ds.info.env_id, **{**ds.info.env_kwargs, "workspace": "generation", "terminate_on_success": False})
     errors = {name: {k: [] for k in INPUTS} for name in ckpts}
-    gap_mm, gap_deg = [], []
+    signed = {name: {k: [] for k in INPUTS} for name in ckpts}  # executed minus demo action position (mm, xyz)
+    gap_mm, gap_deg, gap_xyz = [], [], []
     try:
         for i in np.linspace(0, ds.num_episodes - 1, demos).round().astype(int):
             episode = ds.episode(int(i))
             n = min(frames, len(episode.action))
             clouds, proprio = replay(env, episode, ds.info.object_names, n)
             gap_mm.extend(np.linalg.norm(proprio[:, POS] - episode.agent_pos[:n, POS], axis=1) * 1000)
+            gap_xyz.extend((proprio[:, POS] - episode.agent_pos[:n, POS]) * 1000)
             dots = np.abs(np.sum(proprio[:, QUAT] * episode.agent_pos[:n, QUAT], axis=1))
             gap_deg.extend(np.degrees(2 * np.arccos(np.clip(dots, 0.0, 1.0))))
             for name, ckpt in policies.items():
@@ -107,10 +109,19 @@ def measure(ckpts: dict[str, str], dataset: str, demos: int, every: int, frames:
                         g = torch.Generator().manual_seed(0)  # the same noise for every input
                         chunk = ckpt.policy.predict_action(obs, generator=g)["action_pred"][0].numpy()
                         executed = chunk[cfg.n_obs_steps - 1]
-                        errors[name][key].append(np.linalg.norm(executed[POS] - episode.action[t, POS]) * 1000)
+                        delta = (executed[POS] - episode.action[t, POS]) * 1000
+                        errors[name][key].append(float(np.linalg.norm(delta)))
+                        signed[name][key].append(delta)
     finally:
         env.close()
-    return {"errors": errors, "gap_mm": np.asarray(gap_mm), "gap_deg": np.asarray(gap_deg), "env_id": ds.info.env_id}
+    return {
+        "errors": errors,
+        "signed": signed,
+        "gap_mm": np.asarray(gap_mm),
+        "gap_deg": np.asarray(gap_deg),
+        "gap_xyz": np.asarray(gap_xyz).reshape(-1, 3),
+        "env_id": ds.info.env_id,
+    }
 
 
 def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every: int, frames: int) -> str:
@@ -125,13 +136,30 @@ def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every:
     ]
     for name, errs in result["errors"].items():
         lines.append(f"| {name} (`{ckpts[name]}`) | " + " | ".join(pct(errs[k]) for k in INPUTS) + " |")
+    if result.get("signed"):
+        # The mean of the signed errors: an input that shifts every action the same way biases the policy.
+        vec = lambda v: " / ".join(f"{x:+.1f}" for x in np.mean(np.reshape(v, (-1, 3)), axis=0))  # noqa: E731
+        lines += [
+            "",
+            "Mean signed error of the same actions, x / y / z (mm): a bias, where the errors point one way.",
+            "",
+            "| checkpoint | " + " | ".join(INPUTS) + " |",
+            "|---|" + "---|" * len(INPUTS),
+        ]
+        for name, errs in result["signed"].items():
+            lines.append(f"| {name} | " + " | ".join(vec(errs[k]) for k in INPUTS) + " |")
     lines += [
         "",
         "Each checkpoint: `python scripts/train.py` as in this script's docstring (the `unit` one is the "
         "quick table's cell).",
         "",
         f"The gap itself, measured minus synthetic over the same frames: EE position {pct(result['gap_mm'])} mm, "
-        f"EE orientation {pct(result['gap_deg'])} degrees (median / p90).",
+        f"EE orientation {pct(result['gap_deg'])} degrees (median / p90)"
+        + (
+            f"; its mean, x / y / z: {' / '.join(f'{x:+.1f}' for x in result['gap_xyz'].mean(axis=0))} mm."
+            if len(result.get("gap_xyz", ()))
+            else "."
+        ),
     ]
     return "\n".join(lines)
 

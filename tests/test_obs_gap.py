@@ -38,3 +38,19 @@ def test_bad_paths_get_a_clear_error(tmp_path, capsys):
     with pytest.raises(SystemExit):
         obs_gap.main(["--dataset", str(missing), "--ckpt", "no-name", "--no-write"])
     assert "NAME=PATH" in capsys.readouterr().err
+
+
+def test_the_report_gives_the_bias_beside_the_spread():
+    errs = {k: [1.0, 3.0] for k in obs_gap.INPUTS}
+    signed = {k: [np.array([1.0, -2.0, 0.0]), np.array([3.0, -4.0, 0.0])] for k in obs_gap.INPUTS}
+    result = {
+        "env_id": "DemoGen/PickCube-v0",
+        "errors": {"a": errs},
+        "signed": {"a": signed},
+        "gap_mm": np.array([1.0, 2.0]),
+        "gap_deg": np.array([0.5, 0.5]),
+        "gap_xyz": np.array([[1.0, 0.0, 0.0], [3.0, -2.0, 0.0]]),
+    }
+    text = obs_gap.report(result, {"a": "a.pt"}, "d.zarr", 1, 1, 2)
+    assert "| a | " + " | ".join(["+2.0 / -3.0 / +0.0"] * len(obs_gap.INPUTS)) + " |" in text
+    assert "its mean, x / y / z: +2.0 / -1.0 / +0.0 mm." in text
