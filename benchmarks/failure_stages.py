@@ -120,11 +120,16 @@ def section(results: list[dict[str, Any]]) -> str:
         "| approach offset x / y (mm) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    fixed: set[str] = set()
     for r in results:
         same = sum(a == b for a, b in zip(r["per_episode"], r["cell_per_episode"], strict=True))
         n = len(r["per_episode"])
         label = f"{r['cell'].removesuffix('.json')} ({LABELS.get(r['setting'], r['setting'])})"
         for name, s in sorted((k, v) for k, v in r["stages"].items() if k != "thresholds_mm"):
+            won = [e[name] for e, ok in zip(r["episodes"], r["per_episode"], strict=True) if ok and name in e]
+            if won and not any(e["stage"] in ("moved", "lifted") for e in won):
+                fixed.add(name)  # the task succeeds without moving it (Assembly's peg): its stages say nothing
+                continue
             f = s["failures_by_stage"]
             lines.append(
                 f"| {label} | {sum(r['per_episode'])}/{n} | {same}/{n} | {name} | {f['not reached']} | {f['reached']} "
@@ -133,7 +138,15 @@ def section(results: list[dict[str, Any]]) -> str:
             )
             label = ""  # one cell's objects share its first columns
     commits = sorted({r["commit"] for r in results})
-    lines += ["", f"Reruns at commit(s) {', '.join(commits)}; cells from `benchmarks/results/sim_table/`."]
+    lines += [""]
+    if fixed:
+        lines.append(f"Left out: objects that the successful episodes leave in place ({', '.join(sorted(fixed))}).")
+    lines += [
+        "The reach threshold is measured to the object's reference point, which is not always where it is grasped "
+        "(Assembly's ring is held by its handle, about 10 cm from it): there the moved and lifted stages are the ones "
+        "to read.",
+        f"Reruns at commit(s) {', '.join(commits)}; cells from `benchmarks/results/sim_table/`.",
+    ]
     return "\n".join(lines)
 
 

@@ -103,3 +103,35 @@ def test_a_cell_without_its_checkpoint_says_so(table, tmp_path, capsys):
     with pytest.raises(SystemExit):
         failure_stages.main(["--cells", str(cells / "demogen_seed0_30k.json"), "--runs-dir", str(tmp_path / "none")])
     assert "demogen_seed0_30k/ckpt.pt is not kept" in capsys.readouterr().err
+
+
+def test_an_object_the_successes_leave_in_place_is_left_out_of_the_section():
+    def episode(peg, ring):
+        return {"peg": {"stage": peg}, "ring": {"stage": ring}}
+
+    stages = {"failures_by_stage": {"not reached": 1, "reached": 0, "moved": 0, "lifted": 1}}
+    result = {
+        "cell": "Assembly/demogen_seed0_30k_e1.json",
+        "setting": "demogen",
+        "seed": 0,
+        "commit": "abc1234",
+        "per_episode": [1, 0, 0],
+        "cell_per_episode": [1, 0, 1],
+        "episodes": [episode("not reached", "lifted"), episode("not reached", "lifted"), episode("reached", "reached")],
+        "stages": {
+            "thresholds_mm": {},
+            "peg": {**stages, "closest_mm_failed": 130.0, "closest_mm_succeeded": 131.0, "approach_offset_mm": None},
+            "ring": {
+                **stages,
+                "closest_mm_failed": 100.0,
+                "closest_mm_succeeded": 99.0,
+                "approach_offset_mm": [1, -2, 0],
+            },
+        },
+    }
+    text = failure_stages.section([result])
+    assert "| 1/3 | 2/3 | ring | 1 | 0 | 0 | 1 | 100 / 99 | +1 / -2 |" in text
+    assert "| peg |" not in text and "leave in place (peg)" in text
+    # No success: nothing says which objects the task leaves in place, so every object stays.
+    text = failure_stages.section([{**result, "per_episode": [0, 0, 0], "cell_per_episode": [0, 0, 0]}])
+    assert "| peg |" in text and "leave in place" not in text
