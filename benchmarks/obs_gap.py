@@ -15,8 +15,9 @@ at every ``--every``-th frame from six inputs:
 It prints the error of the first executed action's position against the demo's action
 (median and p90, mm), and the gap itself: measured minus synthetic EE position (mm) and
 orientation (degrees). A policy whose error jumps between two columns while the gap is
-small is reading that input too closely. The section "Policy input gap" of RESULTS.md
-gets the table.
+small is reading that input too closely. The mean signed errors say whether an input shifts
+the actions one way (a bias, which a closed loop accumulates). The section "Policy input gap:
+<task>" of RESULTS.md gets the tables.
 
 Usage (the RESULTS run: the quick table's StackCube DemoGen cell, seed 0, against the same
 training with the quaternion min-max normalised):
@@ -49,6 +50,11 @@ from demogen_gym.pose import POS, QUAT  # noqa: E402
 from demogen_gym.training import load_checkpoint  # noqa: E402
 
 SECTION = "Policy input gap"
+
+
+def section_name(env_id: str) -> str:
+    """One RESULTS section per task: ``Policy input gap: PickCube``."""
+    return f"{SECTION}: {env_id.split('/')[-1].split('-')[0]}"
 INPUTS = ("synthetic", "real cloud", "real position", "real quaternion", "real proprio", "real")
 
 
@@ -193,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
             + [f"--ckpt {k}={v}" for k, v in ckpts.items()]
             + [f"--demos {args.demos} --every {args.every} --frames {args.frames}"]
         )
-        write_section(SECTION, command, body)
+        write_section(section_name(result["env_id"]), command, body)
     return 0
 
 

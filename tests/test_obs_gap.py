@@ -54,3 +54,7 @@ def test_the_report_gives_the_bias_beside_the_spread():
     text = obs_gap.report(result, {"a": "a.pt"}, "d.zarr", 1, 1, 2)
     assert "| a | " + " | ".join(["+2.0 / -3.0 / +0.0"] * len(obs_gap.INPUTS)) + " |" in text
     assert "its mean, x / y / z: +2.0 / -1.0 / +0.0 mm." in text
+
+
+def test_each_task_has_its_own_section():
+    assert obs_gap.section_name("DemoGen/PickCube-v0") == "Policy input gap: PickCube"
