@@ -143,8 +143,8 @@ def section(results: list[dict[str, Any]]) -> str:
         lines.append(f"Left out: objects that the successful episodes leave in place ({', '.join(sorted(fixed))}).")
     lines += [
         "The reach threshold is measured to the object's reference point, which is not always where it is grasped "
-        "(Assembly's ring is held by its handle, about 10 cm from it): there the moved and lifted stages are the ones "
-        "to read.",
+        "(Assembly's ring and NutAssembly's nut are held by their handles, 5-10 cm from it): there the moved and "
+        "lifted stages are the ones to read.",
         f"Reruns at commit(s) {', '.join(commits)}; cells from `benchmarks/results/sim_table/`.",
     ]
     return "\n".join(lines)
