@@ -42,6 +42,25 @@ def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
     return 0.5 * (float(cKDTree(b).query(a)[0].mean()) + float(cKDTree(a).query(b)[0].mean()))
 
 
+# The real cloud's parts, by the simulator's labels and the distance from the real EE: the hand
+# (robot points within HAND_RADIUS of the EE), the arm (robot points beyond it: links the
+# synthesis moves rigidly with the EE although the real arm bends), and the objects.
+PARTS = ("hand", "arm", "objects")
+HAND_RADIUS = 0.10
+
+
+def _parts(obs: dict[str, Any], synthetic: np.ndarray, out: dict[str, list[float]]) -> float:
+    """Append each real part's mean distance to the nearest synthetic point (mm) to ``out``; the arm's share."""
+    real, labels = obs[keys.POINT_CLOUD][:, :3], np.asarray(obs[keys.POINT_LABELS])
+    d = cKDTree(synthetic).query(real)[0]
+    near = np.linalg.norm(real - obs[keys.AGENT_POS][:3], axis=1) <= HAND_RADIUS
+    masks = {"hand": (labels == 0) & near, "arm": (labels == 0) & ~near, "objects": labels > 0}
+    for name, mask in masks.items():
+        if mask.any():
+            out[name].append(1000 * float(d[mask].mean()))
+    return float(masks["arm"].mean())
+
+
 def _stats(values: list[float]) -> dict[str, float | None]:
     if not values:
         return {"median": None, "p90": None}
@@ -61,13 +80,15 @@ def measure(dataset: Path, source: Path, bins: list[float], per_bin: int, every:
     targets = np.stack([np.asarray(ds.episode(i).extras[target_key], float) for i in range(ds.num_episodes)])
     dist = np.linalg.norm(targets[:, 0, :2] - origin, axis=1)
     env_id = str(ds.attrs[keys.ATTR_ENV_ID])
-    env = gym.make(env_id, workspace="generation", terminate_on_success=False)
+    env = gym.make(env_id, workspace="generation", terminate_on_success=False, point_labels=True)
     names = env.unwrapped.object_names
     rows = []
     try:
         for lo, hi in zip(bins, bins[1:], strict=False):
             chosen = np.flatnonzero((dist >= lo) & (dist < hi))[:per_bin]
             pos, rot, cham = [], [], []
+            parts: dict[str, list[float]] = {k: [] for k in PARTS}
+            arm_share = []
             for i in chosen:
                 ep = ds.episode(int(i))
                 poses = {n: targets[i, k].tolist() for k, n in enumerate(names)}
@@ -79,6 +100,8 @@ def measure(dataset: Path, source: Path, bins: list[float], per_bin: int, every:
                         dot = min(1.0, abs(float(np.dot(real[3:7], synth[3:7]))))
                         rot.append(float(np.degrees(2 * np.arccos(dot))))
                         cham.append(1000 * _chamfer(obs[keys.POINT_CLOUD][:, :3], ep.point_cloud[t][:, :3]))
+                        share = _parts(obs, ep.point_cloud[t][:, :3], parts)
+                        arm_share.append(share)
                     obs = env.step(action)[0]
             rows.append(
                 {
@@ -88,6 +111,8 @@ def measure(dataset: Path, source: Path, bins: list[float], per_bin: int, every:
                     "ee_position_mm": _stats(pos),
                     "ee_orientation_deg": _stats(rot),
                     "chamfer_mm": _stats(cham),
+                    "real_to_synthetic_mm": {k: _stats(v) for k, v in parts.items()},
+                    "arm_share": float(np.mean(arm_share)) if arm_share else None,
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
@@ -130,17 +155,22 @@ def write_report(result: dict[str, Any], command: str) -> None:
     """The section from ``result``."""
     head = (
         "| distance from the source (cm) | demos (replayed) | EE position (mm) | EE orientation (deg) | Chamfer (mm) |"
+        " real hand -> synthetic (mm) | real arm -> synthetic (mm) | real objects -> synthetic (mm) | arm share |"
     )
-    lines = [head, "|---|---|---|---|---|"]
+    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         lo, hi = (100 * v for v in r["bin_m"])
 
         def fmt(s: dict[str, float | None]) -> str:
             return "…" if s["median"] is None else f"{s['median']:.1f} / {s['p90']:.1f}"
 
+        parts = r.get("real_to_synthetic_mm", {})
+        share = r.get("arm_share")
         lines.append(
             f"| {lo:.0f}-{hi:.0f} | {r['demos_in_bin']} ({r['replayed']}) | {fmt(r['ee_position_mm'])} | "
-            f"{fmt(r['ee_orientation_deg'])} | {fmt(r['chamfer_mm'])} |"
+            f"{fmt(r['ee_orientation_deg'])} | {fmt(r['chamfer_mm'])} | "
+            + " | ".join(fmt(parts.get(k, {"median": None})) for k in PARTS)
+            + f" | {'…' if share is None else f'{100 * share:.0f} %'} |"
         )
     evals = result.get("eval_by_bin", {})
     if evals:
@@ -156,7 +186,11 @@ def write_report(result: dict[str, Any], command: str) -> None:
     body = (
         f"{result['env_id']}: generated demos of `{Path(result['dataset']).name}` ({result['demos']} demos) replayed "
         "open-loop, the synthetic observation against the simulator's every 5th frame, binned by the x-y distance of "
-        "the target from the source's object (median / p90)." + "\n\n" + "\n".join(lines)
+        "the target from the source's object (median / p90). The three part columns split the real cloud by the "
+        "simulator's labels and the distance from the real EE (hand: robot points within "
+        f"{100 * HAND_RADIUS:.0f} cm of it; arm: robot points beyond, the links that the synthesis moves rigidly with "
+        "the EE; objects) and give each part's mean distance to the nearest synthetic point; arm share: the fraction "
+        "of the real cloud's points on the arm." + "\n\n" + "\n".join(lines)
     )
     write_section(SECTION, command, body)
 

@@ -55,6 +55,8 @@ SECTION = "Policy input gap"
 def section_name(env_id: str) -> str:
     """One RESULTS section per task: ``Policy input gap: PickCube``."""
     return f"{SECTION}: {env_id.split('/')[-1].split('-')[0]}"
+
+
 INPUTS = ("synthetic", "real cloud", "real position", "real quaternion", "real proprio", "real")
 
 
