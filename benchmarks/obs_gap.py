@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -132,6 +133,15 @@ def measure(ckpts: dict[str, str], dataset: str, demos: int, every: int, frames:
     }
 
 
+def _input_table(rows: dict[str, dict[str, list]], cell: Callable[[list], str]) -> list[str]:
+    """A table of one row per checkpoint (its label) and one column per input of :data:`INPUTS`."""
+    return [
+        "| checkpoint | " + " | ".join(INPUTS) + " |",
+        "|---|" + "---|" * len(INPUTS),
+        *(f"| {label} | " + " | ".join(cell(values[k]) for k in INPUTS) + " |" for label, values in rows.items()),
+    ]
+
+
 def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every: int, frames: int) -> str:
     pct = lambda x: f"{np.median(x):.1f} / {np.percentile(x, 90):.1f}"  # noqa: E731
     lines = [
@@ -139,11 +149,8 @@ def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every:
         f"{every} frames over the first {frames}. Error of the policy's first executed action position against "
         "the demo's action, **median / p90 in mm**, for each input (see the script's docstring):",
         "",
-        "| checkpoint | " + " | ".join(INPUTS) + " |",
-        "|---|" + "---|" * len(INPUTS),
+        *_input_table({f"{name} (`{ckpts[name]}`)": errs for name, errs in result["errors"].items()}, pct),
     ]
-    for name, errs in result["errors"].items():
-        lines.append(f"| {name} (`{ckpts[name]}`) | " + " | ".join(pct(errs[k]) for k in INPUTS) + " |")
     if result.get("signed"):
         # The mean of the signed errors: an input that shifts every action the same way biases the policy.
         vec = lambda v: " / ".join(f"{x:+.1f}" for x in np.mean(np.reshape(v, (-1, 3)), axis=0))  # noqa: E731
@@ -151,11 +158,8 @@ def report(result: dict, ckpts: dict[str, str], dataset: str, demos: int, every:
             "",
             "Mean signed error of the same actions, x / y / z (mm): a bias, where the errors point one way.",
             "",
-            "| checkpoint | " + " | ".join(INPUTS) + " |",
-            "|---|" + "---|" * len(INPUTS),
+            *_input_table(result["signed"], vec),
         ]
-        for name, errs in result["signed"].items():
-            lines.append(f"| {name} | " + " | ".join(vec(errs[k]) for k in INPUTS) + " |")
     lines += [
         "",
         "Each checkpoint: `python scripts/train.py` as in this script's docstring (the `unit` one is the "

@@ -11,6 +11,23 @@ from demogen_gym.envs.tasks import TASKS
 ENV_IDS = sorted(k for k in gym.registry if k.startswith("DemoGen/") and k in TASKS)
 
 
+@pytest.fixture(scope="session")
+def tiny_dp3():
+    """``tiny_dp3(**overrides)``: the cpu DP3 preset made small enough that a few hundred steps take seconds."""
+    from demogen_gym.policies.dp3 import get_config
+
+    tiny = dict(
+        down_dims=(16, 32),
+        encoder_channels=(16, 32),
+        encoder_output_dim=16,
+        state_mlp_dims=(16,),
+        diffusion_step_embed_dim=16,
+        batch_size=16,
+        lr_warmup_steps=5,
+    )
+    return lambda **overrides: get_config("cpu", **{**tiny, **overrides})
+
+
 @pytest.fixture
 def make_env():
     """gym.make that closes every env it made at teardown (EGL needs renderer.close())."""

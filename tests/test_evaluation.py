@@ -15,7 +15,6 @@ from demogen_gym.evaluation import (
     load_policy,
     main,
 )
-from demogen_gym.policies.dp3 import get_config
 from demogen_gym.training import CheckpointError, train
 
 torch.set_num_threads(1)
@@ -26,20 +25,11 @@ EPISODES = 4
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
+def checkpoint(tmp_path_factory, tiny_dp3):
     root = tmp_path_factory.mktemp("eval")
     src = root / "pick_cube.zarr"
     collect(ENV, episodes=2, seed=0, out=src, progress=False)
-    cfg = get_config(
-        "cpu",
-        down_dims=(16, 32),
-        encoder_channels=(16, 32),
-        encoder_output_dim=16,
-        state_mlp_dims=(16,),
-        diffusion_step_embed_dim=16,
-        batch_size=16,
-        lr_warmup_steps=5,
-    )
+    cfg = tiny_dp3()
     return train([src], root / "run", cfg, obs_action_pairs=20 * 16, seed=0, progress=False).checkpoint
 
 

@@ -12,7 +12,6 @@ sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import failure_stages  # noqa: E402
 from demogen_gym import evaluation  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.policies.dp3 import get_config  # noqa: E402
 from demogen_gym.training import train  # noqa: E402
 
 torch.set_num_threads(1)
@@ -22,20 +21,11 @@ LIMIT = 20  # steps per episode: a barely trained policy fails them all, which i
 
 
 @pytest.fixture(scope="module")
-def table(tmp_path_factory):
+def table(tmp_path_factory, tiny_dp3):
     """A finished cell as sim_table leaves it: the cell file, and the checkpoint in the runs folder."""
     root = tmp_path_factory.mktemp("stages")
     collect(ENV, episodes=2, seed=0, out=root / "src.zarr", progress=False)
-    cfg = get_config(
-        "cpu",
-        down_dims=(16, 32),
-        encoder_channels=(16, 32),
-        encoder_output_dim=16,
-        state_mlp_dims=(16,),
-        diffusion_step_embed_dim=16,
-        batch_size=16,
-        lr_warmup_steps=5,
-    )
+    cfg = tiny_dp3()
     ckpt = train([root / "src.zarr"], root / "train", cfg, obs_action_pairs=20 * 16, seed=0, progress=False).checkpoint
     run = root / "runs" / "quick" / "PickCube" / "demogen_seed0_30k"
     run.mkdir(parents=True)
