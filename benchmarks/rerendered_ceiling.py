@@ -1,0 +1,227 @@
+"""The re-rendering ceiling of the synthesis: DemoGen's own demos with the simulator's observations.
+
+DemoGen synthesises the observations of each generated demo from the source's (no robot, no
+rendering). To tell how much of a DemoGen policy's miss is observation fidelity and how much
+lies in the demos' actions (one source's trajectory, transformed), this replays the table's
+DemoGen dataset of a task open-loop in the simulator, records what the env observes along
+each demo (the rendered point cloud and the measured proprio, before each action: what a
+MimicGen-style re-rendering would store), and trains and evaluates DP3 on that dataset exactly
+as the table's DemoGen cell (same demos and actions, config, budget, seed and evaluation
+episodes). The two cells differ only in where the observations come from:
+
+* synthetic (the table's DemoGen cell) below rendered: the synthesis costs that much;
+* the two equal: observation fidelity is not what limits the task; the demos' actions are.
+
+Usage:
+    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0]
+    python benchmarks/rerendered_ceiling.py --report-only
+
+Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
+re-rendered dataset under ``data/rerendered/``, the cell file under
+``benchmarks/results/rerendered_ceiling/`` (a rerun skips a finished cell) and the RESULTS.md
+section from those files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # sim_table and its package, `simtable`
+import sim_table  # noqa: E402
+from simtable import core  # noqa: E402
+
+from benchmarks._results import commit, write_section  # noqa: E402
+from demogen_gym import keys  # noqa: E402
+from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
+
+SECTION = "Re-rendering ceiling of the synthesis"
+ROOT = Path(__file__).resolve().parents[1]
+OUT = Path(__file__).resolve().parent / "results" / "rerendered_ceiling"
+DATA = ROOT / "data" / "rerendered"
+RUNS = ROOT / "runs" / "rerendered"
+COMMAND = (
+    "python benchmarks/rerendered_ceiling.py --env TASK --seed K; python benchmarks/rerendered_ceiling.py --report-only"
+)
+
+
+def table_plan(task: str, seed: int) -> core.Plan:
+    """The 1-epoch table's plan of ``task``'s DemoGen cell for ``seed``."""
+    args = ["--quick", "--min-epochs", "1", "--env", task, "--seeds", str(seed + 1), "--settings", "demogen"]
+    return sim_table.plan_from_args(sim_table.build_parser().parse_args(args))
+
+
+def rerender(generated: Path, out: Path) -> dict[str, Any]:
+    """Replay every demo of ``generated`` and write it to ``out`` with the simulator's observations.
+
+    Each demo resets to its target configuration (held to the generation range, as in
+    validation) with its index as the reset seed; frame ``t`` stores the observation taken
+    before action ``t``. Returns the counts and the replays' success.
+    """
+    import gymnasium as gym
+
+    ds = load_dataset(generated)
+    kwargs = {k: v for k, v in ds.info.env_kwargs.items() if k not in ("terminate_on_success", "workspace")}
+    env = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs)
+    copied = (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE, keys.ATTR_GENERATION)
+    writer = DemoWriter.create(
+        out,
+        DatasetInfo(**{**ds.info.__dict__}),
+        overwrite=True,
+        attrs={name: ds.attrs[name] for name in copied if name in ds.attrs},
+    )
+    names, target_key = ds.info.object_names, keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
+    successes, t0 = 0, time.perf_counter()
+    try:
+        for i in range(ds.num_episodes):
+            ep = ds.episode(i)
+            poses = dict(zip(names, np.asarray(ep.extras[target_key]).tolist(), strict=True))
+            obs, _ = env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses, keys.OPT_CHECK_RANGE: False})
+            clouds, proprio, success = [], [], False
+            for action in ep.action:
+                clouds.append(obs[keys.POINT_CLOUD])
+                proprio.append(obs[keys.AGENT_POS])
+                obs, _, _, _, info = env.step(action)
+                success = success or bool(info[keys.IS_SUCCESS])
+            successes += success
+            writer.append(
+                type(ep)(
+                    point_cloud=np.asarray(clouds, np.float32),
+                    agent_pos=np.asarray(proprio, np.float32),
+                    action=ep.action,
+                    initial_object_poses=ep.initial_object_poses,
+                    first_frame_labels=ep.first_frame_labels,
+                    seed=i,
+                    extras=ep.extras,
+                    step_extras=ep.step_extras,
+                )
+            )
+    finally:
+        writer.close()
+        env.close()
+    return {"episodes": ds.num_episodes, "replay_successes": successes, "seconds": time.perf_counter() - t0}
+
+
+def run(task: str, seed: int) -> dict[str, Any]:
+    """The re-rendered cell of ``task`` and ``seed`` (computed, or read from its file)."""
+    plan = table_plan(task, seed)
+    name = core.short(plan.tasks[0])
+    target = OUT / name / f"seed{seed}.json"
+    if target.is_file():
+        return json.loads(target.read_text())
+    cell = next(c for c in plan.cells() if c.seed == seed)
+    data = core.cached_data(plan, core.DATA_DIR, cell.task)
+    if not all(n in data for n in core.EPOCH_DATASETS):
+        raise SystemExit(
+            f"rerendered_ceiling.py: error: the table's data of {name} are not built (sim_table.py "
+            "--quick --min-epochs 1 --prepare-only)"
+        )
+    table_cell = core.cached_cell(plan, core.RESULTS_DIR, cell)
+    if table_cell is None:
+        raise SystemExit(f"rerendered_ceiling.py: error: the table's DemoGen cell of {name}, seed {seed}, is not done")
+    generated = Path(data["generated_ok"]["path"])
+    dataset = DATA / name / f"{generated.stem}.rendered.zarr"
+    stats_path = dataset.with_suffix(".json")
+    if stats_path.is_file():
+        stats = json.loads(stats_path.read_text())
+    else:
+        stats = rerender(generated, dataset)
+        stats_path.write_text(json.dumps(stats) + "\n")  # after the dataset: its presence says the dataset is whole
+    budget = core.resolved_budget(plan, cell, data)
+    folder = RUNS / name / f"seed{seed}"
+    result = core.train([str(dataset)], folder, plan.config(), budget, seed, plan.device, progress=False)
+    report = core.evaluate(
+        cell.task,
+        str(folder / "ckpt.pt"),
+        plan.episodes,
+        plan.eval_seed,
+        max_episode_steps=plan.max_episode_steps,
+        progress=False,
+    )
+    record = {
+        "task": cell.task,
+        "seed": seed,
+        "commit": commit(),
+        "budget": budget,
+        "dataset": {**stats, "generated": str(generated)},
+        "train": {"steps": result.steps, "seconds": result.seconds, "final_loss": float(np.mean(result.losses[-50:]))},
+        "eval": {
+            "successes": int(sum(r.success for r in report.results)),
+            "episodes": report.episodes,
+            "per_episode": [int(r.success) for r in report.results],
+        },
+        "table_cell": {
+            "file": f"{name}/{core.cell_stem(plan, cell)}.json",
+            "successes": table_cell["eval"]["successes"],
+            "final_loss": table_cell["train"]["final_loss"],
+        },
+    }
+    core.write_json(target, record)
+    return record
+
+
+def section(records: list[dict[str, Any]]) -> str:
+    """The RESULTS section body from the cell files."""
+    lines = [
+        "The table's DemoGen demos of a task (same actions), once with their synthetic observations (the table's "
+        "1-epoch DemoGen cell) and once with the observations the simulator renders along them (every demo "
+        "replayed open-loop; the rendered cloud and measured proprio before each action), DP3 trained and evaluated "
+        "identically (config, budget, seed, the 20 evaluation episodes). The difference is what the synthesis "
+        "costs; what both miss lies in the demos' actions.",
+        "",
+        "| task | seed | budget (pairs) | synthetic observations | rendered observations | replays that succeed | "
+        "re-render (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in records:
+        ev, tc, ds = r["eval"], r["table_cell"], r["dataset"]
+        lines.append(
+            f"| {core.short(r['task'])} | {r['seed']} | {r['budget']:,} | {tc['successes']}/{ev['episodes']} | "
+            f"{ev['successes']}/{ev['episodes']} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
+        )
+    lines += [
+        "",
+        f"Commit(s): {', '.join(sorted({r['commit'] for r in records}))}; table cells from "
+        "`benchmarks/results/sim_table/quick/`.",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line (see the module docstring); returns the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", nargs="*", default=[], help="tasks (short names or ids)")
+    parser.add_argument("--seed", type=int, default=0, help="the training seed (the table cell's)")
+    parser.add_argument("--report-only", action="store_true", help="write the section from the cell files")
+    args = parser.parse_args(argv)
+    if not args.env and not args.report_only:
+        parser.error("give --env TASK ... or --report-only")
+    for task in args.env:
+        try:
+            core.resolve_task(task)
+        except ValueError as err:
+            parser.error(str(err))
+    for task in args.env:
+        r = run(task, args.seed)
+        print(
+            f"{core.short(r['task'])} seed {r['seed']}: rendered {r['eval']['successes']}/{r['eval']['episodes']}, "
+            f"synthetic {r['table_cell']['successes']}/{r['eval']['episodes']}",
+            flush=True,
+        )
+    records = [json.loads(p.read_text()) for p in sorted(OUT.glob("*/seed*.json"))]
+    if records:
+        write_section(SECTION, COMMAND, section(records))
+    print(f"{len(records)} cell(s) -> section {SECTION!r}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
