@@ -124,7 +124,8 @@ def run(task: str, seed: int) -> dict[str, Any]:
             f"rerendered_ceiling.py: error: the table's data of {name} are not built (sim_table.py "
             "--quick --min-epochs 1 --prepare-only)"
         )
-    table_cell = core.cached_cell(plan, core.RESULTS_DIR, cell)
+    # The floor table's cell, or the flat table's where the floor leaves the budget as it is (its same_as twin).
+    table_cell = core.cached_cell(plan, core.RESULTS_DIR, cell) or core.flat_twin(plan, cell, data, core.RESULTS_DIR)
     if table_cell is None:
         raise SystemExit(f"rerendered_ceiling.py: error: the table's DemoGen cell of {name}, seed {seed}, is not done")
     generated = Path(data["generated_ok"]["path"])
