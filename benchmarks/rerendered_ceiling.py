@@ -53,10 +53,24 @@ COMMAND = (
 )
 
 
-def table_plan(task: str, seed: int) -> core.Plan:
-    """The 1-epoch table's plan of ``task``'s DemoGen cell for ``seed``."""
-    args = ["--quick", "--min-epochs", "1", "--env", task, "--seeds", str(seed + 1), "--settings", "demogen"]
+def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
+    """The 1-epoch table's plan of ``task``'s ``setting`` cells up to ``seed``."""
+    args = ["--quick", "--min-epochs", "1", "--env", task, "--seeds", str(seed + 1), "--settings", setting]
     return sim_table.plan_from_args(sim_table.build_parser().parse_args(args))
+
+
+def table_successes(task: str, seed: int, setting: str, budget: int) -> int | None:
+    """The successes of the table's ``setting`` cell (``budget``: the floor table's resolved one), or None.
+
+    Read from the cell files alone: the floor table's file, else, where the floor leaves the
+    budget as it is, the flat table's (the same cell).
+    """
+    plan = table_plan(task, seed, setting)
+    cell = next(c for c in plan.cells() if c.seed == seed)
+    record = core.cached_cell(plan, core.RESULTS_DIR, cell)
+    if record is None and budget == cell.budget:
+        record = core.cached_cell(core.replace_plan(plan, min_epochs=0), core.RESULTS_DIR, cell)
+    return None if record is None else int(record["eval"]["successes"])
 
 
 def rerender(generated: Path, out: Path) -> dict[str, Any]:
@@ -178,15 +192,18 @@ def section(records: list[dict[str, Any]]) -> str:
         "identically (config, budget, seed, the 20 evaluation episodes). The difference is what the synthesis "
         "costs; what both miss lies in the demos' actions.",
         "",
-        "| task | seed | budget (pairs) | synthetic observations | rendered observations | replays that succeed | "
-        "re-render (s) |",
-        "|---|---|---|---|---|---|---|",
+        "| task | seed | budget (pairs) | synthetic observations | rendered observations | 25 sources (table) | "
+        "replays that succeed | re-render (s) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in records:
         ev, tc, ds = r["eval"], r["table_cell"], r["dataset"]
+        real = table_successes(r["task"], r["seed"], "sources25", r["budget"])
+        real_text = "…" if real is None else f"{real}/{ev['episodes']}"
         lines.append(
             f"| {core.short(r['task'])} | {r['seed']} | {r['budget']:,} | {tc['successes']}/{ev['episodes']} | "
-            f"{ev['successes']}/{ev['episodes']} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
+            f"{ev['successes']}/{ev['episodes']} | {real_text} | "
+            f"{ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     lines += [
         "",
