@@ -81,6 +81,7 @@ from simtable.core import (  # noqa: E402
     cell_state,
     data_identity,
     flat_twin,
+    install_sigterm_exit,
     load_cells,
     n_objects,
     prepare_data,
@@ -428,6 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         print(describe(plan, options), flush=True)
         return 0
     print(describe(plan, options), flush=True)
+    install_sigterm_exit()
     run(plan, options, shard)
     print(f"now: {SCRIPT} {' '.join(plan_options(tokens))} --report-only  (and commit {options.results})", flush=True)
     return 0

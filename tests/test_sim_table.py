@@ -541,3 +541,60 @@ def test_the_reproduce_line_names_the_runs_not_the_report():
     cmds = sim_table.commands(["--quick", "--budget-study", "--report-only"])
     assert cmds[0] == "python benchmarks/sim_table.py --quick --jobs 2 --background"
     assert cmds[2] == "python benchmarks/sim_table.py --quick --budget-study --jobs 2 --background"
+
+
+SLOW_JOBS = """
+import os, sys, time
+from pathlib import Path
+
+def data_job(plan, task, options):
+    return task, {}, None
+
+def cell_job(job):
+    Path(os.environ["PIDS"], str(os.getpid())).write_text("")
+    time.sleep(120)  # a cell that would outlive the run
+"""
+
+RUN_SLOWLY = """
+import sys
+sys.path[:0] = [{bench!r}, {tmp!r}]
+from simtable import core
+import slowjobs
+core._data_job, core._star_cell_job = slowjobs.data_job, slowjobs.cell_job
+plan = core.Plan("test", ("DemoGen/PickCube-v0",), ("source1", "sources10"), (0,), "cpu", budgets=(200,))
+core.install_sigterm_exit()
+core.run(plan, core.Options(results={tmp!r} + "/r", data={tmp!r} + "/d", runs={tmp!r} + "/x", jobs=2))
+"""
+
+
+def test_a_terminated_run_stops_its_worker_processes(tmp_path):
+    """SIGTERM to a --jobs run must not leave its workers computing their cells (they used to)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    (tmp_path / "slowjobs.py").write_text(SLOW_JOBS)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    script = RUN_SLOWLY.format(bench=str(Path(sim_table.__file__).parent), tmp=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-c", script], env={**os.environ, "PIDS": str(pids)})
+    deadline = time.monotonic() + 120
+    while len(list(pids.iterdir())) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    workers = [int(p.name) for p in pids.iterdir()]
+    assert len(workers) == 2, "both workers should be running a cell"
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 128 + signal.SIGTERM
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(alive(p) for p in workers)

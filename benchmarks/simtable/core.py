@@ -27,7 +27,9 @@ import json
 import math
 import multiprocessing
 import os
+import signal
 import subprocess
+import sys
 import time
 import traceback
 from collections.abc import Iterator, Sequence
@@ -778,12 +780,28 @@ def run(plan: Plan, options: Options = Options(), shard: tuple[int, int] = (0, 1
                 f"{hms(time.perf_counter() - t_start)} elapsed, ETA {hms(eta)}",
                 flush=True,
             )
+    except BaseException:
+        # Killed or interrupted (SIGTERM arrives as SystemExit, see install_sigterm_exit): the workers
+        # must stop with the run, not finish their cells unseen. A cell's files are written
+        # atomically and a partial training resumes, so stopping them loses at most that.
+        if pool is not None:
+            pool.terminate()
+        raise
     finally:
         if pool is not None:
             pool.close()
             pool.join()
     print(f"done in {hms(time.perf_counter() - t_start)}; {len(errors)} failure(s)", flush=True)
     return records
+
+
+def install_sigterm_exit() -> None:
+    """Make SIGTERM raise SystemExit(143), so that :func:`run` stops its workers before the process ends.
+
+    Python's default SIGTERM action ends the process at once, without ``finally`` blocks; a
+    'spawn' pool's workers are separate processes and would go on computing their cells.
+    """
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
 
 def _star_cell_job(job: tuple[Plan, Cell, dict[str, dict[str, Any]], Options]) -> Any:
