@@ -41,7 +41,7 @@ from simtable import core  # noqa: E402
 
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.dataset import DemoWriter, load_dataset  # noqa: E402
 
 SECTION = "Re-rendering ceiling of the synthesis"
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,13 +85,7 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
     ds = load_dataset(generated)
     kwargs = {k: v for k, v in ds.info.env_kwargs.items() if k not in ("terminate_on_success", "workspace")}
     env = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs)
-    copied = (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE, keys.ATTR_GENERATION)
-    writer = DemoWriter.create(
-        out,
-        DatasetInfo(**{**ds.info.__dict__}),
-        overwrite=True,
-        attrs={name: ds.attrs[name] for name in copied if name in ds.attrs},
-    )
+    writer = DemoWriter.create_like(out, ds)
     names, target_key = ds.info.object_names, keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
     successes, t0 = 0, time.perf_counter()
     try:

@@ -248,6 +248,20 @@ class DemoWriter:
         n = ends.shape[0] if committed is None else int(committed)
         self._ends = [int(v) for v in ends[:n]] if n else []
 
+    # The root attributes a dataset derived from a generated one keeps: where its targets were
+    # drawn, how its source was parsed and how it was generated.
+    DERIVED_ATTRS: tuple[str, ...] = (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE, keys.ATTR_GENERATION)
+
+    @classmethod
+    def create_like(cls, path: str | Path, like: DemoDataset) -> DemoWriter:
+        """Start a new dataset at ``path`` (replacing one there) of ``like``'s task, layout and generation attributes.
+
+        For datasets derived from another one's episodes (the successful replays of a
+        validation, the same demos with re-rendered observations).
+        """
+        attrs = {name: like.attrs[name] for name in cls.DERIVED_ATTRS if name in like.attrs}
+        return cls.create(path, DatasetInfo(**{**like.info.__dict__}), overwrite=True, attrs=attrs)
+
     @classmethod
     def create(
         cls, path: str | Path, info: DatasetInfo, overwrite: bool = False, attrs: Mapping[str, Any] | None = None

@@ -41,7 +41,7 @@ from tqdm import tqdm
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
 from demogen_gym.cli_args import non_negative_arg, positive_arg, run_command
-from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
+from demogen_gym.dataset import DemoWriter, load_dataset
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.exceptions import DatasetError, DemoGenError
 from demogen_gym.pointcloud import farthest_point_sample
@@ -267,13 +267,7 @@ def validate_dataset(
     per_episode = []
     writer = None
     if keep_successful is not None:
-        copied = (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE, keys.ATTR_GENERATION)
-        writer = DemoWriter.create(
-            keep_successful,
-            DatasetInfo(**{**ds.info.__dict__}),
-            overwrite=True,
-            attrs={name: ds.attrs[name] for name in copied if name in ds.attrs},
-        )
+        writer = DemoWriter.create_like(keep_successful, ds)
     init = (str(path), dict(alternatives or {}), chamfer_every, extra_steps)
     try:
         with ExitStack() as stack:
