@@ -204,6 +204,10 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5, help="compare every k-th frame")
     parser.add_argument("--eval-report", type=Path, nargs="*", default=[], help="evaluations to bin the same way")
     a = parser.parse_args()
+    # Checked before the replays, which take minutes: a mistyped cell must not cost them.
+    for path in (a.dataset, a.source, *a.eval_report):
+        if not path.exists():
+            parser.error(f"{path}: no such file or dataset")
     result = measure(a.dataset, a.source, a.bins, a.per_bin, a.every)
     result["commit"] = commit()
     if a.eval_report:

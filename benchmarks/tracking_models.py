@@ -29,13 +29,44 @@ from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
+from demogen_gym.generation.observation_synthesis import SourceAnalysis  # noqa: E402
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source  # noqa: E402
+from demogen_gym.generation.source import SourceDemo  # noqa: E402
 from demogen_gym.generation.target_configurations import random_targets  # noqa: E402
 
 SECTION = "Synthetic EE against the real one"
 
 
-def measure(env_id: str, n: int) -> dict[str, np.ndarray]:
+ORACLE_TAPS = 20
+"""Targets of the oracle's linear model (the response's delay and poles fit well within)."""
+
+
+def _lagged(targets: np.ndarray, taps: int = ORACLE_TAPS) -> np.ndarray:
+    """``(T, 3 * taps + 1)``: the last ``taps`` targets (held at the first) and a constant."""
+    n = len(targets)
+    cols = [targets[np.maximum(np.arange(n) - i, 0)] for i in range(taps)]
+    return np.concatenate([*cols, np.ones((n, 1))], axis=1)
+
+
+def oracle_errors(targets: list[np.ndarray], real: list[np.ndarray]) -> np.ndarray:
+    """Per-frame errors of the linear oracle, two-fold over the replays (see the module docstring)."""
+    halves = [range(0, len(targets) // 2), range(len(targets) // 2, len(targets))]
+    errors = []
+    for fit, test in (halves, halves[::-1]):
+        X = np.concatenate([_lagged(targets[i]) for i in fit])
+        Y = np.concatenate([real[i] for i in fit])
+        W = np.linalg.lstsq(X, Y, rcond=None)[0]
+        errors += [np.linalg.norm(_lagged(targets[i]) @ W - real[i], axis=1) for i in test]
+    return np.concatenate(errors)
+
+
+def source_residual(source: SourceDemo, analysis: SourceAnalysis) -> float:
+    """Mean distance (m) of the source's observed EE from the model's response, mean offset removed."""
+    residual = source.agent_pos[:, :3] - analysis.source_response
+    return float(np.linalg.norm(residual - residual.mean(axis=0), axis=1).mean())
+
+
+def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "src.zarr"
         collect(env_id, 1, 0, src, progress=False)
@@ -55,6 +86,7 @@ def measure(env_id: str, n: int) -> dict[str, np.ndarray]:
     }
     env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
     errors: dict[str, list[np.ndarray]] = {name: [] for name in models}
+    targets, reals = [], []
     try:
         for i, target in enumerate(random_targets(workspace_from_dataset(ds), n, seed=0)):
             # The timing config is the same for all three (lead-in = the response's delay), so
@@ -72,11 +104,17 @@ def measure(env_id: str, n: int) -> dict[str, np.ndarray]:
                 real.append(env.ee_pose()[:3])
                 env.step(a)
             real = np.asarray(real)
+            targets.append(np.asarray(actions[:, :3], float))
+            reals.append(real)
             for name, d in demos.items():
                 errors[name].append(np.linalg.norm(d.agent_pos[:, :3] - real, axis=1))
     finally:
         env.close()
-    return {name: np.concatenate(e) for name, e in errors.items()}
+    result = {name: np.concatenate(e) for name, e in errors.items()}
+    fits = {name: source_residual(source, p.analysis) for name, p in models.items()}
+    if n >= 2:
+        result[f"oracle: linear in {ORACLE_TAPS} targets, fitted on replays"] = oracle_errors(targets, reals)
+    return result, fits
 
 
 def main() -> None:
@@ -88,20 +126,26 @@ def main() -> None:
         parser.error(f"--n must be positive, got {args.n}")
     rows = []
     for env_id in args.env:
-        for name, e in measure(env_id, args.n).items():
+        errors, fits = measure(env_id, args.n)
+        for name, e in errors.items():
+            fit = f"{1e3 * fits[name]:.1f}" if name in fits else "—"
             rows.append(
                 f"| {env_id} | {name} | {1e3 * e.mean():.1f} | {1e3 * np.median(e):.1f} | "
-                f"{1e3 * np.percentile(e, 90):.1f} |"
+                f"{1e3 * np.percentile(e, 90):.1f} | {fit} |"
             )
             print(rows[-1], flush=True)
     body = "\n".join(
         [
             f"One source per task (expert, seed 0), {args.n} random generation-range targets (seed 0), each plan "
             "replayed open-loop; distance (mm) between the synthetic proprio's EE position and the measured one "
-            "over every frame, for the three arm models of observation synthesis (same actions, one replay).",
+            "over every frame, for the three arm models of observation synthesis (same actions, one replay). "
+            "Source residual (mm): the model's response to the source's own targets against the source's "
+            "observed EE, mean offset removed. The oracle row: each EE coordinate least-squares linear in the "
+            f"last {ORACLE_TAPS} targets (all three coordinates), fitted on half of these replays and measured "
+            "on the other half, both ways round (the script's docstring).",
             "",
-            "| env | arm model | mean | median | p90 |",
-            "|---|---|---|---|---|",
+            "| env | arm model | mean | median | p90 | source residual |",
+            "|---|---|---|---|---|---|",
             *rows,
         ]
     )

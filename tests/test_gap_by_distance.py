@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import gap_by_distance  # noqa: E402
@@ -27,3 +28,23 @@ def test_each_part_gets_its_own_distance_to_the_synthetic_cloud():
     obs[keys.POINT_LABELS] = np.zeros(4, int)
     gap_by_distance._parts(obs, synthetic, out)
     assert len(out["objects"]) == 1 and len(out["arm"]) == 2
+
+
+def test_a_missing_evaluation_cell_is_refused_before_the_replays(tmp_path, monkeypatch, capsys):
+    # The replays take minutes; a mistyped --eval-report used to fail only after them.
+    data = tmp_path / "gen.zarr"
+    data.mkdir()
+    monkeypatch.setattr(gap_by_distance, "measure", lambda *a: pytest.fail("replayed before checking the inputs"))
+    argv = [
+        "gap_by_distance.py",
+        "--dataset",
+        str(data),
+        "--source",
+        str(data),
+        "--eval-report",
+        str(tmp_path / "no.json"),
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit):
+        gap_by_distance.main()
+    assert f"{tmp_path / 'no.json'}: no such file" in capsys.readouterr().err
