@@ -151,8 +151,8 @@ def eval_by_bin(result: dict[str, Any], reports: list[Path], bins: list[float]) 
     return out
 
 
-def write_report(result: dict[str, Any], command: str) -> None:
-    """The section from ``result``."""
+def _block(result: dict[str, Any]) -> list[str]:
+    """One task's tables."""
     head = (
         "| distance from the source (cm) | demos (replayed) | EE position (mm) | EE orientation (deg) | Chamfer (mm) |"
         " real hand -> synthetic (mm) | real arm -> synthetic (mm) | real objects -> synthetic (mm) | arm share |"
@@ -183,27 +183,46 @@ def write_report(result: dict[str, Any], command: str) -> None:
         lines.append("|---|" + "---|" * len(result["rows"]))
         for name, cells in evals.items():
             lines.append(f"| {name} | " + " | ".join(f"{s}/{n}" for s, n in cells) + " |")
+    title = (
+        f"{result['env_id']}: generated demos of `{Path(result['dataset']).name}` ({result['demos']} demos), "
+        f"commit {result.get('commit', '?')}."
+    )
+    return [title, "", *lines]
+
+
+def write_report(results: list[dict[str, Any]], command: str) -> None:
+    """The section from every task's result file."""
     body = (
-        f"{result['env_id']}: generated demos of `{Path(result['dataset']).name}` ({result['demos']} demos) replayed "
-        "open-loop, the synthetic observation against the simulator's every 5th frame, binned by the x-y distance of "
-        "the target from the source's object (median / p90). The three part columns split the real cloud by the "
+        "Per task: generated demos replayed open-loop, the synthetic observation against the simulator's every 5th "
+        "frame, binned by the x-y distance of the target from the source's (first) object (median / p90; the demos "
+        "column: in the bin (replayed)). The three part columns split the real cloud by the "
         "simulator's labels and the distance from the real EE (hand: robot points within "
         f"{100 * HAND_RADIUS:.0f} cm of it; arm: robot points beyond, the links that the synthesis moves rigidly with "
         "the EE; objects) and give each part's mean distance to the nearest synthetic point; arm share: the fraction "
-        "of the real cloud's points on the arm." + "\n\n" + "\n".join(lines)
+        "of the real cloud's points on the arm. The policy rows: a table cell's evaluation episodes, binned by their "
+        "object's distance the same way."
     )
-    write_section(SECTION, command, body)
+    blocks = ["\n".join(_block(r)) for r in sorted(results, key=lambda r: r["env_id"])]
+    write_section(SECTION, command, "\n\n".join([body, *blocks]))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", required=True, type=Path, help="generated dataset (.zarr)")
-    parser.add_argument("--source", required=True, type=Path, help="its source dataset (.zarr)")
+    parser.add_argument("--dataset", type=Path, help="generated dataset (.zarr)")
+    parser.add_argument("--source", type=Path, help="its source dataset (.zarr)")
     parser.add_argument("--bins", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.35], help="bin edges (m)")
     parser.add_argument("--per-bin", type=int, default=12, help="demos replayed per bin at most")
     parser.add_argument("--every", type=int, default=5, help="compare every k-th frame")
     parser.add_argument("--eval-report", type=Path, nargs="*", default=[], help="evaluations to bin the same way")
+    parser.add_argument("--report-only", action="store_true", help="write the section from the result files")
     a = parser.parse_args()
+    command = "python benchmarks/gap_by_distance.py --dataset DATA --source SOURCE --per-bin N"
+    command += f" --bins {' '.join(f'{b:g}' for b in a.bins)} --eval-report CELLS"
+    if a.report_only:
+        write_report([json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))], command)
+        return
+    if a.dataset is None or a.source is None:
+        parser.error("give --dataset and --source (or --report-only)")
     # Checked before the replays, which take minutes: a mistyped cell must not cost them.
     for path in (a.dataset, a.source, *a.eval_report):
         if not path.exists():
@@ -215,9 +234,7 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     name = result["env_id"].split("/")[1].split("-")[0]
     (OUT / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
-    command = f"python benchmarks/gap_by_distance.py --dataset DATA --source SOURCE --per-bin {a.per_bin}"
-    command += f" --bins {' '.join(f'{b:g}' for b in a.bins)}" + (" --eval-report CELLS" if a.eval_report else "")
-    write_report(result, command)
+    write_report([json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))], command)
 
 
 if __name__ == "__main__":
