@@ -12,8 +12,14 @@ episodes). The two cells differ only in where the observations come from:
 * synthetic (the table's DemoGen cell) below rendered: the synthesis costs that much;
 * the two equal: observation fidelity is not what limits the task; the demos' actions are.
 
+``--observation cloud`` / ``proprio`` tell the two inputs apart: the rendered point clouds with
+the synthetic proprio, or the measured proprio with the synthetic clouds (the same demos,
+frame for frame), trained and evaluated the same way. The synthesis's cost split between
+what the policy sees of the scene and what it reads of its own EE says which half of the
+synthesis a fidelity fix has to improve.
+
 Usage:
-    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0]
+    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] [--observation rendered|cloud|proprio]
     python benchmarks/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
@@ -25,6 +31,7 @@ section from those files.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -49,8 +56,11 @@ OUT = Path(__file__).resolve().parent / "results" / "rerendered_ceiling"
 DATA = ROOT / "data" / "rerendered"
 RUNS = ROOT / "runs" / "rerendered"
 COMMAND = (
-    "python benchmarks/rerendered_ceiling.py --env TASK --seed K; python benchmarks/rerendered_ceiling.py --report-only"
+    "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
+    "python benchmarks/rerendered_ceiling.py --report-only"
 )
+OBSERVATIONS = ("rendered", "cloud", "proprio")
+"""What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone."""
 
 
 def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
@@ -118,11 +128,39 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
     return {"episodes": ds.num_episodes, "replay_successes": successes, "seconds": time.perf_counter() - t0}
 
 
-def run(task: str, seed: int) -> dict[str, Any]:
-    """The re-rendered cell of ``task`` and ``seed`` (computed, or read from its file)."""
+def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> None:
+    """Write ``out``: the demos of ``synthetic`` with ``rendered``'s clouds (``"cloud"``) or proprio (``"proprio"``).
+
+    Raises:
+        ValueError: the two datasets are not the same demos (episode count, actions).
+    """
+    syn, ren = load_dataset(synthetic), load_dataset(rendered)
+    if syn.num_episodes != ren.num_episodes:
+        raise ValueError(f"{rendered}: {ren.num_episodes} episodes, {synthetic} has {syn.num_episodes}")
+    writer = DemoWriter.create_like(out, syn)
+    try:
+        for i in range(syn.num_episodes):
+            a, b = syn.episode(i), ren.episode(i)
+            if not np.array_equal(a.action, b.action):
+                raise ValueError(f"{rendered}: episode {i}'s actions are not those of {synthetic}")
+            if rendered_part == "cloud":
+                writer.append(dataclasses.replace(a, point_cloud=b.point_cloud))
+            else:
+                writer.append(dataclasses.replace(a, agent_pos=b.agent_pos))
+    finally:
+        writer.close()
+
+
+def cell_name(seed: int, observation: str) -> str:
+    """The cell file's stem: ``seed{K}`` for the rendered observations, ``seed{K}_{observation}`` for a mix."""
+    return f"seed{seed}" if observation == "rendered" else f"seed{seed}_{observation}"
+
+
+def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
+    """The re-rendered cell of ``task``, ``seed`` and ``observation`` (computed, or read from its file)."""
     plan = table_plan(task, seed)
     name = core.short(plan.tasks[0])
-    target = OUT / name / f"seed{seed}.json"
+    target = OUT / name / f"{cell_name(seed, observation)}.json"
     if target.is_file():
         return json.loads(target.read_text())
     cell = next(c for c in plan.cells() if c.seed == seed)
@@ -144,8 +182,14 @@ def run(task: str, seed: int) -> dict[str, Any]:
     else:
         stats = rerender(generated, dataset)
         stats_path.write_text(json.dumps(stats) + "\n")  # after the dataset: its presence says the dataset is whole
+    if observation != "rendered":
+        rendered, dataset = dataset, DATA / name / f"{generated.stem}.rendered_{observation}.zarr"
+        done = dataset.with_suffix(".done")
+        if not done.is_file():
+            mix(generated, rendered, dataset, observation)
+            done.write_text("")  # after the dataset, as above
     budget = core.resolved_budget(plan, cell, data)
-    folder = RUNS / name / f"seed{seed}"
+    folder = RUNS / name / cell_name(seed, observation)
     result = core.train([str(dataset)], folder, plan.config(), budget, seed, plan.device, progress=False)
     report = core.evaluate(
         cell.task,
@@ -158,6 +202,7 @@ def run(task: str, seed: int) -> dict[str, Any]:
     record = {
         "task": cell.task,
         "seed": seed,
+        "observation": observation,
         "commit": commit(),
         "budget": budget,
         "dataset": {**stats, "generated": str(generated)},
@@ -178,26 +223,38 @@ def run(task: str, seed: int) -> dict[str, Any]:
 
 
 def section(records: list[dict[str, Any]]) -> str:
-    """The RESULTS section body from the cell files."""
+    """The RESULTS section body from the cell files (one row per task and seed)."""
     lines = [
         "The table's DemoGen demos of a task (same actions), once with their synthetic observations (the table's "
         "1-epoch DemoGen cell) and once with the observations the simulator renders along them (every demo "
         "replayed open-loop; the rendered cloud and measured proprio before each action), DP3 trained and evaluated "
         "identically (config, budget, seed, the 20 evaluation episodes). The difference is what the synthesis "
-        "costs; what both miss lies in the demos' actions.",
+        "costs; what both miss lies in the demos' actions. The two mixed columns take one input from the "
+        "re-rendering and the other from the synthesis (`--observation cloud` / `proprio`): which half of the "
+        "synthesis costs the successes.",
         "",
-        "| task | seed | budget (pairs) | synthetic observations | rendered observations | 25 sources (table) | "
-        "replays that succeed | re-render (s) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | seed | budget (pairs) | synthetic observations | rendered observations | rendered cloud, "
+        "synthetic proprio | synthetic cloud, rendered proprio | 25 sources (table) | replays that succeed | "
+        "re-render (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    rows: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for r in records:
-        ev, tc, ds = r["eval"], r["table_cell"], r["dataset"]
-        real = table_successes(r["task"], r["seed"], "sources25", r["budget"])
+        rows.setdefault((r["task"], r["seed"]), {})[r.get("observation", "rendered")] = r
+
+    def successes(cells: dict[str, dict[str, Any]], observation: str) -> str:
+        r = cells.get(observation)
+        return "…" if r is None else f"{r['eval']['successes']}/{r['eval']['episodes']}"
+
+    for (task, seed), cells in sorted(rows.items(), key=lambda kv: (core.short(kv[0][0]), kv[0][1])):
+        any_cell = next(iter(cells.values()))
+        ev, tc, ds = any_cell["eval"], any_cell["table_cell"], any_cell["dataset"]
+        real = table_successes(task, seed, "sources25", any_cell["budget"])
         real_text = "…" if real is None else f"{real}/{ev['episodes']}"
         lines.append(
-            f"| {core.short(r['task'])} | {r['seed']} | {r['budget']:,} | {tc['successes']}/{ev['episodes']} | "
-            f"{ev['successes']}/{ev['episodes']} | {real_text} | "
-            f"{ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
+            f"| {core.short(task)} | {seed} | {any_cell['budget']:,} | {tc['successes']}/{ev['episodes']} | "
+            f"{successes(cells, 'rendered')} | {successes(cells, 'cloud')} | {successes(cells, 'proprio')} | "
+            f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     lines += [
         "",
@@ -212,6 +269,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", nargs="*", default=[], help="tasks (short names or ids)")
     parser.add_argument("--seed", type=int, default=0, help="the training seed (the table cell's)")
+    parser.add_argument(
+        "--observation", choices=OBSERVATIONS, default="rendered", help="what comes from the re-rendering"
+    )
     parser.add_argument("--report-only", action="store_true", help="write the section from the cell files")
     args = parser.parse_args(argv)
     if not args.env and not args.report_only:
@@ -222,9 +282,10 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as err:
             parser.error(str(err))
     for task in args.env:
-        r = run(task, args.seed)
+        r = run(task, args.seed, args.observation)
         print(
-            f"{core.short(r['task'])} seed {r['seed']}: rendered {r['eval']['successes']}/{r['eval']['episodes']}, "
+            f"{core.short(r['task'])} seed {r['seed']}: {args.observation} "
+            f"{r['eval']['successes']}/{r['eval']['episodes']}, "
             f"synthetic {r['table_cell']['successes']}/{r['eval']['episodes']}",
             flush=True,
         )

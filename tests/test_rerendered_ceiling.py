@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import rerendered_ceiling  # noqa: E402
@@ -32,3 +33,44 @@ def test_a_recorded_demo_rerendered_gets_back_its_own_observations(tmp_path):
     # The same reset (seed 0, the same poses) and the same actions: the simulator's own observations again.
     assert np.abs(again.agent_pos - ep.agent_pos).max() < 1e-4
     assert np.abs(again.point_cloud - ep.point_cloud).max() < 1e-4
+
+
+def test_a_mix_takes_one_input_from_the_rendering_and_the_other_from_the_synthesis(tmp_path):
+    collect(ENV, episodes=1, seed=0, out=tmp_path / "src.zarr", progress=False)
+    src = load_dataset(tmp_path / "src.zarr")
+    ep = src.episode(0)
+    info = DatasetInfo(**src.info.__dict__)
+    # "Synthetic": the recorded demo with its observations shifted; "rendered": the recorded demo itself.
+    shifted = dataclasses.replace(ep, point_cloud=ep.point_cloud + 0.01, agent_pos=ep.agent_pos + 0.02)
+    for name, episode in (("syn.zarr", shifted), ("ren.zarr", ep)):
+        writer = DemoWriter.create(tmp_path / name, info, overwrite=True)
+        writer.append(episode)
+        writer.close()
+    rerendered_ceiling.mix(tmp_path / "syn.zarr", tmp_path / "ren.zarr", tmp_path / "cloud.zarr", "cloud")
+    rerendered_ceiling.mix(tmp_path / "syn.zarr", tmp_path / "ren.zarr", tmp_path / "proprio.zarr", "proprio")
+    cloud, proprio = (load_dataset(tmp_path / f"{n}.zarr").episode(0) for n in ("cloud", "proprio"))
+    assert np.array_equal(cloud.point_cloud, ep.point_cloud) and np.array_equal(cloud.agent_pos, shifted.agent_pos)
+    assert np.array_equal(proprio.point_cloud, shifted.point_cloud) and np.array_equal(proprio.agent_pos, ep.agent_pos)
+    assert np.array_equal(cloud.action, ep.action) and np.array_equal(proprio.action, ep.action)
+    # Different demos are refused, naming the dataset and the episode.
+    other = dataclasses.replace(ep, action=ep.action + 0.001)
+    writer = DemoWriter.create(tmp_path / "other.zarr", info, overwrite=True)
+    writer.append(other)
+    writer.close()
+    with pytest.raises(ValueError, match=r"other\.zarr: episode 0's actions"):
+        rerendered_ceiling.mix(tmp_path / "syn.zarr", tmp_path / "other.zarr", tmp_path / "bad.zarr", "cloud")
+
+
+def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
+    monkeypatch.setattr(rerendered_ceiling, "table_successes", lambda *a: 19)
+
+    def record(observation, successes):
+        return {
+            "task": ENV, "seed": 0, "observation": observation, "commit": "abc", "budget": 30000,
+            "eval": {"successes": successes, "episodes": 20},
+            "table_cell": {"successes": 13}, "dataset": {"replay_successes": 300, "episodes": 300, "seconds": 173.0},
+        }  # fmt: skip
+
+    text = rerendered_ceiling.section([record("rendered", 19), record("proprio", 14)])
+    row = next(line for line in text.splitlines() if line.startswith("| PickCube"))
+    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | 19/20 | 300/300 | 173 |"
