@@ -14,7 +14,8 @@ episodes). The two cells differ only in where the observations come from:
 
 ``--observation cloud`` / ``proprio`` tell the two inputs apart: the rendered point clouds with
 the synthetic proprio, or the measured proprio with the synthetic clouds (the same demos,
-frame for frame), trained and evaluated the same way. The synthesis's cost split between
+frame for frame), trained and evaluated the same way; ``position`` / ``orientation`` take only
+the EE positions / quaternions of the measured proprio (everything else synthetic). The synthesis's cost split between
 what the policy sees of the scene and what it reads of its own EE says which half of the
 synthesis a fidelity fix has to improve.
 
@@ -59,8 +60,9 @@ COMMAND = (
     "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
     "python benchmarks/rerendered_ceiling.py --report-only"
 )
-OBSERVATIONS = ("rendered", "cloud", "proprio")
-"""What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone."""
+OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation")
+"""What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone, or
+of the proprio only the EE positions / only the EE orientations (quaternions)."""
 
 
 def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
@@ -129,7 +131,10 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
 
 
 def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> None:
-    """Write ``out``: the demos of ``synthetic`` with ``rendered``'s clouds (``"cloud"``) or proprio (``"proprio"``).
+    """Write ``out``: the demos of ``synthetic`` with ``rendered``'s clouds, proprio, EE positions or EE quaternions.
+
+    ``rendered_part`` is one of :data:`OBSERVATIONS` but ``"rendered"``; the EE pose parts are
+    located by the proprio layout (every arm's, for a bimanual one).
 
     Raises:
         ValueError: the two datasets are not the same demos (episode count, actions).
@@ -145,8 +150,14 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> None:
                 raise ValueError(f"{rendered}: episode {i}'s actions are not those of {synthetic}")
             if rendered_part == "cloud":
                 writer.append(dataclasses.replace(a, point_cloud=b.point_cloud))
-            else:
+            elif rendered_part == "proprio":
                 writer.append(dataclasses.replace(a, agent_pos=b.agent_pos))
+            else:
+                agent = np.array(a.agent_pos)
+                for part in syn.info.agent_pos_layout.pose_parts:
+                    cols = part.position if rendered_part == "position" else part.quaternion
+                    agent[:, cols] = b.agent_pos[:, cols]
+                writer.append(dataclasses.replace(a, agent_pos=agent))
     finally:
         writer.close()
 
@@ -231,12 +242,13 @@ def section(records: list[dict[str, Any]]) -> str:
         "identically (config, budget, seed, the 20 evaluation episodes). The difference is what the synthesis "
         "costs; what both miss lies in the demos' actions. The two mixed columns take one input from the "
         "re-rendering and the other from the synthesis (`--observation cloud` / `proprio`): which half of the "
-        "synthesis costs the successes.",
+        "synthesis costs the successes; the last two take of the proprio only the EE positions / only the EE "
+        "quaternions from the re-rendering (`--observation position` / `orientation`).",
         "",
         "| task | seed | budget (pairs) | synthetic observations | rendered observations | rendered cloud, "
-        "synthetic proprio | synthetic cloud, rendered proprio | 25 sources (table) | replays that succeed | "
-        "re-render (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "synthetic proprio | synthetic cloud, rendered proprio | rendered EE position only | rendered EE "
+        "orientation only | 25 sources (table) | replays that succeed | re-render (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for r in records:
@@ -254,6 +266,7 @@ def section(records: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {core.short(task)} | {seed} | {any_cell['budget']:,} | {tc['successes']}/{ev['episodes']} | "
             f"{successes(cells, 'rendered')} | {successes(cells, 'cloud')} | {successes(cells, 'proprio')} | "
+            f"{successes(cells, 'position')} | {successes(cells, 'orientation')} | "
             f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     lines += [

@@ -52,6 +52,13 @@ def test_a_mix_takes_one_input_from_the_rendering_and_the_other_from_the_synthes
     assert np.array_equal(cloud.point_cloud, ep.point_cloud) and np.array_equal(cloud.agent_pos, shifted.agent_pos)
     assert np.array_equal(proprio.point_cloud, shifted.point_cloud) and np.array_equal(proprio.agent_pos, ep.agent_pos)
     assert np.array_equal(cloud.action, ep.action) and np.array_equal(proprio.action, ep.action)
+    # Of the proprio only the EE position, or only its quaternion; the gripper stays synthetic.
+    rerendered_ceiling.mix(tmp_path / "syn.zarr", tmp_path / "ren.zarr", tmp_path / "pos.zarr", "position")
+    rerendered_ceiling.mix(tmp_path / "syn.zarr", tmp_path / "ren.zarr", tmp_path / "quat.zarr", "orientation")
+    pos, quat = (load_dataset(tmp_path / f"{n}.zarr").episode(0).agent_pos for n in ("pos", "quat"))
+    assert np.array_equal(pos[:, :3], ep.agent_pos[:, :3]) and np.array_equal(pos[:, 3:], shifted.agent_pos[:, 3:])
+    assert np.array_equal(quat[:, 3:7], ep.agent_pos[:, 3:7])
+    assert np.array_equal(quat[:, :3], shifted.agent_pos[:, :3]) and np.array_equal(quat[:, 7], shifted.agent_pos[:, 7])
     # Different demos are refused, naming the dataset and the episode.
     other = dataclasses.replace(ep, action=ep.action + 0.001)
     writer = DemoWriter.create(tmp_path / "other.zarr", info, overwrite=True)
@@ -73,4 +80,4 @@ def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
 
     text = rerendered_ceiling.section([record("rendered", 19), record("proprio", 14)])
     row = next(line for line in text.splitlines() if line.startswith("| PickCube"))
-    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | 19/20 | 300/300 | 173 |"
+    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | 19/20 | 300/300 | 173 |"
