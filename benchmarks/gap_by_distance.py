@@ -190,6 +190,11 @@ def _block(result: dict[str, Any]) -> list[str]:
     return [title, "", *lines]
 
 
+def _results() -> list[dict[str, Any]]:
+    """Every task's result file."""
+    return [json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))]
+
+
 def write_report(results: list[dict[str, Any]], command: str) -> None:
     """The section from every task's result file."""
     body = (
@@ -219,7 +224,7 @@ def main() -> None:
     command = "python benchmarks/gap_by_distance.py --dataset DATA --source SOURCE --per-bin N"
     command += f" --bins {' '.join(f'{b:g}' for b in a.bins)} --eval-report CELLS"
     if a.report_only:
-        write_report([json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))], command)
+        write_report(_results(), command)
         return
     if a.dataset is None or a.source is None:
         parser.error("give --dataset and --source (or --report-only)")
@@ -234,7 +239,7 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     name = result["env_id"].split("/")[1].split("-")[0]
     (OUT / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
-    write_report([json.loads(p.read_text()) for p in sorted(OUT.glob("*.json"))], command)
+    write_report(_results(), command)
 
 
 if __name__ == "__main__":

@@ -15,12 +15,13 @@ episodes). The two cells differ only in where the observations come from:
 ``--observation cloud`` / ``proprio`` tell the two inputs apart: the rendered point clouds with
 the synthetic proprio, or the measured proprio with the synthetic clouds (the same demos,
 frame for frame), trained and evaluated the same way; ``position`` / ``orientation`` take only
-the EE positions / quaternions of the measured proprio (everything else synthetic). The synthesis's cost split between
-what the policy sees of the scene and what it reads of its own EE says which half of the
-synthesis a fidelity fix has to improve.
+the EE positions / quaternions of the measured proprio (everything else synthetic). The cost
+split between what the policy sees of the scene and what it reads of its own EE says which
+half of the synthesis a fidelity fix has to improve.
 
 Usage:
-    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] [--observation rendered|cloud|proprio]
+    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
+        [--observation rendered|cloud|proprio|position|orientation]
     python benchmarks/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the

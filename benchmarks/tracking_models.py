@@ -29,7 +29,7 @@ from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
-from demogen_gym.generation.observation_synthesis import SourceAnalysis  # noqa: E402
+from demogen_gym.generation.observation_synthesis import SourceAnalysis, lagged_targets  # noqa: E402
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source  # noqa: E402
 from demogen_gym.generation.source import SourceDemo  # noqa: E402
 from demogen_gym.generation.target_configurations import random_targets  # noqa: E402
@@ -43,9 +43,7 @@ ORACLE_TAPS = 20
 
 def _lagged(targets: np.ndarray, taps: int = ORACLE_TAPS) -> np.ndarray:
     """``(T, 3 * taps + 1)``: the last ``taps`` targets (held at the first) and a constant."""
-    n = len(targets)
-    cols = [targets[np.maximum(np.arange(n) - i, 0)] for i in range(taps)]
-    return np.concatenate([*cols, np.ones((n, 1))], axis=1)
+    return np.concatenate([*lagged_targets(targets, taps), np.ones((len(targets), 1))], axis=1)
 
 
 def oracle_errors(targets: list[np.ndarray], real: list[np.ndarray]) -> np.ndarray:

@@ -73,6 +73,7 @@ __all__ = [
     "SourceAnalysis",
     "analyse_source",
     "estimate_tracking_lag",
+    "lagged_targets",
     "synthesize_observations",
     "synthesize_proprio",
     "synthesize_observations_batch",
@@ -155,6 +156,12 @@ _RESPONSE_LENGTH = 40
 _POLES = np.round(np.arange(0.0, 0.91, 0.05), 2)
 
 
+def lagged_targets(targets: NDArray[np.float64], length: int) -> NDArray[np.float64]:
+    """``(length, T, ...)``: ``targets`` ``i`` steps back for ``i < length``, held at the first frame."""
+    n = len(targets)
+    return np.stack([targets[np.maximum(np.arange(n) - i, 0)] for i in range(length)])
+
+
 def response_weights(delay: int, a: float, b: float, length: int = _RESPONSE_LENGTH) -> NDArray[np.float64]:
     """Weights of a pure ``delay`` followed by first-order lags with poles ``a`` and ``b``.
 
@@ -177,7 +184,7 @@ def estimate_tracking_response(source: SourceDemo, max_lag: int = MAX_TRACKING_L
     """
     obs, target = _positions(source)
     n = len(obs)
-    lagged = np.stack([target[np.maximum(np.arange(n) - i, 0)] for i in range(_RESPONSE_LENGTH)])  # (L, T, 3)
+    lagged = lagged_targets(target, _RESPONSE_LENGTH)  # (L, T, 3)
     candidates = [(d, a, b) for d in range(min(max_lag, n - 1) + 1) for a in _POLES for b in _POLES if b <= a]
     kernels = np.stack([response_weights(d, a, b) for d, a, b in candidates])  # (C, L)
     pred = np.tensordot(kernels, lagged, axes=(1, 0))  # (C, T, 3)
