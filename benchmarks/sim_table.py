@@ -1,7 +1,7 @@
 """The paper's simulated results table: DP3 on 1 source, DemoGen from 1 source, 10 and 25 sources.
 
 Per task (the 8 MetaWorld tasks and the 3 robosuite tasks), DP3 is trained and evaluated on
-five datasets, every one for the same budget of obs-action pairs and over 3 training seeds:
+six datasets, every one for the same budget of obs-action pairs and over 3 training seeds:
 
 * ``source1``: the single source demo (scripted expert, reset seed 0);
 * ``demogen``: DemoGen demos generated from that one source with the plain synthesis
@@ -10,6 +10,8 @@ five datasets, every one for the same budget of obs-action pairs and over 3 trai
   which only the successful ones are kept;
 * ``demogen_camera``: the same with camera-aware synthesis (``visibility="camera"``); skipped,
   with a message, while the generation has no such option;
+* ``demogen_response``: the same demos with the EE orientation of the tracking response
+  (``ee_orientation="response"``: the targets' orientation, not the source hand's replayed wobble);
 * ``sources10`` / ``sources25``: 10 / 25 expert demos collected from reset seed 1 on.
 
 Each policy is evaluated on the fixed, seeded configuration set of :mod:`demogen_gym.evaluation`.
@@ -146,7 +148,8 @@ def plan_from_args(args: argparse.Namespace, study: bool | None = None) -> Plan:
     plan = Plan(
         mode=mode,
         tasks=tasks,
-        settings=tuple(args.settings or SETTINGS),
+        # The study measures budgets per dataset size; the response-orientation data are the plain data's size.
+        settings=tuple(args.settings or (tuple(s for s in SETTINGS if s != "demogen_response") if study else SETTINGS)),
         seeds=tuple(range(args.seeds)),
         config_name=config_name,
         config_overrides=overrides,

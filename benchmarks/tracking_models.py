@@ -5,7 +5,9 @@ targets (seed 0), replay each plan open-loop in the simulator and compare the sy
 proprio's EE position with the measured one at every frame, for three models of the arm:
 the paper's formula (an arm exactly at its targets, ``tracking_lag=0``), the constant lag
 (a pure delay of the fitted response's mean delay) and the fitted tracking response (the
-default). Only the proprio differs between the three; actions and replays are shared.
+default); and the EE orientation against the measured one for the source's replayed
+orientation (every model above) and the response orientation (``ee_orientation="response"``).
+Only the proprio differs between the models; actions and replays are shared.
 
 Usage: python benchmarks/tracking_models.py [--env ID ...] [--n 10]
 """
@@ -33,6 +35,7 @@ from demogen_gym.generation.observation_synthesis import SourceAnalysis, lagged_
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source  # noqa: E402
 from demogen_gym.generation.source import SourceDemo  # noqa: E402
 from demogen_gym.generation.target_configurations import random_targets  # noqa: E402
+from demogen_gym.pose import quat_angle  # noqa: E402
 
 SECTION = "Synthetic EE against the real one"
 
@@ -64,7 +67,8 @@ def source_residual(source: SourceDemo, analysis: SourceAnalysis) -> float:
     return float(np.linalg.norm(residual - residual.mean(axis=0), axis=1).mean())
 
 
-def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, np.ndarray]]:
+    """Per-frame position errors (m) and orientation errors (rad) of each model, and their source residuals."""
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "src.zarr"
         collect(env_id, 1, 0, src, progress=False)
@@ -81,9 +85,13 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
             source, dataclasses.replace(cfg, tracking_lag=response.analysis.lag)
         ),
         "tracking response": response,
+        "tracking response, response orientation": parse_source(
+            source, dataclasses.replace(cfg, ee_orientation="response")
+        ),
     }
     env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
     errors: dict[str, list[np.ndarray]] = {name: [] for name in models}
+    turns: dict[str, list[np.ndarray]] = {name: [] for name in models}
     targets, reals = [], []
     try:
         for i, target in enumerate(random_targets(workspace_from_dataset(ds), n, seed=0)):
@@ -99,20 +107,21 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
             env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses})
             real = []
             for a in actions:
-                real.append(env.ee_pose()[:3])
+                real.append(env.ee_pose())
                 env.step(a)
-            real = np.asarray(real)
+            real, real_quat = np.asarray(real)[:, :3], np.asarray(real)[:, 3:7]
             targets.append(np.asarray(actions[:, :3], float))
             reals.append(real)
             for name, d in demos.items():
                 errors[name].append(np.linalg.norm(d.agent_pos[:, :3] - real, axis=1))
+                turns[name].append(quat_angle(d.agent_pos[:, 3:7], real_quat))
     finally:
         env.close()
     result = {name: np.concatenate(e) for name, e in errors.items()}
     fits = {name: source_residual(source, p.analysis) for name, p in models.items()}
     if n >= 2:
         result[f"oracle: linear in {ORACLE_TAPS} targets, fitted on replays"] = oracle_errors(targets, reals)
-    return result, fits
+    return result, fits, {name: np.concatenate(t) for name, t in turns.items()}
 
 
 def main() -> None:
@@ -124,26 +133,34 @@ def main() -> None:
         parser.error(f"--n must be positive, got {args.n}")
     rows = []
     for env_id in args.env:
-        errors, fits = measure(env_id, args.n)
+        errors, fits, turns = measure(env_id, args.n)
         for name, e in errors.items():
             fit = f"{1e3 * fits[name]:.1f}" if name in fits else "—"
+            turn = (
+                f"{np.degrees(turns[name].mean()):.2f} / {np.degrees(np.percentile(turns[name], 90)):.2f}"
+                if name in turns
+                else "—"
+            )
             rows.append(
                 f"| {env_id} | {name} | {1e3 * e.mean():.1f} | {1e3 * np.median(e):.1f} | "
-                f"{1e3 * np.percentile(e, 90):.1f} | {fit} |"
+                f"{1e3 * np.percentile(e, 90):.1f} | {turn} | {fit} |"
             )
             print(rows[-1], flush=True)
     body = "\n".join(
         [
             f"One source per task (expert, seed 0), {args.n} random generation-range targets (seed 0), each plan "
             "replayed open-loop; distance (mm) between the synthetic proprio's EE position and the measured one "
-            "over every frame, for the three arm models of observation synthesis (same actions, one replay). "
+            "over every frame, for the three arm models of observation synthesis (same actions, one replay), and "
+            "the angle (deg, mean / p90) between the synthetic EE orientation and the measured one: the source's "
+            "orientation turned by the change (the first three rows, the paper's) or the response orientation "
+            "(`ee_orientation=\"response\"`: the targets' orientation with the source's mean offset). "
             "Source residual (mm): the model's response to the source's own targets against the source's "
             "observed EE, mean offset removed. The oracle row: each EE coordinate least-squares linear in the "
             f"last {ORACLE_TAPS} targets (all three coordinates), fitted on half of these replays and measured "
             "on the other half, both ways round (the script's docstring).",
             "",
-            "| env | arm model | mean | median | p90 | source residual |",
-            "|---|---|---|---|---|---|",
+            "| env | arm model | mean | median | p90 | orientation (deg) | source residual |",
+            "|---|---|---|---|---|---|---|",
             *rows,
         ]
     )

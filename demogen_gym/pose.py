@@ -39,6 +39,7 @@ __all__ = [
     "POSE_DIM",
     "normalize_quat",
     "canonical_quat",
+    "mean_quat",
     "quat_to_matrix",
     "matrix_to_quat",
     "pose_to_matrix",
@@ -104,6 +105,15 @@ def canonical_quat(q: ArrayLike) -> NDArray[np.float64]:
     # representatives with w = 0, and only this tie-break makes the choice unique.
     first = np.argmax(q != 0, axis=-1)[..., None]
     return np.where(np.take_along_axis(q, first, axis=-1) < 0, -q, q)
+
+
+def mean_quat(q: ArrayLike) -> NDArray[np.float64]:
+    """The mean rotation ``(4,)`` of w,x,y,z quaternions ``(M, 4)`` (scipy's chordal L2 mean), canonical.
+
+    Sign-invariant: ``q`` and ``-q`` count as the same rotation.
+    """
+    mean = Rotation.from_quat(_as_quats(q).reshape(-1, 4), scalar_first=True).mean()
+    return canonical_quat(mean.as_quat(scalar_first=True))
 
 
 def quat_to_matrix(q: ArrayLike) -> NDArray[np.float64]:

@@ -136,15 +136,22 @@ def fake_record(plan, cell, rate, generation_s=None):
 def test_plan_has_every_task_and_setting_and_generated_demos_per_object_count(no_camera):
     args = sim_table.build_parser().parse_args(["--quick"])
     plan = sim_table.plan_from_args(args)
-    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 5 * 3
-    assert plan.settings == ("source1", "demogen", "demogen_camera", "sources10", "sources25")
+    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 6 * 3
+    assert plan.settings == ("source1", "demogen", "demogen_camera", "demogen_response", "sources10", "sources25")
     paper = sim_table.plan_from_args(sim_table.build_parser().parse_args([]))
     assert paper.config_name == "paper" and paper.min_epochs == 2000 and paper.episodes == 50
     assert paper.config().horizon == 4 and paper.config().n_obs_steps == 2 and paper.config().n_action_steps == 3
     base = core.Plan("quick", (TASK, STACK, LIFT), core.SETTINGS, (0,), "cpu")
     assert [base.n_generated(t) for t in base.tasks] == [100, 200, 100]
     assert base.n_generated("DemoGen/RobosuiteNutAssembly-v0") == 200
-    assert base.datasets() == ["source_1", "generated_ok", "generated_camera_ok", "sources_10", "sources_25"]
+    assert base.datasets() == [
+        "source_1",
+        "generated_ok",
+        "generated_camera_ok",
+        "generated_response_ok",
+        "sources_10",
+        "sources_25",
+    ]
     assert tiny_plan(settings=("demogen",)).datasets() == ["source_1", "generated_ok"]
     study = sim_table.plan_from_args(sim_table.build_parser().parse_args(["--quick", "--budget-study"]))
     assert study.tasks == (TASK, STACK) and study.budgets == (15_000, 30_000, 60_000, 120_000)
@@ -271,7 +278,8 @@ def test_shards_partition_the_cells(tmp_path, monkeypatch, no_camera):
     monkeypatch.setattr(core, "run_cell", lambda plan, cell, *a, **k: seen.append(cell) or fake)
     for k in range(3):
         core.run(plan, options(tmp_path), shard=(k, 3))
-    runnable = [c for c in plan.cells() if c.setting != "demogen_camera"]  # camera-aware: unavailable, skipped
+    # camera-aware and response orientation: unavailable without the generation's visibility, skipped
+    runnable = [c for c in plan.cells() if c.setting not in core.VARIANTS]
     assert sorted(seen) == sorted(runnable) and len(set(seen)) == len(seen)
 
 
@@ -316,8 +324,56 @@ def test_camera_setting_passes_visibility_through_the_generation_config(tmp_path
     assert given == [({"visibility": "camera"}, f"generated_camera_ok-{core.digest(camera)}.all.zarr")]
 
 
+def test_report_checks_the_goals_for_the_response_variant_too_and_compares_it_with_plain(tmp_path, with_camera):
+    settings = ("source1", "demogen", "demogen_response", "sources25")
+    plan = core.Plan("quick", (TASK,), settings, (0,), "cpu", budgets=(30_000,))
+    results = tmp_path / "results"
+    rates = {"source1": 0.2, "demogen": 0.5, "demogen_response": 0.9, "sources25": 0.8}
+    for cell in plan.cells():
+        gen = 3.0 if cell.setting.startswith("demogen") else None
+        core.write_json(core.cell_path(results, plan, cell), fake_record(plan, cell, rates[cell.setting], gen))
+    text = report.table_text(plan, core.load_cells(plan, results))
+    assert "| generation (s): plain / response |" in text
+    assert "- DemoGen (1 source) >= 25 sources: 50 vs 80 % (-30 points)" in text
+    assert "- DemoGen response orientation (1 source) >= 25 sources: 90 vs 80 % (+10 points)" in text
+    assert "- DemoGen response orientation (1 source) >= 4x 1 source: 90 vs 20 % = 4.5x" in text
+    assert "DemoGen response orientation (1 source) against DemoGen (1 source) per task" in text
+
+
+def test_response_setting_is_its_own_dataset_and_leaves_the_plain_cells_alone(tmp_path, monkeypatch, with_camera):
+    plan = tiny_plan(settings=("demogen", "demogen_response"), min_epochs=1)
+    plain = core.data_identity(plan, TASK, "generated_ok")
+    response = core.data_identity(plan, TASK, "generated_response_ok")
+    # The plain data keep the identity (and so the cells their hash) they were made under before the variant.
+    assert plain["config"] == {"visibility": "none"}
+    assert response["config"] == {"visibility": "none", "ee_orientation": "response"}
+    assert "generated_response_ok" not in core.EPOCH_DATASETS  # same demos: the budget stays the plain table's
+    plain_cell, response_cell = (c for c in plan.cells() if c.seed == 0)
+    alone = tiny_plan(settings=("demogen",), min_epochs=1)
+    assert core.config_hash(plan, plain_cell) == core.config_hash(alone, plain_cell)
+    assert core.config_hash(plan, plain_cell) != core.config_hash(plan, response_cell)
+    given = []
+
+    class Stop(Exception):
+        pass
+
+    def run_generation(args, out, **kwargs):
+        given.append(args.config)
+        raise Stop
+
+    monkeypatch.setattr(core, "run_generation", run_generation)
+    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
+    index = {f"source_1-{core.digest(source['identity'])}": source}
+    core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
+    (tmp_path / "s.zarr").mkdir()
+    with pytest.raises(Stop):
+        core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_response_ok"])
+    assert given == [{"visibility": "none", "ee_orientation": "response"}]
+
+
 def test_report_from_fake_cell_files_with_missing_cells(tmp_path, no_camera):
-    plan = core.Plan("quick", (TASK, STACK, LIFT), core.SETTINGS, (0, 1, 2), "cpu", budgets=(30_000,))
+    settings = tuple(s for s in core.SETTINGS if s != "demogen_response")
+    plan = core.Plan("quick", (TASK, STACK, LIFT), settings, (0, 1, 2), "cpu", budgets=(30_000,))
     rates = {
         (TASK, "source1"): (0.1, 0.2, 0.3),
         (TASK, "demogen"): (0.8, 0.9, 1.0),
@@ -375,7 +431,7 @@ def test_report_only_writes_the_section_and_the_budget_plot_from_the_cell_files(
     assert text.count(f"## {sim_table.SECTION}") == 1 and "keep me" in text
     assert "Reproduce: `python benchmarks/sim_table.py --quick --results-dir" in text
     # The table's PickCube / StackCube DemoGen and 25-source cells at 30k come from the study's files.
-    assert "Mode `quick`: 12/165 cells done" in text
+    assert "Mode `quick`: 12/198 cells done" in text  # 11 tasks x 6 settings x 3 seeds
     assert "### Budget study" in text and "36/120 cells" in text
     assert "| PickCube | DemoGen (1 source) | 45/35 | 70/60 | 100/100 | … |" in text
     assert (tmp_path / "study.png").stat().st_size > 10_000 and "![success against budget](study.png)" in text
@@ -388,9 +444,10 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsy
     argv += ["--runs-dir", str(tmp_path / "runs")]
     assert sim_table.main([*argv, "--env", "PickCube"]) == 0
     out = capsys.readouterr().out
-    assert "1 tasks x 5 settings x 3 seeds = 15 cells" in out
+    assert "1 tasks x 6 settings x 3 seeds = 18 cells" in out
     assert "30,000 (938 steps) obs-action pairs" in out
-    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 3 unavailable" in out
+    # Without the generation's visibility the camera-aware and response-orientation cells cannot be made.
+    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 6 unavailable" in out
     assert "generated_ok (300 generated, plain, validated)" in out  # the quick plan makes 3x the paper's demos
     assert not any(tmp_path.iterdir())
 

@@ -59,11 +59,12 @@ RESULTS_DIR = BENCHMARKS / "results" / "sim_table"
 DATA_DIR = REPO / "data" / "sim_table"
 RUNS_DIR = REPO / "runs" / "sim_table"
 
-SETTINGS: tuple[str, ...] = ("source1", "demogen", "demogen_camera", "sources10", "sources25")
+SETTINGS: tuple[str, ...] = ("source1", "demogen", "demogen_camera", "demogen_response", "sources10", "sources25")
 LABELS = {
     "source1": "1 source",
     "demogen": "DemoGen (1 source)",
     "demogen_camera": "DemoGen camera-aware (1 source)",
+    "demogen_response": "DemoGen response orientation (1 source)",
     "sources10": "10 sources",
     "sources25": "25 sources",
 }
@@ -72,27 +73,38 @@ SETTING_DATA = {
     "source1": "source_1",
     "demogen": "generated_ok",
     "demogen_camera": "generated_camera_ok",
+    "demogen_response": "generated_response_ok",
     "sources10": "sources_10",
     "sources25": "sources_25",
 }
 # The datasets whose size sets a min_epochs budget: every setting's, whichever settings a run
 # has, so that a run of `--settings sources25` gives its cells the budget (and config hash) of
 # a run of every setting; a table filled over several runs must not mix budgets. The
-# camera-aware data are left out: they hold the same demos as the plain DemoGen data
-# (visibility changes the points, not the actions, so the same demos pass the open-loop
-# check), which keeps every cell's budget the same whether or not camera-aware synthesis
-# exists yet.
-EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s != "demogen_camera")
+# camera-aware and response-orientation data are left out: they hold the same demos as the plain DemoGen
+# data (their synthesis changes the observations, not the actions, so the same demos pass the open-loop
+# check), which keeps every cell's budget the same whether or not those variants exist yet.
+VARIANTS = ("demogen_camera", "demogen_response")
+EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s not in VARIANTS)
 # The synthesis of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis, every
-# transformed point kept; "camera": only what the camera would see from its viewpoint).
-VISIBILITY = {"generated_ok": "none", "generated_camera_ok": "camera"}
-DATASETS: tuple[str, ...] = ("source_1", "generated_ok", "generated_camera_ok", "sources_10", "sources_25")
+# transformed point kept; "camera": only what the camera would see from its viewpoint) and, where not the
+# paper's, GenerationConfig.ee_orientation ("response": the targets' orientation, without the source's wobble).
+VISIBILITY = {"generated_ok": "none", "generated_camera_ok": "camera", "generated_response_ok": "none"}
+EE_ORIENTATION = {"generated_response_ok": "response"}
+DATASETS: tuple[str, ...] = (
+    "source_1",
+    "generated_ok",
+    "generated_camera_ok",
+    "generated_response_ok",
+    "sources_10",
+    "sources_25",
+)
 # DemoGen (Xue et al., 2025), DP3 on the 8 simulated tasks: max/avg success (%) over 3 seeds, averaged over
 # tasks. The paper has no camera-aware synthesis, hence no number for it.
 PAPER: dict[str, tuple[int, int] | None] = {
     "source1": (16, 13),
     "demogen": (91, 88),
     "demogen_camera": None,
+    "demogen_response": None,
     "sources10": (70, 68),
     "sources25": (94, 91),
 }
@@ -146,10 +158,20 @@ def generation_config(name: str) -> dict[str, Any]:
     """The generation config (``GenerateArgs.config``) of a DemoGen dataset.
 
     Raises:
-        SettingUnavailable: for the camera-aware dataset when the generation has no ``visibility``.
+        SettingUnavailable: for the camera-aware and response-orientation datasets when the generation has no
+            ``visibility``.
     """
     if visibility_supported():
-        return {"visibility": VISIBILITY[name]}
+        # The paper's orientation is left unsaid, so that the plain data keep the identity they were made under.
+        config = {"visibility": VISIBILITY[name]}
+        if name in EE_ORIENTATION:
+            config["ee_orientation"] = EE_ORIENTATION[name]
+        return config
+    if name in EE_ORIENTATION:
+        raise SettingUnavailable(
+            "response-orientation synthesis needs the generation config's 'visibility' and 'ee_orientation'; this "
+            "checkout's generation has no 'visibility', so its cells are skipped"
+        )
     if VISIBILITY[name] != "none":
         raise SettingUnavailable(
             "camera-aware synthesis is not available: GenerationConfig has no 'visibility' field that the "

@@ -8,6 +8,7 @@ one with some of its seeds done shows how many.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,8 @@ from simtable.core import (
 )
 
 MISSING = "…"
+GENERATED = {"demogen": "plain", "demogen_camera": "camera", "demogen_response": "response"}
+"""The DemoGen settings, in the generation-cost column's order, with their names there."""
 
 Records = dict[Cell, dict[str, Any]]
 
@@ -71,7 +74,7 @@ def _first(records: Records, task: str, setting: str) -> dict[str, Any] | None:
 
 def _generation_cell(records: Records, plan: Plan, task: str) -> str:
     parts = []
-    for setting in ("demogen", "demogen_camera"):
+    for setting in GENERATED:
         if setting not in plan.settings:
             continue
         record = _first(records, task, setting)
@@ -140,18 +143,19 @@ def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budge
     partial table never reads as a verdict. Empty when no MetaWorld task has DemoGen.
     """
     tasks = [t for t in plan.tasks if t in METAWORLD_TASKS]
-    if "demogen" not in plan.settings or not tasks:
+    mine = [s for s in ("demogen", "demogen_response") if s in plan.settings]
+    if not mine or not tasks:
         return []
     lines = []
-    for other, goal in (("sources25", ">="), ("source1", f">= {GOAL_RATIO:g}x")):
+    for gen, (other, goal) in itertools.product(mine, (("sources25", ">="), ("source1", f">= {GOAL_RATIO:g}x"))):
         if other not in plan.settings:
             continue
-        both = [t for t in tasks if (t, "demogen", budget) in rates and (t, other, budget) in rates]
+        both = [t for t in tasks if (t, gen, budget) in rates and (t, other, budget) in rates]
         if not both:
             continue
-        a = 100 * float(np.mean([np.mean(rates[t, "demogen", budget]) for t in both]))
+        a = 100 * float(np.mean([np.mean(rates[t, gen, budget]) for t in both]))
         b = 100 * float(np.mean([np.mean(rates[t, other, budget]) for t in both]))
-        seeds = _seed_span([len(rates[t, s, budget]) for t in both for s in ("demogen", other)])
+        seeds = _seed_span([len(rates[t, s, budget]) for t in both for s in (gen, other)])
         if other == "sources25":
             met, measure = a >= b, f"{a:.0f} vs {b:.0f} % ({a - b:+.0f} points)"
         else:
@@ -163,7 +167,7 @@ def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budge
             else f"{'above' if met else 'below'} it so far ({len(both)}/{len(tasks)} tasks)"
         )
         lines.append(
-            f"- {LABELS['demogen']} {goal} {LABELS[other]}: {measure} on the mean over {len(both)} MetaWorld "
+            f"- {LABELS[gen]} {goal} {LABELS[other]}: {measure} on the mean over {len(both)} MetaWorld "
             f"task{'s' if len(both) > 1 else ''} ({seeds} per task): {verdict}."
         )
     if not lines:
@@ -184,12 +188,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     n_seeds = len(plan.seeds)
     mine = {c: r for c, r in records.items() if c.budget == budget and c.task in plan.tasks}
     rates = success_rates(mine)
-    gen_settings = [s for s in ("demogen", "demogen_camera") if s in plan.settings]
-    gen_head = (
-        " | generation (s): " + " / ".join("plain" if s == "demogen" else "camera" for s in gen_settings)
-        if gen_settings
-        else ""
-    )
+    gen_settings = [s for s in GENERATED if s in plan.settings]
+    gen_head = " | generation (s): " + " / ".join(GENERATED[s] for s in gen_settings) if gen_settings else ""
     head = "| task | " + " | ".join(LABELS[s] for s in plan.settings) + gen_head + " |"
     rule = "|---|" + "---|" * (len(plan.settings) + bool(gen_settings))
     groups = [
@@ -260,6 +260,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     lines += goals_text(plan, rates, budget)
     if "demogen" in plan.settings and "sources25" in plan.settings:
         lines += comparison_text(plan, mine)
+    if "demogen_response" in plan.settings and "demogen" in plan.settings:
+        lines += comparison_text(plan, mine, "demogen_response", "demogen")
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
         if not visibility_supported():
             lines += [
@@ -302,7 +304,7 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
 
     data_rows, time_rows, grand = [], [], 0.0
     for task in plan.tasks:
-        gen = _first(mine, task, "demogen") or _first(mine, task, "demogen_camera")
+        gen = next((r for r in (_first(mine, task, s) for s in GENERATED) if r is not None), None)
         kept = f"{gen['data']['kept']}/{gen['data']['generated']}" if gen and "kept" in gen["data"] else MISSING
         pairs = []
         for s in plan.settings:

@@ -52,6 +52,7 @@ _CONFIG_KEYS = {
     "perturb_offset",
     "tracking_lag",
     "visibility",
+    "ee_orientation",
     "settle_steps",
     "skill_lead",
     "object_yaw",
@@ -164,6 +165,7 @@ def _generation_config(
         visibility=_visibility(cfg),
         settle_steps=_settle_steps(cfg),
         skill_lead=_skill_lead(cfg),
+        ee_orientation=cfg.get("ee_orientation", GenerationConfig.ee_orientation),
     )
 
 
@@ -345,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config",
         default=None,
         help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag, "
-        "visibility, settle_steps, skill_lead, object_yaw, adr",
+        "visibility, ee_orientation, settle_steps, skill_lead, object_yaw, adr",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

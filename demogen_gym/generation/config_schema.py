@@ -14,6 +14,7 @@ from typing import Any
 
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.adr import ADR_KEYS, adr_config_from_table
+from demogen_gym.generation.observation_synthesis import EE_ORIENTATIONS
 from demogen_gym.generation.obstacles import load_obstacles, shapes_from_table
 from demogen_gym.generation.visibility import VISIBILITY_MODES
 
@@ -74,6 +75,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "perturb_offset": (lambda v: _is_number(v) and v >= 0, "a non-negative number (m)"),
     "tracking_lag": (lambda v: v is None or _non_negative_int(v), "a non-negative integer (steps) or null"),
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
+    "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
     "settle_steps": (_non_negative_int, "a non-negative integer"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
     "object_yaw": (

@@ -21,6 +21,20 @@ model, ``d = 0`` the paper's formula. Against re-rendered replays (PickCube, 10 
 synthetic EE is 6.4 mm from the real one on average with the fitted response, 8.5 mm with
 the constant lag and 19.6 mm with the paper's formula (``benchmarks/tracking_models.py``).
 
+The observed *orientation* is, by default, the source's turned by the change
+(``ee_orientation="source"``, the paper's formula): it replays the source hand's own wobble
+about its commanded orientation (MetaWorld's Sawyer: a few degrees while it moves or pushes).
+Where that wobble comes from the source's contacts rather than from the arm's motion, it is
+the source execution's alone: replayed in a new configuration it is uncorrelated with how the
+arm really turns there, and the errors add up. ``ee_orientation="response"`` observes the
+orientation the arm is sent to, ``d`` steps back, with the source's mean offset from it in the
+hand's frame, ``q'_t = Â_{t-d} ⊗ mean_t(A_{t-d}^-1 ⊗ o_t)``. Against replays (section "Synthetic
+EE against the real one" of ``benchmarks/RESULTS.md``) it is nearer the real hand on Assembly
+(2.8 against 3.4 deg mean) and farther on PickCube (3.6 against 2.8), where the wobble follows
+the motion, which the re-planned motions share with the source: so it is an option, not the
+default. The robot's points keep the change ``C`` either way: turned to the response
+orientation they land farther from the rendered hand (PickCube 6.25 against 5.96 mm, a probe).
+
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
 
@@ -64,9 +78,10 @@ from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
 from demogen_gym.layout import Part
-from demogen_gym.pose import canonical_quat, invert, pose_to_matrix, quat_conjugate, quat_multiply
+from demogen_gym.pose import canonical_quat, invert, mean_quat, pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = [
+    "EE_ORIENTATIONS",
     "TODO",
     "DOING",
     "DONE",
@@ -86,6 +101,8 @@ _BOX_MARGIN = 0.01
 _SAME = 1e-9  # a change this close to the identity is the identity
 MAX_TRACKING_LAG = 10
 """Largest tracking lag (control steps) :func:`estimate_tracking_lag` considers."""
+EE_ORIENTATIONS = ("source", "response")
+"""How the synthetic proprio's EE orientation is made (see the module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +122,9 @@ class SourceAnalysis:
             (sum 1); None is the pure delay ``lag``.
         source_response: ``(T, 3)`` that response to the source's own targets,
             ``sum_i w_i A_{t-i}``: the observed EE minus it is the source's residual.
+        orientation_offset: ``(4,)`` the source's mean observed EE orientation relative to
+            its targets ``lag`` steps back, in the hand's frame: the response orientation's
+            offset (``ee_orientation="response"``); None replays the source's orientation.
     """
 
     stage: NDArray[np.int8]
@@ -116,6 +136,7 @@ class SourceAnalysis:
     lag: int = 0
     response: NDArray[np.float64] | None = None
     source_response: NDArray[np.float64] | None = None
+    orientation_offset: NDArray[np.float64] | None = None
 
     @property
     def tracking_weights(self) -> NDArray[np.float64]:
@@ -207,14 +228,23 @@ def _skill_of(segments: Sequence[Segment], k: int) -> Segment:
     return next(s for s in segments if s.kind == "skill" and s.obj == k)
 
 
-def analyse_source(source: SourceDemo, segments: Sequence[Segment], lag: int | None = None) -> SourceAnalysis:
+def analyse_source(
+    source: SourceDemo, segments: Sequence[Segment], lag: int | None = None, ee_orientation: str = "source"
+) -> SourceAnalysis:
     """Stages, point membership, freeze frames and tracking lag of a parsed source demo.
 
     Args:
         source: the source demo.
         segments: its parse.
         lag: the arm's tracking lag in steps; None estimates it from the source.
+        ee_orientation: one of :data:`EE_ORIENTATIONS`: ``"response"`` also fits the
+            orientation offset (see the module docstring).
+
+    Raises:
+        ValueError: for an unknown ``ee_orientation`` or a negative ``lag``.
     """
+    if ee_orientation not in EE_ORIENTATIONS:
+        raise ValueError(f"ee_orientation must be one of {list(EE_ORIENTATIONS)}, got {ee_orientation!r}")
     t_len, k_len = source.length, len(source.object_names)
     action_pose, proprio_pose, _ = _parts(source)
     grip = source.action_layout.closed(source.actions, action_pose.arm)
@@ -269,7 +299,12 @@ def analyse_source(source: SourceDemo, segments: Sequence[Segment], lag: int | N
     src_response = sum(
         w * source.actions[np.maximum(np.arange(t_len) - i, 0), action_pose.position] for i, w in enumerate(weights)
     )
-    return replace(analysis, source_response=np.asarray(src_response, float))
+    offset = None
+    if ee_orientation == "response":
+        lagged = np.maximum(np.arange(t_len) - analysis.lag, 0)
+        relative = quat_multiply(analysis.ee_quat_inverse[lagged], source.agent_pos[:, proprio_pose.quaternion])
+        offset = mean_quat(relative)
+    return replace(analysis, source_response=np.asarray(src_response, float), orientation_offset=offset)
 
 
 def synthesize_observations(
@@ -433,8 +468,12 @@ def _proprio(
     # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
     still = _is_identity(change)
     change[still] = np.eye(4)
-    q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
-    obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
+    if analysis.orientation_offset is None:
+        q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
+        obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
+    else:  # the response orientation: the lagged target with the source's mean offset, its wobble left out
+        lagged_quat = flat_actions[lagged][:, action_pose.quaternion]
+        obs_quat = canonical_quat(quat_multiply(lagged_quat, analysis.orientation_offset))
     # The proprio's other parts (gripper opening, finger joints) are the source frame's.
     agent = np.empty((len(s), source.agent_pos_layout.dim), np.float32)
     agent[:, proprio_pose.slice] = np.concatenate([obs_pos, obs_quat], 1)

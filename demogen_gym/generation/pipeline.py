@@ -35,6 +35,7 @@ from demogen_gym.generation.action_adaptation import (
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
 from demogen_gym.generation.motion_planning import Obstacles, source_body_points
 from demogen_gym.generation.observation_synthesis import (
+    EE_ORIENTATIONS,
     SourceAnalysis,
     analyse_source,
     synthesize_observations,
@@ -89,6 +90,10 @@ class GenerationConfig:
             the parse follows the observed EE, and the commands that bring the trailing arm
             into the skill come earlier. None takes the source's tracking lag, 0 starts at
             the parse's boundary (the paper).
+        ee_orientation: ``"source"`` turns the source's observed EE orientation by the change
+            (the paper); ``"response"`` observes the targets' orientation with the source's
+            mean offset, leaving out the source's own wobble
+            (:mod:`~.observation_synthesis`).
         adr: disturbance resistance (:mod:`~.adr`): every demo of :func:`generate_batch` is
             disturbed this way; None generates plain demos.
     """
@@ -105,8 +110,11 @@ class GenerationConfig:
     settle_steps: int = 10
     skill_lead: int | None = None
     adr: AdrConfig | None = None
+    ee_orientation: str = "source"
 
     def __post_init__(self) -> None:
+        if self.ee_orientation not in EE_ORIENTATIONS:
+            raise ValueError(f"ee_orientation must be one of {list(EE_ORIENTATIONS)}, got {self.ee_orientation!r}")
         if self.visibility not in VISIBILITY_MODES:
             raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {self.visibility!r}")
         if self.motion_length not in ("source", "speed"):
@@ -135,7 +143,7 @@ def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
     segments = parse_segments(source, config.parse_threshold, config.manual_segments, metric=config.parse_metric)
     if not any(s.kind == "skill" for s in segments):
         raise GenerationError("the parse finds no skill segment")
-    return ParsedSource(source, segments, analyse_source(source, segments, config.tracking_lag))
+    return ParsedSource(source, segments, analyse_source(source, segments, config.tracking_lag, config.ee_orientation))
 
 
 def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConfig) -> GeneratedDemo:
