@@ -42,7 +42,8 @@ def make_source(wobble_deg, seed=0):
     skill = np.concatenate([np.linspace(cube + [0, 0, 0.08], cube, 10), np.linspace(cube, cube + [0, 0, 0.15], 20)])
     pos = np.concatenate([motion, skill])
     t_len = len(pos)
-    quat = np.tile(DOWN, (t_len, 1))
+    # The hand turns while it travels (30 deg over the motion), so that the orientation's delay shows.
+    quat = quat_multiply(yaw_quat(np.radians(np.minimum(np.arange(t_len), 30))), np.tile(DOWN, (t_len, 1)))
     grip = np.where(np.arange(t_len) >= 40, 1.0, -1.0)[:, None]
     actions = np.concatenate([pos, quat, grip], 1)
     seen = observe(quat, small_rotations(rng, t_len, wobble_deg))
@@ -75,17 +76,18 @@ def test_the_offset_is_fitted_in_the_hand_frame_and_the_orientation_follows_the_
     cfg = GenerationConfig(manual_segments=((30, 60),), tracking_lag=LAG, ee_orientation="response")
     parsed = parse_source(source, cfg)
     assert np.degrees(quat_angle(parsed.analysis.orientation_offset, OFFSET)) < 1e-6
+    assert parsed.analysis.orientation_lag == LAG
     demo = generate_one(parsed, turned_target(source), cfg)
     # The arm's noise-free observation along the demo's own targets (which the yaw turned in the skill).
     expected = observe(demo.actions[:, 3:7].astype(float), np.tile([1.0, 0, 0, 0], (len(demo.actions), 1)))
     assert np.degrees(quat_angle(demo.agent_pos[:, 3:7], expected)).max() < 1e-3  # float32 storage
 
 
-def test_without_wobble_the_two_orientation_models_agree_and_only_the_orientation_changes():
-    source = make_source(wobble_deg=0.0)
+def test_only_the_orientation_changes():
+    source = make_source(wobble_deg=1.5)
     out = both(source, turned_target(source))
     plain, response = out["source"], out["response"]
-    assert np.degrees(quat_angle(plain.agent_pos[:, 3:7], response.agent_pos[:, 3:7])).max() < 1e-3
+    assert np.degrees(quat_angle(plain.agent_pos[:, 3:7], response.agent_pos[:, 3:7])).max() > 0.5
     for field in ("actions", "point_clouds", "source_frame"):
         np.testing.assert_array_equal(getattr(plain, field), getattr(response, field))
     np.testing.assert_array_equal(plain.agent_pos[:, :3], response.agent_pos[:, :3])

@@ -27,8 +27,9 @@ about its commanded orientation (MetaWorld's Sawyer: a few degrees while it move
 Where that wobble comes from the source's contacts rather than from the arm's motion, it is
 the source execution's alone: replayed in a new configuration it is uncorrelated with how the
 arm really turns there, and the errors add up. ``ee_orientation="response"`` observes the
-orientation the arm is sent to, ``d`` steps back, with the source's mean offset from it in the
-hand's frame, ``q'_t = Â_{t-d} ⊗ mean_t(A_{t-d}^-1 ⊗ o_t)``. Against replays (section "Synthetic
+orientation the arm is sent to, ``e`` steps back, with the source's mean offset from it in the
+hand's frame, ``q'_t = Â_{t-e} ⊗ mean_t(A_{t-e}^-1 ⊗ o_t)``; the orientation's own delay ``e``
+is the one that best explains the source (an arm may turn faster than it travels). Against replays (section "Synthetic
 EE against the real one" of ``benchmarks/RESULTS.md``) it is nearer the real hand on Assembly
 (2.8 against 3.4 deg mean) and farther on PickCube (3.6 against 2.8), where the wobble follows
 the motion, which the re-planned motions share with the source: so it is an option, not the
@@ -78,7 +79,15 @@ from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
 from demogen_gym.layout import Part
-from demogen_gym.pose import canonical_quat, invert, mean_quat, pose_to_matrix, quat_conjugate, quat_multiply
+from demogen_gym.pose import (
+    canonical_quat,
+    invert,
+    mean_quat,
+    pose_to_matrix,
+    quat_angle,
+    quat_conjugate,
+    quat_multiply,
+)
 
 __all__ = [
     "EE_ORIENTATIONS",
@@ -123,8 +132,11 @@ class SourceAnalysis:
         source_response: ``(T, 3)`` that response to the source's own targets,
             ``sum_i w_i A_{t-i}``: the observed EE minus it is the source's residual.
         orientation_offset: ``(4,)`` the source's mean observed EE orientation relative to
-            its targets ``lag`` steps back, in the hand's frame: the response orientation's
-            offset (``ee_orientation="response"``); None replays the source's orientation.
+            its targets ``orientation_lag`` steps back, in the hand's frame: the response
+            orientation's offset (``ee_orientation="response"``); None replays the source's
+            orientation.
+        orientation_lag: steps the observed orientation trails the targets' (its own delay:
+            an arm may turn faster than it travels).
     """
 
     stage: NDArray[np.int8]
@@ -137,6 +149,7 @@ class SourceAnalysis:
     response: NDArray[np.float64] | None = None
     source_response: NDArray[np.float64] | None = None
     orientation_offset: NDArray[np.float64] | None = None
+    orientation_lag: int = 0
 
     @property
     def tracking_weights(self) -> NDArray[np.float64]:
@@ -299,12 +312,33 @@ def analyse_source(
     src_response = sum(
         w * source.actions[np.maximum(np.arange(t_len) - i, 0), action_pose.position] for i, w in enumerate(weights)
     )
-    offset = None
+    analysis = replace(analysis, source_response=np.asarray(src_response, float))
     if ee_orientation == "response":
-        lagged = np.maximum(np.arange(t_len) - analysis.lag, 0)
-        relative = quat_multiply(analysis.ee_quat_inverse[lagged], source.agent_pos[:, proprio_pose.quaternion])
-        offset = mean_quat(relative)
-    return replace(analysis, source_response=np.asarray(src_response, float), orientation_offset=offset)
+        offset, orientation_lag = _orientation_response(source, analysis)
+        analysis = replace(analysis, orientation_offset=offset, orientation_lag=orientation_lag)
+    return analysis
+
+
+def _orientation_response(source: SourceDemo, analysis: SourceAnalysis) -> tuple[NDArray[np.float64], int]:
+    """The offset and delay that best explain the source's observed orientations from its targets'.
+
+    For each delay ``d`` up to :data:`MAX_TRACKING_LAG` the offset is the mean of
+    ``A_{t-d}^-1 ⊗ o_t``; the delay is the one whose model ``A_{t-d} ⊗ offset`` is nearest the
+    observations on average (ties, e.g. a source that never turns, go to the shortest).
+    """
+    _, proprio_pose, _ = _parts(source)
+    observed = source.agent_pos[:, proprio_pose.quaternion]
+    targets = quat_conjugate(analysis.ee_quat_inverse)
+    n = len(observed)
+    best: tuple[float, NDArray[np.float64], int] | None = None
+    for d in range(min(MAX_TRACKING_LAG, n - 1) + 1):
+        lagged = np.maximum(np.arange(n) - d, 0)
+        offset = mean_quat(quat_multiply(analysis.ee_quat_inverse[lagged], observed))
+        error = float(np.mean(quat_angle(quat_multiply(targets[lagged], offset), observed)))
+        if best is None or error < best[0] - 1e-12:
+            best = (error, offset, d)
+    assert best is not None
+    return best[1], best[2]
 
 
 def synthesize_observations(
@@ -472,7 +506,8 @@ def _proprio(
         q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
         obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
     else:  # the response orientation: the lagged target with the source's mean offset, its wobble left out
-        lagged_quat = flat_actions[lagged][:, action_pose.quaternion]
+        turned = (offset + np.maximum(np.arange(n) - analysis.orientation_lag, 0)).ravel()
+        lagged_quat = flat_actions[turned][:, action_pose.quaternion]
         obs_quat = canonical_quat(quat_multiply(lagged_quat, analysis.orientation_offset))
     # The proprio's other parts (gripper opening, finger joints) are the source frame's.
     agent = np.empty((len(s), source.agent_pos_layout.dim), np.float32)
