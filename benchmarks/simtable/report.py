@@ -243,8 +243,10 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     limit = f"{plan.max_episode_steps} steps" if plan.max_episode_steps else "the task's own limit"
     lines = [
         f"Mode `{plan.mode}`: {done}/{total} cells done ({MISSING}: not yet). DP3 per task on the 1 source demo, "
-        "DemoGen demos generated from that same source (plain synthesis, and camera-aware synthesis: only the "
-        "points the camera would see), and 10 and 25 expert source demos. Each cell: **max/avg success (%) over "
+        "DemoGen demos generated from that same source (plain synthesis; camera-aware synthesis: only the "
+        "points the camera would see; response orientation: the same demos with the EE orientation of the "
+        "targets, not the source hand's replayed wobble), and 10 and 25 expert source demos. Each cell: "
+        "**max/avg success (%) over "
         f"{n_seeds} training seeds** ({', '.join(map(str, plan.seeds))}), each policy evaluated on "
         f"{plan.episodes} episodes of the fixed configuration set of `demogen_gym.evaluation` (configuration "
         f"seed {plan.eval_seed}, {limit}). "
