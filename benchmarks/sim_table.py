@@ -74,6 +74,7 @@ from simtable.core import (  # noqa: E402
     RUNS_DIR,
     SETTINGS,
     STUDY_BUDGETS,
+    STUDY_SETTINGS,
     STUDY_TASKS,
     Cell,
     Options,
@@ -148,8 +149,7 @@ def plan_from_args(args: argparse.Namespace, study: bool | None = None) -> Plan:
     plan = Plan(
         mode=mode,
         tasks=tasks,
-        # The study measures budgets per dataset size; the response-orientation data are the plain data's size.
-        settings=tuple(args.settings or (tuple(s for s in SETTINGS if s != "demogen_response") if study else SETTINGS)),
+        settings=tuple(args.settings or (STUDY_SETTINGS if study else SETTINGS)),
         seeds=tuple(range(args.seeds)),
         config_name=config_name,
         config_overrides=overrides,

@@ -109,7 +109,8 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
             for a in actions:
                 real.append(env.ee_pose())
                 env.step(a)
-            real, real_quat = np.asarray(real)[:, :3], np.asarray(real)[:, 3:7]
+            measured = np.asarray(real)
+            real, real_quat = measured[:, :3], measured[:, 3:7]
             targets.append(np.asarray(actions[:, :3], float))
             reals.append(real)
             for name, d in demos.items():

@@ -85,11 +85,15 @@ SETTING_DATA = {
 # check), which keeps every cell's budget the same whether or not those variants exist yet.
 VARIANTS = ("demogen_camera", "demogen_response")
 EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s not in VARIANTS)
-# The synthesis of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis, every
-# transformed point kept; "camera": only what the camera would see from its viewpoint) and, where not the
-# paper's, GenerationConfig.ee_orientation ("response": the targets' orientation, without the source's wobble).
-VISIBILITY = {"generated_ok": "none", "generated_camera_ok": "camera", "generated_response_ok": "none"}
-EE_ORIENTATION = {"generated_response_ok": "response"}
+# The generation config of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis,
+# every transformed point kept; "camera": only what the camera would see from its viewpoint) and, where not
+# the paper's, GenerationConfig.ee_orientation ("response": the targets' orientation, without the source's
+# wobble; the paper's is left unsaid, so that the plain data keep the identity they were made under).
+SYNTHESIS: dict[str, dict[str, str]] = {
+    "generated_ok": {"visibility": "none"},
+    "generated_camera_ok": {"visibility": "camera"},
+    "generated_response_ok": {"visibility": "none", "ee_orientation": "response"},
+}
 DATASETS: tuple[str, ...] = (
     "source_1",
     "generated_ok",
@@ -115,6 +119,8 @@ QUICK_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0", "DemoGen/HandlePre
 # The budget study: a one-object and a two-object task, budgets doubling around the quick table's 30k.
 STUDY_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0")
 STUDY_BUDGETS = (15_000, 30_000, 60_000, 120_000)
+# The study measures budgets per dataset size; the response-orientation data are the plain data (same demos).
+STUDY_SETTINGS: tuple[str, ...] = tuple(s for s in SETTINGS if s != "demogen_response")
 # The cpu preset keeps the paper's 500 warm-up steps; at a 30k-pair budget (938 steps of 32) that would be
 # half the run, so the quick plan warms up for 50 steps (~5 %, like 500 of the paper's 15.6k). And at 1.5 % of
 # the paper's budget lr 1e-4 leaves DP3 far from converged (PickCube on DemoGen data: final loss 0.0030 at
@@ -161,18 +167,15 @@ def generation_config(name: str) -> dict[str, Any]:
         SettingUnavailable: for the camera-aware and response-orientation datasets when the generation has no
             ``visibility``.
     """
+    config = SYNTHESIS[name]
     if visibility_supported():
-        # The paper's orientation is left unsaid, so that the plain data keep the identity they were made under.
-        config = {"visibility": VISIBILITY[name]}
-        if name in EE_ORIENTATION:
-            config["ee_orientation"] = EE_ORIENTATION[name]
-        return config
-    if name in EE_ORIENTATION:
+        return dict(config)
+    if "ee_orientation" in config:
         raise SettingUnavailable(
             "response-orientation synthesis needs the generation config's 'visibility' and 'ee_orientation'; this "
             "checkout's generation has no 'visibility', so its cells are skipped"
         )
-    if VISIBILITY[name] != "none":
+    if config["visibility"] != "none":
         raise SettingUnavailable(
             "camera-aware synthesis is not available: GenerationConfig has no 'visibility' field that the "
             "generation forwards (demogen_gym/generation/pipeline.py); its cells are skipped until it lands"
@@ -257,7 +260,7 @@ class Plan:
         need = {SETTING_DATA[s] for s in self.settings}
         if self.min_epochs:  # the budget is set by the largest of every setting's data, run or not
             need.update(EPOCH_DATASETS)
-        if need & set(VISIBILITY):
+        if need & set(SYNTHESIS):
             need.add("source_1")
         return [d for d in DATASETS if d in need]
 
@@ -305,7 +308,7 @@ def data_identity(plan: Plan, task: str, name: str) -> dict[str, Any]:
     """
     if name == "source_1":
         return {"task": task, "kind": "collect", "episodes": 1, "seed": SOURCE_SEED}
-    if name in VISIBILITY:
+    if name in SYNTHESIS:
         return {
             "task": task,
             "kind": "demogen",
@@ -475,7 +478,7 @@ def prepare_data(
         names = list(names or plan.datasets())
         # The DemoGen data are made from the one source: build it first (in this same lock; flock would block a
         # nested call of this process on its own lock).
-        if set(names) & set(VISIBILITY) and "source_1" not in names:
+        if set(names) & set(SYNTHESIS) and "source_1" not in names:
             names.insert(0, "source_1")
         for name in names:
             try:
@@ -489,7 +492,7 @@ def prepare_data(
                 out[name] = entry
                 continue
             t0 = time.perf_counter()
-            if name in VISIBILITY:
+            if name in SYNTHESIS:
                 source = Path(out["source_1"]["path"])
                 generated, kept = root / f"{key}.all.zarr", root / f"{key}.zarr"
                 n = identity["n"]

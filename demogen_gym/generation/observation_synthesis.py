@@ -28,13 +28,14 @@ Where that wobble comes from the source's contacts rather than from the arm's mo
 the source execution's alone: replayed in a new configuration it is uncorrelated with how the
 arm really turns there, and the errors add up. ``ee_orientation="response"`` observes the
 orientation the arm is sent to, ``e`` steps back, with the source's mean offset from it in the
-hand's frame, ``q'_t = Â_{t-e} ⊗ mean_t(A_{t-e}^-1 ⊗ o_t)``; the orientation's own delay ``e``
-is the one that best explains the source (an arm may turn faster than it travels). Against replays (section "Synthetic
-EE against the real one" of ``benchmarks/RESULTS.md``) it is nearer the real hand on Assembly
-(2.8 against 3.4 deg mean) and farther on PickCube (3.6 against 2.8), where the wobble follows
-the motion, which the re-planned motions share with the source: so it is an option, not the
-default. The robot's points keep the change ``C`` either way: turned to the response
-orientation they land farther from the rendered hand (PickCube 6.25 against 5.96 mm, a probe).
+hand's frame, ``q'_t = Â_{t-e} ⊗ mean_t(A_{t-e}^-1 ⊗ o_t)``; the orientation's own delay
+``e`` is the one that best explains the source (an arm may turn faster than it travels).
+Against replays (section "Synthetic EE against the real one" of ``benchmarks/RESULTS.md``)
+it is nearer the real hand on Assembly (2.8 against 3.4 deg mean) and farther on PickCube
+(3.6 against 2.8), where the wobble follows the motion, which the re-planned motions share
+with the source: so it is an option, not the default. The robot's points keep the change
+``C`` either way: turned to the response orientation they land farther from the rendered
+hand (PickCube 6.25 against 5.96 mm, a probe).
 
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
@@ -314,31 +315,25 @@ def analyse_source(
     )
     analysis = replace(analysis, source_response=np.asarray(src_response, float))
     if ee_orientation == "response":
-        offset, orientation_lag = _orientation_response(source, analysis)
+        offset, orientation_lag = _orientation_response(source)
         analysis = replace(analysis, orientation_offset=offset, orientation_lag=orientation_lag)
     return analysis
 
 
-def _orientation_response(source: SourceDemo, analysis: SourceAnalysis) -> tuple[NDArray[np.float64], int]:
+def _orientation_response(source: SourceDemo) -> tuple[NDArray[np.float64], int]:
     """The offset and delay that best explain the source's observed orientations from its targets'.
 
     For each delay ``d`` up to :data:`MAX_TRACKING_LAG` the offset is the mean of
     ``A_{t-d}^-1 ⊗ o_t``; the delay is the one whose model ``A_{t-d} ⊗ offset`` is nearest the
     observations on average (ties, e.g. a source that never turns, go to the shortest).
     """
-    _, proprio_pose, _ = _parts(source)
+    action_pose, proprio_pose, _ = _parts(source)
     observed = source.agent_pos[:, proprio_pose.quaternion]
-    targets = quat_conjugate(analysis.ee_quat_inverse)
-    n = len(observed)
-    best: tuple[float, NDArray[np.float64], int] | None = None
-    for d in range(min(MAX_TRACKING_LAG, n - 1) + 1):
-        lagged = np.maximum(np.arange(n) - d, 0)
-        offset = mean_quat(quat_multiply(analysis.ee_quat_inverse[lagged], observed))
-        error = float(np.mean(quat_angle(quat_multiply(targets[lagged], offset), observed)))
-        if best is None or error < best[0] - 1e-12:
-            best = (error, offset, d)
-    assert best is not None
-    return best[1], best[2]
+    sent = lagged_targets(source.actions[:, action_pose.quaternion], min(MAX_TRACKING_LAG, len(observed) - 1) + 1)
+    offsets = [mean_quat(quat_multiply(quat_conjugate(q), observed)) for q in sent]
+    errors = np.array([np.mean(quat_angle(quat_multiply(q, o), observed)) for q, o in zip(sent, offsets, strict=True)])
+    d = int(np.flatnonzero(errors <= errors.min() + 1e-12)[0])
+    return offsets[d], d
 
 
 def synthesize_observations(
