@@ -1,7 +1,7 @@
 """The paper's simulated results table: DP3 on 1 source, DemoGen from 1 source, 10 and 25 sources.
 
 Per task (the 8 MetaWorld tasks and the 3 robosuite tasks), DP3 is trained and evaluated on
-six datasets, every one for the same budget of obs-action pairs and over 3 training seeds:
+seven datasets, every one for the same budget of obs-action pairs and over 3 training seeds:
 
 * ``source1``: the single source demo (scripted expert, reset seed 0);
 * ``demogen``: DemoGen demos generated from that one source with the plain synthesis
@@ -12,6 +12,9 @@ six datasets, every one for the same budget of obs-action pairs and over 3 train
   with a message, while the generation has no such option;
 * ``demogen_response``: the same demos with the EE orientation of the tracking response
   (``ee_orientation="response"``: the targets' orientation, not the source hand's replayed wobble);
+* ``demogen_arm``: the same demos with the EE pose an identified arm model predicts
+  (:mod:`demogen_gym.generation.arm_identification`, fitted per task to 10 open-loop calibration
+  executions of the source adapted to configurations of seed 1000), the robot's points following it;
 * ``sources10`` / ``sources25``: 10 / 25 expert demos collected from reset seed 1 on.
 
 Each policy is evaluated on the fixed, seeded configuration set of :mod:`demogen_gym.evaluation`.

@@ -6,7 +6,9 @@ proprio's EE position with the measured one at every frame, for three models of 
 the paper's formula (an arm exactly at its targets, ``tracking_lag=0``), the constant lag
 (a pure delay of the fitted response's mean delay) and the fitted tracking response (the
 default); and the EE orientation against the measured one for the source's replayed
-orientation (every model above) and the response orientation (``ee_orientation="response"``).
+orientation (every model above) and the response orientation (``ee_orientation="response"``);
+and the identified arm (:mod:`demogen_gym.generation.arm_identification`), fitted to 10
+calibration executions at configurations of another seed, for both.
 Only the proprio differs between the models; actions and replays are shared.
 
 Usage: python benchmarks/tracking_models.py [--env ID ...] [--n 10]
@@ -28,6 +30,7 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
+from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
@@ -40,6 +43,9 @@ from demogen_gym.pose import quat_angle  # noqa: E402
 SECTION = "Synthetic EE against the real one"
 
 
+CALIBRATION_RUNS = 10
+"""Open-loop executions the identified arm is fitted on (configurations of its own seed)."""
+IDENTIFIED = f"identified arm ({CALIBRATION_RUNS} calibration runs)"
 ORACLE_TAPS = 20
 """Targets of the oracle's linear model (the response's delay and poles fit well within)."""
 
@@ -73,6 +79,8 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
         src = Path(tmp) / "src.zarr"
         collect(env_id, 1, 0, src, progress=False)
         ds = load_dataset(src)
+        # Its own calibration configurations (seed CALIBRATION_SEED), none of the targets measured below.
+        arm = calibrate_arm(src, CALIBRATION_RUNS)
     source = sources_from_dataset(ds)[0]
     cfg = GenerationConfig(
         parse_threshold=float(ds.attrs[keys.ATTR_PARSE_DISTANCE]),
@@ -88,6 +96,7 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
         "tracking response, response orientation": parse_source(
             source, dataclasses.replace(cfg, ee_orientation="response")
         ),
+        IDENTIFIED: parse_source(source, dataclasses.replace(cfg, arm=arm)),
     }
     env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
     errors: dict[str, list[np.ndarray]] = {name: [] for name in models}
@@ -120,6 +129,10 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
         env.close()
     result = {name: np.concatenate(e) for name, e in errors.items()}
     fits = {name: source_residual(source, p.analysis) for name, p in models.items()}
+    # The identified arm's own prediction of the source (no mean offset to remove: it has its constant).
+    a = np.asarray(source.actions, float)
+    predicted, _ = arm.predict(a[:, :3], a[:, 3:7], (a[:, 7] > 0).astype(float))
+    fits[IDENTIFIED] = float(np.linalg.norm(source.agent_pos[:, :3] - predicted, axis=1).mean())
     if n >= 2:
         result[f"oracle: linear in {ORACLE_TAPS} targets, fitted on replays"] = oracle_errors(targets, reals)
     return result, fits, {name: np.concatenate(t) for name, t in turns.items()}
@@ -154,9 +167,12 @@ def main() -> None:
             "over every frame, for the three arm models of observation synthesis (same actions, one replay), and "
             "the angle (deg, mean / p90) between the synthetic EE orientation and the measured one: the source's "
             "orientation turned by the change (the first three rows, the paper's) or the response orientation "
-            "(`ee_orientation=\"response\"`: the targets' orientation with the source's mean offset). "
+            "(`ee_orientation=\"response\"`: the targets' orientation with the source's mean offset); the "
+            f"identified-arm row: both from the arm model fitted to {CALIBRATION_RUNS} open-loop calibration "
+            "executions of the source at configurations of another seed (`scripts/identify_arm.py`). "
             "Source residual (mm): the model's response to the source's own targets against the source's "
-            "observed EE, mean offset removed. The oracle row: each EE coordinate least-squares linear in the "
+            "observed EE, mean offset removed (the identified arm: its prediction of the source). The oracle "
+            "row: each EE coordinate least-squares linear in the "
             f"last {ORACLE_TAPS} targets (all three coordinates), fitted on half of these replays and measured "
             "on the other half, both ways round (the script's docstring).",
             "",

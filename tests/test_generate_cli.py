@@ -347,3 +347,37 @@ def test_workers_without_ray_say_install_the_extra_in_one_line(source, tmp_path,
     assert err == f"error: {INSTALL_RAY}" and "install the ray extra" in err
     assert not (tmp_path / "a.zarr").exists()
     assert cli(source, tmp_path / "b.zarr", "--workers", "1") == 0  # one worker needs no Ray
+
+
+def test_an_identified_arm_from_a_real_calibration_run_reaches_the_generation(source, tmp_path, capsys):
+    """``scripts/identify_arm.py`` on PickCube, then ``arm_model`` in the config: observations change, actions not."""
+    from demogen_gym.arm_calibration import main as identify
+
+    arm = tmp_path / "arm.json"
+    assert identify(["--source", str(source), "--out", str(arm), "--n", "3", "--taps", "10"]) == 0
+    assert f"{arm}: " in capsys.readouterr().out
+    cfg = tmp_path / "arm_cfg.json"
+    cfg.write_text(json.dumps({"arm_model": str(arm)}))
+    assert cli(source, tmp_path / "arm.zarr", "--config", str(cfg), n=2) == 0
+    assert cli(source, tmp_path / "plain.zarr", n=2) == 0
+    a, b = load_dataset(tmp_path / "arm.zarr"), load_dataset(tmp_path / "plain.zarr")
+    np.testing.assert_array_equal(a.data[keys.DATA_ACTION][:], b.data[keys.DATA_ACTION][:])
+    moved = np.linalg.norm(a.data[keys.DATA_AGENT_POS][:, :3] - b.data[keys.DATA_AGENT_POS][:, :3], axis=1)
+    assert 0 < np.median(moved) < 0.02  # a few mm: another model of the same arm
+    # A model edited after the run is another run: the output is not resumed under it.
+    doc = json.loads(arm.read_text())
+    doc["weights"][0][0] += 1e-3
+    arm.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert cli(source, tmp_path / "arm.zarr", "--config", str(cfg), n=2) == 1
+    assert "exists and was made by a different run" in capsys.readouterr().err
+    # A model of another env is refused, naming both.
+    doc["env_id"] = "DemoGen/StackCube-v0"
+    arm.write_text(json.dumps(doc))
+    assert cli(source, tmp_path / "other.zarr", "--config", str(cfg), n=2) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: arm_model {arm}: identified in DemoGen/StackCube-v0, but the source")
+    assert "DemoGen/PickCube-v0" in err
+    cfg.write_text(json.dumps({"arm_model": str(tmp_path / "none.json")}))
+    assert cli(source, tmp_path / "none.zarr", "--config", str(cfg), n=2) == 1
+    assert "none.json: arm model file not found" in capsys.readouterr().err

@@ -136,8 +136,16 @@ def fake_record(plan, cell, rate, generation_s=None):
 def test_plan_has_every_task_and_setting_and_generated_demos_per_object_count(no_camera):
     args = sim_table.build_parser().parse_args(["--quick"])
     plan = sim_table.plan_from_args(args)
-    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 6 * 3
-    assert plan.settings == ("source1", "demogen", "demogen_camera", "demogen_response", "sources10", "sources25")
+    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 7 * 3
+    assert plan.settings == (
+        "source1",
+        "demogen",
+        "demogen_camera",
+        "demogen_response",
+        "demogen_arm",
+        "sources10",
+        "sources25",
+    )
     paper = sim_table.plan_from_args(sim_table.build_parser().parse_args([]))
     assert paper.config_name == "paper" and paper.min_epochs == 2000 and paper.episodes == 50
     assert paper.config().horizon == 4 and paper.config().n_obs_steps == 2 and paper.config().n_action_steps == 3
@@ -149,6 +157,7 @@ def test_plan_has_every_task_and_setting_and_generated_demos_per_object_count(no
         "generated_ok",
         "generated_camera_ok",
         "generated_response_ok",
+        "generated_arm_ok",
         "sources_10",
         "sources_25",
     ]
@@ -371,8 +380,50 @@ def test_response_setting_is_its_own_dataset_and_leaves_the_plain_cells_alone(tm
     assert given == [{"visibility": "none", "ee_orientation": "response"}]
 
 
+def test_arm_setting_calibrates_from_the_one_source_and_hands_the_model_file_to_the_generation(
+    tmp_path, monkeypatch, with_camera
+):
+    plan = tiny_plan(settings=("demogen", "demogen_arm"), min_epochs=1)
+    arm = core.data_identity(plan, TASK, "generated_arm_ok")
+    # The identity names the calibration, not a file path: it is the same on every machine.
+    assert arm["config"] == {"visibility": "none", "arm_identification": {"runs": 10, "seed": 1000}}
+    assert "generated_arm_ok" not in core.EPOCH_DATASETS
+    calls, given = [], []
+
+    class Stop(Exception):
+        pass
+
+    def calibrate_arm(source, runs, seed):
+        calls.append((Path(source).name, runs, seed))
+        return "model"
+
+    def save_arm_model(model, path):
+        assert model == "model"
+        Path(path).write_text("{}")
+        return Path(path)
+
+    def run_generation(args, out, **kwargs):
+        given.append((args.config, Path(out).name))
+        raise Stop
+
+    monkeypatch.setattr(core, "calibrate_arm", calibrate_arm)
+    monkeypatch.setattr(core, "save_arm_model", save_arm_model)
+    monkeypatch.setattr(core, "run_generation", run_generation)
+    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
+    index = {f"source_1-{core.digest(source['identity'])}": source}
+    core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
+    (tmp_path / "s.zarr").mkdir()
+    with pytest.raises(Stop):
+        core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_arm_ok"])
+    key = f"generated_arm_ok-{core.digest(arm)}"
+    assert calls == [("s.zarr", 10, 1000)]
+    model_path = tmp_path / "data" / "PickCube" / f"{key}.arm.json"
+    assert given == [({"visibility": "none", "arm_model": str(model_path)}, f"{key}.all.zarr")]
+    assert model_path.exists()
+
+
 def test_report_from_fake_cell_files_with_missing_cells(tmp_path, no_camera):
-    settings = tuple(s for s in core.SETTINGS if s != "demogen_response")
+    settings = tuple(s for s in core.SETTINGS if s not in ("demogen_response", "demogen_arm"))
     plan = core.Plan("quick", (TASK, STACK, LIFT), settings, (0, 1, 2), "cpu", budgets=(30_000,))
     rates = {
         (TASK, "source1"): (0.1, 0.2, 0.3),
@@ -431,7 +482,7 @@ def test_report_only_writes_the_section_and_the_budget_plot_from_the_cell_files(
     assert text.count(f"## {sim_table.SECTION}") == 1 and "keep me" in text
     assert "Reproduce: `python benchmarks/sim_table.py --quick --results-dir" in text
     # The table's PickCube / StackCube DemoGen and 25-source cells at 30k come from the study's files.
-    assert "Mode `quick`: 12/198 cells done" in text  # 11 tasks x 6 settings x 3 seeds
+    assert "Mode `quick`: 12/231 cells done" in text  # 11 tasks x 7 settings x 3 seeds
     assert "### Budget study" in text and "36/120 cells" in text
     assert "| PickCube | DemoGen (1 source) | 45/35 | 70/60 | 100/100 | … |" in text
     assert (tmp_path / "study.png").stat().st_size > 10_000 and "![success against budget](study.png)" in text
@@ -444,10 +495,11 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsy
     argv += ["--runs-dir", str(tmp_path / "runs")]
     assert sim_table.main([*argv, "--env", "PickCube"]) == 0
     out = capsys.readouterr().out
-    assert "1 tasks x 6 settings x 3 seeds = 18 cells" in out
+    assert "1 tasks x 7 settings x 3 seeds = 21 cells" in out
     assert "30,000 (938 steps) obs-action pairs" in out
-    # Without the generation's visibility the camera-aware and response-orientation cells cannot be made.
-    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 6 unavailable" in out
+    # Without the generation's visibility the camera-aware, response-orientation and identified-arm cells
+    # cannot be made.
+    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 9 unavailable" in out
     assert "generated_ok (300 generated, plain, validated)" in out  # the quick plan makes 3x the paper's demos
     assert not any(tmp_path.iterdir())
 

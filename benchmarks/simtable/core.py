@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 import demogen_gym  # noqa: F401  (registers the ids)
+from demogen_gym.arm_calibration import CALIBRATION_SEED, calibrate_arm
 from demogen_gym.collect import collect
 from demogen_gym.dataset import load_dataset
 from demogen_gym.distributed import start_ray, uses_ray
@@ -48,6 +49,7 @@ from demogen_gym.envs.tasks import TASKS, task_class
 from demogen_gym.evaluation import evaluate
 from demogen_gym.exceptions import DemoGenError
 from demogen_gym.generation import cli as generation_cli
+from demogen_gym.generation.arm_identification import save_arm_model
 from demogen_gym.generation.cli import GenerateArgs, run_generation
 from demogen_gym.policies.dp3 import DP3Config, get_config
 from demogen_gym.training import train
@@ -59,12 +61,21 @@ RESULTS_DIR = BENCHMARKS / "results" / "sim_table"
 DATA_DIR = REPO / "data" / "sim_table"
 RUNS_DIR = REPO / "runs" / "sim_table"
 
-SETTINGS: tuple[str, ...] = ("source1", "demogen", "demogen_camera", "demogen_response", "sources10", "sources25")
+SETTINGS: tuple[str, ...] = (
+    "source1",
+    "demogen",
+    "demogen_camera",
+    "demogen_response",
+    "demogen_arm",
+    "sources10",
+    "sources25",
+)
 LABELS = {
     "source1": "1 source",
     "demogen": "DemoGen (1 source)",
     "demogen_camera": "DemoGen camera-aware (1 source)",
     "demogen_response": "DemoGen response orientation (1 source)",
+    "demogen_arm": "DemoGen identified arm (1 source)",
     "sources10": "10 sources",
     "sources25": "25 sources",
 }
@@ -74,6 +85,7 @@ SETTING_DATA = {
     "demogen": "generated_ok",
     "demogen_camera": "generated_camera_ok",
     "demogen_response": "generated_response_ok",
+    "demogen_arm": "generated_arm_ok",
     "sources10": "sources_10",
     "sources25": "sources_25",
 }
@@ -83,22 +95,28 @@ SETTING_DATA = {
 # camera-aware and response-orientation data are left out: they hold the same demos as the plain DemoGen
 # data (their synthesis changes the observations, not the actions, so the same demos pass the open-loop
 # check), which keeps every cell's budget the same whether or not those variants exist yet.
-VARIANTS = ("demogen_camera", "demogen_response")
+VARIANTS = ("demogen_camera", "demogen_response", "demogen_arm")
 EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s not in VARIANTS)
 # The generation config of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis,
 # every transformed point kept; "camera": only what the camera would see from its viewpoint) and, where not
 # the paper's, GenerationConfig.ee_orientation ("response": the targets' orientation, without the source's
-# wobble; the paper's is left unsaid, so that the plain data keep the identity they were made under).
-SYNTHESIS: dict[str, dict[str, str]] = {
+# wobble; the paper's is left unsaid, so that the plain data keep the identity they were made under) and
+# ARM_IDENTIFICATION: the EE pose predicted by an arm model fitted to a calibration run (calibrate_arm: the
+# source adapted to `runs` configurations of `seed`, executed open-loop; the model file is made per task
+# beside the data and handed to the generation as its arm_model).
+ARM_IDENTIFICATION = "arm_identification"
+SYNTHESIS: dict[str, dict[str, Any]] = {
     "generated_ok": {"visibility": "none"},
     "generated_camera_ok": {"visibility": "camera"},
     "generated_response_ok": {"visibility": "none", "ee_orientation": "response"},
+    "generated_arm_ok": {"visibility": "none", ARM_IDENTIFICATION: {"runs": 10, "seed": CALIBRATION_SEED}},
 }
 DATASETS: tuple[str, ...] = (
     "source_1",
     "generated_ok",
     "generated_camera_ok",
     "generated_response_ok",
+    "generated_arm_ok",
     "sources_10",
     "sources_25",
 )
@@ -109,6 +127,7 @@ PAPER: dict[str, tuple[int, int] | None] = {
     "demogen": (91, 88),
     "demogen_camera": None,
     "demogen_response": None,
+    "demogen_arm": None,
     "sources10": (70, 68),
     "sources25": (94, 91),
 }
@@ -119,8 +138,9 @@ QUICK_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0", "DemoGen/HandlePre
 # The budget study: a one-object and a two-object task, budgets doubling around the quick table's 30k.
 STUDY_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0")
 STUDY_BUDGETS = (15_000, 30_000, 60_000, 120_000)
-# The study measures budgets per dataset size; the response-orientation data are the plain data (same demos).
-STUDY_SETTINGS: tuple[str, ...] = tuple(s for s in SETTINGS if s != "demogen_response")
+# The study measures budgets per dataset size; the response-orientation and identified-arm data are the plain
+# data (same demos).
+STUDY_SETTINGS: tuple[str, ...] = tuple(s for s in SETTINGS if s not in ("demogen_response", "demogen_arm"))
 # The cpu preset keeps the paper's 500 warm-up steps; at a 30k-pair budget (938 steps of 32) that would be
 # half the run, so the quick plan warms up for 50 steps (~5 %, like 500 of the paper's 15.6k). And at 1.5 % of
 # the paper's budget lr 1e-4 leaves DP3 far from converged (PickCube on DemoGen data: final loss 0.0030 at
@@ -170,10 +190,10 @@ def generation_config(name: str) -> dict[str, Any]:
     config = SYNTHESIS[name]
     if visibility_supported():
         return dict(config)
-    if "ee_orientation" in config:
+    if "ee_orientation" in config or ARM_IDENTIFICATION in config:
         raise SettingUnavailable(
-            "response-orientation synthesis needs the generation config's 'visibility' and 'ee_orientation'; this "
-            "checkout's generation has no 'visibility', so its cells are skipped"
+            "response-orientation and identified-arm synthesis need the generation config's 'visibility'; this "
+            "checkout's generation has none, so their cells are skipped"
         )
     if config["visibility"] != "none":
         raise SettingUnavailable(
@@ -496,7 +516,14 @@ def prepare_data(
                 source = Path(out["source_1"]["path"])
                 generated, kept = root / f"{key}.all.zarr", root / f"{key}.zarr"
                 n = identity["n"]
-                args = GenerateArgs(str(source), n, "random", False, GENERATION_SEED, identity["config"] or None)
+                config = dict(identity["config"])
+                calibration = config.pop(ARM_IDENTIFICATION, None)
+                if calibration is not None:  # the calibration run is part of what the dataset costs
+                    arm = save_arm_model(
+                        calibrate_arm(source, calibration["runs"], calibration["seed"]), root / f"{key}.arm.json"
+                    )
+                    config["arm_model"] = str(arm)
+                args = GenerateArgs(str(source), n, "random", False, GENERATION_SEED, config or None)
                 # run_generation resumes a partial output of the same arguments and refuses another run's
                 # output; the file name carries the identity, so only a partial run of this one is there.
                 run_generation(args, generated, overwrite=False, progress=progress, commit_every=10)

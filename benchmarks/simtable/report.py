@@ -31,7 +31,7 @@ from simtable.core import (
 )
 
 MISSING = "…"
-GENERATED = {"demogen": "plain", "demogen_camera": "camera", "demogen_response": "response"}
+GENERATED = {"demogen": "plain", "demogen_camera": "camera", "demogen_response": "response", "demogen_arm": "arm"}
 """The DemoGen settings, in the generation-cost column's order, with their names there."""
 
 Records = dict[Cell, dict[str, Any]]
@@ -143,7 +143,7 @@ def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budge
     partial table never reads as a verdict. Empty when no MetaWorld task has DemoGen.
     """
     tasks = [t for t in plan.tasks if t in METAWORLD_TASKS]
-    mine = [s for s in ("demogen", "demogen_response") if s in plan.settings]
+    mine = [s for s in ("demogen", "demogen_response", "demogen_arm") if s in plan.settings]
     if not mine or not tasks:
         return []
     lines = []
@@ -245,14 +245,16 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         f"Mode `{plan.mode}`: {done}/{total} cells done ({MISSING}: not yet). DP3 per task on the 1 source demo, "
         "DemoGen demos generated from that same source (plain synthesis; camera-aware synthesis: only the "
         "points the camera would see; response orientation: the same demos with the EE orientation of the "
-        "targets, not the source hand's replayed wobble), and 10 and 25 expert source demos. Each cell: "
+        "targets, not the source hand's replayed wobble; identified arm: the same demos with the EE pose that an "
+        "arm model fitted to 10 calibration executions predicts, the robot's points following it), and 10 and 25 "
+        "expert source demos. Each cell: "
         "**max/avg success (%) over "
         f"{n_seeds} training seeds** ({', '.join(map(str, plan.seeds))}), each policy evaluated on "
         f"{plan.episodes} episodes of the fixed configuration set of `demogen_gym.evaluation` (configuration "
         f"seed {plan.eval_seed}, {limit}). "
         "The paper's row is its DP3 average over its 8 tasks, to compare with the MetaWorld mean; a mean with "
         "(k/n tasks) covers only the tasks done. Generation: seconds to generate each task's DemoGen dataset "
-        "(before the open-loop check).",
+        "(before the open-loop check; the identified arm's includes its calibration run).",
         "",
         head,
         rule,
@@ -262,8 +264,9 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     lines += goals_text(plan, rates, budget)
     if "demogen" in plan.settings and "sources25" in plan.settings:
         lines += comparison_text(plan, mine)
-    if "demogen_response" in plan.settings and "demogen" in plan.settings:
-        lines += comparison_text(plan, mine, "demogen_response", "demogen")
+    for variant in ("demogen_response", "demogen_arm"):
+        if variant in plan.settings and "demogen" in plan.settings:
+            lines += comparison_text(plan, mine, variant, "demogen")
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
         if not visibility_supported():
             lines += [

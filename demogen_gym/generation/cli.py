@@ -8,6 +8,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import tomllib
@@ -24,6 +25,7 @@ from demogen_gym.dataset import BufferedCommits, DatasetInfo, DemoWriter, load_d
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.exceptions import DatasetError
 from demogen_gym.generation.adr import adr_config_from_table
+from demogen_gym.generation.arm_identification import load_arm_model
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.motion_planning import Obstacles
@@ -53,6 +55,7 @@ _CONFIG_KEYS = {
     "tracking_lag",
     "visibility",
     "ee_orientation",
+    "arm_model",
     "settle_steps",
     "skill_lead",
     "object_yaw",
@@ -73,7 +76,7 @@ class GenerateArgs:
 
     def identity(self) -> dict[str, Any]:
         """The fields that must match for a run to resume another's output."""
-        return {
+        identity = {
             "source": str(Path(self.source).resolve()),
             "n": self.n,
             "mode": self.mode,
@@ -81,6 +84,20 @@ class GenerateArgs:
             "seed": self.seed,
             "config": self.config or {},
         }
+        arm_model = (self.config or {}).get("arm_model")
+        if arm_model is not None:  # named by path: its content must match too
+            identity["arm_model_sha256"] = _file_digest(arm_model)
+        return identity
+
+
+def _file_digest(path: str | None) -> str | None:
+    """sha256 of a file named in the config (None when none is named or it is unreadable)."""
+    if path is None:
+        return None
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None  # reported, naming the file, where the config is built
 
 
 def load_config(path: str | Path) -> dict[str, Any]:
@@ -166,6 +183,7 @@ def _generation_config(
         settle_steps=_settle_steps(cfg),
         skill_lead=_skill_lead(cfg),
         ee_orientation=cfg.get("ee_orientation", GenerationConfig.ee_orientation),
+        arm=load_arm_model(cfg["arm_model"]) if cfg.get("arm_model") is not None else None,
     )
 
 
@@ -259,6 +277,11 @@ def run_generation(
         args.seed,
         str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
     )
+    if cfg.arm is not None and cfg.arm.env_id and cfg.arm.env_id != ds.info.env_id:
+        raise GenerationError(
+            f"arm_model {config['arm_model']}: identified in {cfg.arm.env_id}, but the source {ds.path} is of "
+            f"{ds.info.env_id} (identify the arm in the source's env)"
+        )
     if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
@@ -347,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config",
         default=None,
         help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag, "
-        "visibility, ee_orientation, settle_steps, skill_lead, object_yaw, adr",
+        "visibility, ee_orientation, arm_model, settle_steps, skill_lead, object_yaw, adr",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

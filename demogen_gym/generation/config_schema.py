@@ -76,6 +76,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "tracking_lag": (lambda v: v is None or _non_negative_int(v), "a non-negative integer (steps) or null"),
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
+    "arm_model": (lambda v: v is None or (isinstance(v, str) and bool(v)), "the path of an arm model (.json) or null"),
     "settle_steps": (_non_negative_int, "a non-negative integer"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
     "object_yaw": (

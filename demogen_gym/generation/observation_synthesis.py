@@ -76,6 +76,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.generation.action_adaptation import arm_columns
+from demogen_gym.generation.arm_identification import ArmModel
 from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
@@ -138,6 +139,10 @@ class SourceAnalysis:
             orientation.
         orientation_lag: steps the observed orientation trails the targets' (its own delay:
             an arm may turn faster than it travels).
+        arm: an identified arm (:mod:`~.arm_identification`): when set, the synthetic EE
+            pose is its prediction from the new targets, and the robot's points move from
+            the source's observed hand to it; the lag model and the orientation mode then
+            only time the skills.
     """
 
     stage: NDArray[np.int8]
@@ -151,6 +156,7 @@ class SourceAnalysis:
     source_response: NDArray[np.float64] | None = None
     orientation_offset: NDArray[np.float64] | None = None
     orientation_lag: int = 0
+    arm: ArmModel | None = None
 
     @property
     def tracking_weights(self) -> NDArray[np.float64]:
@@ -243,7 +249,11 @@ def _skill_of(segments: Sequence[Segment], k: int) -> Segment:
 
 
 def analyse_source(
-    source: SourceDemo, segments: Sequence[Segment], lag: int | None = None, ee_orientation: str = "source"
+    source: SourceDemo,
+    segments: Sequence[Segment],
+    lag: int | None = None,
+    ee_orientation: str = "source",
+    arm: ArmModel | None = None,
 ) -> SourceAnalysis:
     """Stages, point membership, freeze frames and tracking lag of a parsed source demo.
 
@@ -253,6 +263,8 @@ def analyse_source(
         lag: the arm's tracking lag in steps; None estimates it from the source.
         ee_orientation: one of :data:`EE_ORIENTATIONS`: ``"response"`` also fits the
             orientation offset (see the module docstring).
+        arm: an identified arm model that predicts the synthetic EE pose (None: the
+            source-fitted models above).
 
     Raises:
         ValueError: for an unknown ``ee_orientation`` or a negative ``lag``.
@@ -313,7 +325,7 @@ def analyse_source(
     src_response = sum(
         w * source.actions[np.maximum(np.arange(t_len) - i, 0), action_pose.position] for i, w in enumerate(weights)
     )
-    analysis = replace(analysis, source_response=np.asarray(src_response, float))
+    analysis = replace(analysis, source_response=np.asarray(src_response, float), arm=arm)
     if ee_orientation == "response":
         offset, orientation_lag = _orientation_response(source)
         analysis = replace(analysis, orientation_offset=offset, orientation_lag=orientation_lag)
@@ -497,7 +509,10 @@ def _proprio(
     # bit for bit (A_t A_t^-1 and T0 T0^-1 are identities only up to rounding).
     still = _is_identity(change)
     change[still] = np.eye(4)
-    if analysis.orientation_offset is None:
+    if analysis.arm is not None:
+        obs_pos, obs_quat, change = _identified(source, analysis.arm, actions, s)
+        still = np.zeros(len(s), bool)  # the model predicts every frame, the source's included
+    elif analysis.orientation_offset is None:
         q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
         obs_quat = canonical_quat(quat_multiply(q_change, source.agent_pos[s, QUAT]))
     else:  # the response orientation: the lagged target with the source's mean offset, its wobble left out
@@ -510,6 +525,31 @@ def _proprio(
     agent[:, copied] = source.agent_pos[s][:, copied]
     agent[still] = source.agent_pos[s[still]]
     return agent, change
+
+
+def _identified(
+    source: SourceDemo, arm: ArmModel, actions: NDArray[np.float64], s: NDArray[np.int64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The identified arm's EE positions, quaternions and robot-point changes of M demos (flattened).
+
+    No source residual is added: a model fitted on calibration runs already holds what the
+    residual stood for (the arm's response), and on MetaWorld the source's own left-over
+    turned the synthetic EE farther from the replays (PickCube 2.2 -> 2.3 deg, StackCube
+    1.1 -> 1.7, Assembly 1.5 -> 2.9; positions: PickCube 5.4 -> 4.7 mm, StackCube
+    2.5 -> 2.7, Assembly 4.2 -> 5.2; a probe, 10 replays each).
+    """
+    action_pose, proprio_pose, _ = _parts(source)
+    pos, quat = [], []
+    for a in actions:
+        grip = source.action_layout.closed(a, action_pose.arm).astype(float)
+        p, q = arm.predict(a[:, action_pose.position], a[:, action_pose.quaternion], grip)
+        pos.append(p)
+        quat.append(q)
+    obs_pos, obs_quat = np.concatenate(pos), np.concatenate(quat)
+    # The robot's points were seen on the source's real hand: they move from there to the predicted one.
+    observed = pose_to_matrix(source.agent_pos[s][:, proprio_pose.slice].astype(np.float64))
+    predicted = pose_to_matrix(np.concatenate([obs_pos, obs_quat], axis=1))
+    return obs_pos, canonical_quat(obs_quat), predicted @ invert(observed)
 
 
 def _segment_transforms(

@@ -33,6 +33,7 @@ from demogen_gym.generation.action_adaptation import (
     object_transforms,
 )
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
+from demogen_gym.generation.arm_identification import ArmModel
 from demogen_gym.generation.motion_planning import Obstacles, source_body_points
 from demogen_gym.generation.observation_synthesis import (
     EE_ORIENTATIONS,
@@ -96,6 +97,10 @@ class GenerationConfig:
             (:mod:`~.observation_synthesis`).
         adr: disturbance resistance (:mod:`~.adr`): every demo of :func:`generate_batch` is
             disturbed this way; None generates plain demos.
+        arm: an identified arm (:mod:`~.arm_identification`, fitted by
+            ``scripts/identify_arm.py``): the synthetic EE pose is its prediction from the
+            new targets instead of the source-fitted response, and the robot's points follow
+            it; None (the default) needs no calibration run.
     """
 
     parse_threshold: float | tuple[float, ...] = 0.05
@@ -111,6 +116,7 @@ class GenerationConfig:
     skill_lead: int | None = None
     adr: AdrConfig | None = None
     ee_orientation: str = "source"
+    arm: ArmModel | None = None
 
     def __post_init__(self) -> None:
         if self.ee_orientation not in EE_ORIENTATIONS:
@@ -143,7 +149,9 @@ def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
     segments = parse_segments(source, config.parse_threshold, config.manual_segments, metric=config.parse_metric)
     if not any(s.kind == "skill" for s in segments):
         raise GenerationError("the parse finds no skill segment")
-    return ParsedSource(source, segments, analyse_source(source, segments, config.tracking_lag, config.ee_orientation))
+    return ParsedSource(
+        source, segments, analyse_source(source, segments, config.tracking_lag, config.ee_orientation, config.arm)
+    )
 
 
 def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConfig) -> GeneratedDemo:

@@ -1,0 +1,117 @@
+"""Calibration run for arm identification, at the simulator's edge.
+
+:mod:`demogen_gym.generation.arm_identification` fits a model of where the arm really is
+from executions of known target sequences. This module makes those executions in a task
+env: the source demo adapted to ``n`` random configurations (the kind of motion synthesis
+will have to predict), each executed open-loop from the matching reset while the EE pose is
+read before every step. Nothing here is a policy rollout or a rendering: only the arm's
+pose is recorded, so a run costs physics steps alone (MetaWorld, 10 runs: ~10 s).
+
+The calibration seed must differ from the generation seed, or the model is fitted on the
+very motions it will then predict (the default, 1000, is not one the benchmarks generate
+with).
+
+Usage:
+    python scripts/identify_arm.py --source SOURCE.zarr --out arm.json [--n 10] [--seed 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import demogen_gym  # noqa: F401  (registers the ids)
+from demogen_gym import keys
+from demogen_gym.cli_args import positive_arg, run_command
+from demogen_gym.dataset import load_dataset
+from demogen_gym.exceptions import ConfigError
+from demogen_gym.generation.action_adaptation import arm_columns
+from demogen_gym.generation.arm_identification import DEFAULT_TAPS, ArmModel, fit_arm_model, save_arm_model
+from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
+from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source
+from demogen_gym.generation.target_configurations import random_targets
+from demogen_gym.safe_io import refuse_self_overwrite
+
+__all__ = ["CALIBRATION_SEED", "calibrate_arm", "main"]
+
+CALIBRATION_SEED = 1000
+"""Default seed of the calibration configurations (not a generation seed of the benchmarks)."""
+
+
+def calibrate_arm(
+    source_path: str | Path, n: int = 10, seed: int = CALIBRATION_SEED, taps: int = DEFAULT_TAPS
+) -> ArmModel:
+    """Execute the source adapted to ``n`` random configurations and fit the arm model.
+
+    Args:
+        source_path: a source dataset (its first episode is the source, its attributes
+            name the env and the parse settings).
+        n: calibration executions.
+        seed: seed of their configurations.
+        taps: the model's look-back.
+
+    Raises:
+        ConfigError: for an env without a measurable EE pose.
+    """
+    ds = load_dataset(source_path)
+    source = sources_from_dataset(ds)[0]
+    cfg = GenerationConfig(
+        parse_threshold=float(ds.attrs[keys.ATTR_PARSE_DISTANCE]),
+        parse_metric=str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
+    )
+    parsed = parse_source(source, cfg)
+    cfg = GenerationConfig(
+        parse_threshold=cfg.parse_threshold, parse_metric=cfg.parse_metric, skill_lead=parsed.analysis.lag
+    )
+    env_id = str(ds.attrs[keys.ATTR_ENV_ID])
+    pose, _ = arm_columns(source.action_layout)
+    env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
+    if not callable(getattr(env, "ee_pose", None)):
+        env.close()
+        raise ConfigError(f"{env_id}: arm identification needs an env with ee_pose(); this one has none")
+    targets, observed = [], []
+    try:
+        for i, target in enumerate(random_targets(workspace_from_dataset(ds), n, seed=seed)):
+            actions = generate_one(parsed, target, cfg).actions
+            poses = dict(zip(ds.info.object_names, target.tolist(), strict=True))
+            env.reset(seed=seed + i, options={keys.OPT_OBJECT_POSES: poses})
+            measured = []
+            for a in actions:
+                measured.append(np.asarray(env.ee_pose(), float))
+                env.step(a)
+            m = np.asarray(measured)
+            a = np.asarray(actions, float)
+            grip = source.action_layout.closed(a, pose.arm).astype(float)
+            targets.append((a[:, pose.position], a[:, pose.quaternion], grip))
+            observed.append((m[:, :3], m[:, 3:7]))
+    finally:
+        env.close()
+    return fit_arm_model(targets, observed, taps=taps, source=f"{n} runs, seed {seed}", env_id=env_id)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: fit and write an arm model (see the module docstring)."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--source", required=True, type=Path, help="source dataset (.zarr)")
+    p.add_argument("--out", required=True, type=Path, help="arm model to write (.json)")
+    p.add_argument("--n", type=int, default=10, help="calibration executions")
+    p.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="seed of their configurations")
+    p.add_argument("--taps", type=int, default=DEFAULT_TAPS, help="targets the model looks back over")
+    args = p.parse_args(argv)
+    positive_arg(p, "--n", args.n)
+    positive_arg(p, "--taps", args.taps)
+
+    def run() -> int:
+        refuse_self_overwrite(args.out, [args.source], "--out")
+        model = calibrate_arm(args.source, args.n, args.seed, args.taps)
+        save_arm_model(model, args.out)
+        print(
+            f"{args.out}: {model.frames} frames, fit residual {model.residual_mm:.1f} mm / "
+            f"{model.residual_deg:.2f} deg ({model.env_id}, {model.source})"
+        )
+        return 0
+
+    return run_command(run)
