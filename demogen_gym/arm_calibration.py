@@ -42,7 +42,11 @@ CALIBRATION_SEED = 1000
 
 
 def calibrate_arm(
-    source_path: str | Path, n: int = 10, seed: int = CALIBRATION_SEED, taps: int = DEFAULT_TAPS
+    source_path: str | Path,
+    n: int = 10,
+    seed: int = CALIBRATION_SEED,
+    taps: int = DEFAULT_TAPS,
+    source_residual: bool = True,
 ) -> ArmModel:
     """Execute the source adapted to ``n`` random configurations and fit the arm model.
 
@@ -52,6 +56,7 @@ def calibrate_arm(
         n: calibration executions.
         seed: seed of their configurations.
         taps: the model's look-back.
+        source_residual: fit the reach of the source's residual (False: the model alone).
 
     Raises:
         ConfigError: for an env without a measurable EE pose.
@@ -89,7 +94,9 @@ def calibrate_arm(
             observed.append((m[:, :3], m[:, 3:7]))
     finally:
         env.close()
-    return fit_arm_model(targets, observed, taps=taps, source=f"{n} runs, seed {seed}", env_id=env_id)
+    return fit_arm_model(
+        targets, observed, taps=taps, source=f"{n} runs, seed {seed}", env_id=env_id, source_residual=source_residual
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,17 +107,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--n", type=int, default=10, help="calibration executions")
     p.add_argument("--seed", type=int, default=CALIBRATION_SEED, help="seed of their configurations")
     p.add_argument("--taps", type=int, default=DEFAULT_TAPS, help="targets the model looks back over")
+    p.add_argument(
+        "--no-source-residual",
+        action="store_true",
+        help="leave the source's residual out of synthesis (reaches 0: the model alone)",
+    )
     args = p.parse_args(argv)
     positive_arg(p, "--n", args.n)
     positive_arg(p, "--taps", args.taps)
 
     def run() -> int:
         refuse_self_overwrite(args.out, [args.source], "--out")
-        model = calibrate_arm(args.source, args.n, args.seed, args.taps)
+        model = calibrate_arm(args.source, args.n, args.seed, args.taps, not args.no_source_residual)
         save_arm_model(model, args.out)
         print(
             f"{args.out}: {model.frames} frames, fit residual {model.residual_mm:.1f} mm / "
-            f"{model.residual_deg:.2f} deg ({model.env_id}, {model.source})"
+            f"{model.residual_deg:.2f} deg, source-residual reach {model.reach_position:g} / "
+            f"{model.reach_rotation:g} m "
+            f"({model.env_id}, {model.source})"
         )
         return 0
 

@@ -171,3 +171,68 @@ def test_the_config_key_is_checked():
     validate_config({"arm_model": None})
     with pytest.raises(ConfigError, match="arm_model must be the path of an arm model"):
         validate_config({"arm_model": 3})
+
+
+def test_batched_synthesis_with_an_identified_arm_equals_one_demo_at_a_time():
+    from demogen_gym.generation.pipeline import generate_batch
+
+    source, _ = make_source()
+    cfg = GenerationConfig(manual_segments=((30, 60),), tracking_lag=LAG, arm=calibrated(taps=8))
+    parsed = parse_source(source, cfg)
+    rng = np.random.default_rng(3)
+    targets = np.repeat(source.object_poses[None], 5, axis=0)
+    targets[:, 0, :2] += rng.uniform(-0.1, 0.1, (5, 2))
+    for target, demo in zip(targets, generate_batch([parsed], targets, cfg, block=5), strict=True):
+        ref = generate_one(parsed, target, cfg)
+        np.testing.assert_array_equal(demo.agent_pos, ref.agent_pos)
+        np.testing.assert_array_equal(demo.point_clouds, ref.point_clouds)
+
+
+def test_the_reach_is_fitted_from_how_far_one_runs_residual_predicts_anothers():
+    from demogen_gym.generation.arm_identification import fit_residual_reach, reach_weight
+
+    rng = np.random.default_rng(0)
+    base = np.cumsum(rng.normal(0, 0.01, (50, 3)), axis=0)
+    shifts = rng.uniform(-0.1, 0.1, (12, 3))
+    positions = [base + sh for sh in shifts]
+    # A residual that varies smoothly over the workspace (scale 4 cm) transfers between near runs only.
+    field = [np.concatenate([np.sin(p / 0.04), np.cos(p / 0.04)], axis=1) * 1e-3 for p in positions]
+    reach_p, reach_r = fit_residual_reach(field, positions)
+    assert 0.01 <= reach_p <= 0.08 and 0.01 <= reach_r <= 0.08
+    # One shared offset transfers whole; independent noise not at all.
+    shared = [np.tile([1e-3, 0, 0, 0, 2e-3, 0], (50, 1)) for _ in positions]
+    assert fit_residual_reach(shared, positions) == (np.inf, np.inf)
+    noise = [rng.normal(0, 1e-3, (50, 6)) for _ in positions]
+    assert fit_residual_reach(noise, positions) == (0.0, 0.0)
+    # Runs of different lengths cannot be paired frame by frame: the model alone.
+    assert fit_residual_reach([field[0], field[1][:-1]], [positions[0], positions[1][:-1]]) == (0.0, 0.0)
+    np.testing.assert_array_equal(reach_weight(np.array([0.0, 0.1]), 0.0), [1.0, 0.0])
+    np.testing.assert_array_equal(reach_weight(np.array([0.0, 5.0]), np.inf), [1.0, 1.0])
+
+
+def test_a_zero_change_gives_the_source_pose_back_and_infinite_reaches_survive_a_file(tmp_path):
+    import dataclasses
+
+    source, _ = make_source()
+    # A source off the model (a sag it never saw): the residual is what brings it back at the source itself.
+    source = dataclasses.replace(source, agent_pos=source.agent_pos + np.array([0, 0, -0.004, 0, 0, 0, 0, 0]))
+    arm = dataclasses.replace(calibrated(taps=8), reach_position=0.05, reach_rotation=np.inf)
+    cfg = GenerationConfig(manual_segments=((30, 60),), tracking_lag=LAG, arm=arm)
+    parsed = parse_source(source, cfg)
+    same = generate_one(parsed, source.object_poses, cfg)
+    np.testing.assert_allclose(same.agent_pos[:, :3], source.agent_pos[same.source_frame, :3], atol=1e-6)
+    assert np.degrees(quat_angle(same.agent_pos[:, 3:7], source.agent_pos[same.source_frame, 3:7])).max() < 1e-3
+    far = source.object_poses.copy()
+    far[0, :2] += (0.3, 0.0)  # 30 cm: six reaches away, the sag is the model's to predict (it predicts none)
+    demo = generate_one(parsed, far, cfg)
+    true_pos, _ = known_arm(demo.actions[:, :3].astype(float), demo.actions[:, 3:7].astype(float))
+    moved = np.linalg.norm(demo.actions[:, :3] - source.actions[demo.source_frame, :3], axis=1) > 0.25
+    assert moved.any() and np.abs(demo.agent_pos[moved, :3] - true_pos[moved]).max() < 1e-4
+    back = load_arm_model(save_arm_model(arm, tmp_path / "arm.json"))
+    assert back.reach_position == 0.05 and back.reach_rotation == np.inf
+    doc = json.loads((tmp_path / "arm.json").read_text())
+    assert doc["reach_rotation"] is None  # JSON has no infinity
+    doc["reach_position"] = -1
+    (tmp_path / "neg.json").write_text(json.dumps(doc))
+    with pytest.raises(ConfigError, match=r"neg\.json: arm model reach_position must be a non-negative number"):
+        load_arm_model(tmp_path / "neg.json")

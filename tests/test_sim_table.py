@@ -386,15 +386,16 @@ def test_arm_setting_calibrates_from_the_one_source_and_hands_the_model_file_to_
     plan = tiny_plan(settings=("demogen", "demogen_arm"), min_epochs=1)
     arm = core.data_identity(plan, TASK, "generated_arm_ok")
     # The identity names the calibration, not a file path: it is the same on every machine.
-    assert arm["config"] == {"visibility": "none", "arm_identification": {"runs": 10, "seed": 1000}}
+    calibration = {"runs": 10, "seed": 1000, "source_residual": True}
+    assert arm["config"] == {"visibility": "none", "arm_identification": calibration}
     assert "generated_arm_ok" not in core.EPOCH_DATASETS
     calls, given = [], []
 
     class Stop(Exception):
         pass
 
-    def calibrate_arm(source, runs, seed):
-        calls.append((Path(source).name, runs, seed))
+    def calibrate_arm(source, runs, seed, source_residual):
+        calls.append((Path(source).name, runs, seed, source_residual))
         return "model"
 
     def save_arm_model(model, path):
@@ -416,7 +417,7 @@ def test_arm_setting_calibrates_from_the_one_source_and_hands_the_model_file_to_
     with pytest.raises(Stop):
         core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_arm_ok"])
     key = f"generated_arm_ok-{core.digest(arm)}"
-    assert calls == [("s.zarr", 10, 1000)]
+    assert calls == [("s.zarr", 10, 1000, True)]
     model_path = tmp_path / "data" / "PickCube" / f"{key}.arm.json"
     assert given == [({"visibility": "none", "arm_model": str(model_path)}, f"{key}.all.zarr")]
     assert model_path.exists()

@@ -102,14 +102,18 @@ EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s n
 # the paper's, GenerationConfig.ee_orientation ("response": the targets' orientation, without the source's
 # wobble; the paper's is left unsaid, so that the plain data keep the identity they were made under) and
 # ARM_IDENTIFICATION: the EE pose predicted by an arm model fitted to a calibration run (calibrate_arm: the
-# source adapted to `runs` configurations of `seed`, executed open-loop; the model file is made per task
-# beside the data and handed to the generation as its arm_model).
+# source adapted to `runs` configurations of `seed`, executed open-loop, with the source's residual added
+# back within its fitted reach; the model file is made per task beside the data and handed to the
+# generation as its arm_model).
 ARM_IDENTIFICATION = "arm_identification"
 SYNTHESIS: dict[str, dict[str, Any]] = {
     "generated_ok": {"visibility": "none"},
     "generated_camera_ok": {"visibility": "camera"},
     "generated_response_ok": {"visibility": "none", "ee_orientation": "response"},
-    "generated_arm_ok": {"visibility": "none", ARM_IDENTIFICATION: {"runs": 10, "seed": CALIBRATION_SEED}},
+    "generated_arm_ok": {
+        "visibility": "none",
+        ARM_IDENTIFICATION: {"runs": 10, "seed": CALIBRATION_SEED, "source_residual": True},
+    },
 }
 DATASETS: tuple[str, ...] = (
     "source_1",
@@ -520,7 +524,13 @@ def prepare_data(
                 calibration = config.pop(ARM_IDENTIFICATION, None)
                 if calibration is not None:  # the calibration run is part of what the dataset costs
                     arm = save_arm_model(
-                        calibrate_arm(source, calibration["runs"], calibration["seed"]), root / f"{key}.arm.json"
+                        calibrate_arm(
+                            source,
+                            calibration["runs"],
+                            calibration["seed"],
+                            source_residual=calibration["source_residual"],
+                        ),
+                        root / f"{key}.arm.json",
                     )
                     config["arm_model"] = str(arm)
                 args = GenerateArgs(str(source), n, "random", False, GENERATION_SEED, config or None)

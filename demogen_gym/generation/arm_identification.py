@@ -22,6 +22,16 @@ Linear in the recent targets, it holds the tracking response (a delay and lags) 
 the absolute positions, a workspace-dependent offset to first order. It does not know the
 scene: contacts (a hand pressing on a peg) stay in its residual.
 
+What it misses at the source's own configuration the source shows: synthesis adds the
+source's residual (observed minus predicted, at the source frame), weighted by
+``exp(-d² / 2ρ²)`` with ``d`` the distance between the new target and the source's at that
+frame. At ``d = 0`` the source comes back exactly; far away the model stands alone. The
+reach ``ρ``, one for the position and one for the orientation, is fitted on the calibration
+runs themselves: how well one run's residual at a frame predicts another's at the same frame,
+against the distance between their targets (:func:`fit_residual_reach`). Without it, DP3 on
+PickCube failed near the source (0/2 at the source's own configuration) where the paper's
+synthesis succeeds, while succeeding far from it where the paper's fails.
+
 Pure numpy; the calibration run itself is at the simulator's edge
 (``scripts/identify_arm.py``).
 """
@@ -45,6 +55,9 @@ __all__ = ["ArmModel", "arm_features", "fit_arm_model", "load_arm_model", "save_
 
 DEFAULT_TAPS = 20
 """Targets the model looks back over (MetaWorld's response settles within ~15 steps)."""
+REACH_GRID = (0.0, 0.01, 0.02, 0.04, 0.08, 0.16, 0.32, math.inf)
+"""Reaches (m) :func:`fit_residual_reach` chooses from: 0 drops the source residual, inf keeps it whole."""
+_REACH_TIE = 1e-3
 DEFAULT_RIDGE = 1e-3
 """Ridge weight on the standardised features, relative to the number of frames."""
 _FORMAT = "demogen-arm-model-v1"
@@ -94,6 +107,9 @@ class ArmModel:
         source: where the calibration came from, for the record.
         env_id: the env it was identified in ("" if unknown): generation refuses a source
             of another env.
+        reach_position: the reach (m) of the source's position residual (module docstring);
+            0 leaves it out, inf keeps it whole.
+        reach_rotation: the same for the orientation residual.
     """
 
     taps: int
@@ -105,6 +121,8 @@ class ArmModel:
     residual_deg: float = math.nan
     source: str = ""
     env_id: str = ""
+    reach_position: float = 0.0
+    reach_rotation: float = 0.0
 
     def _design(self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]):
         x = (arm_features(positions, quats, grip, self.taps) - self.mean) / self.scale
@@ -118,6 +136,77 @@ class ArmModel:
         turned = Rotation.from_rotvec(y[:, 3:]) * _rotations(quats)
         return y[:, :3], _wxyz(turned)
 
+    def residual(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        grip: NDArray[np.float64],
+        observed_positions: NDArray[np.float64],
+        observed_quats: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
+        p, q = self.predict(positions, quats, grip)
+        turn = (_rotations(observed_quats) * _rotations(q).inv()).as_rotvec()
+        return np.concatenate([np.asarray(observed_positions, float) - p, turn], axis=1)
+
+    def correct(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        residual: NDArray[np.float64],
+        distance: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Predicted positions and orientations plus ``residual`` ``(T, 6)`` weighted by the reaches at ``distance``."""
+        w_p = reach_weight(distance, self.reach_position)[:, None]
+        w_r = reach_weight(distance, self.reach_rotation)[:, None]
+        turned = Rotation.from_rotvec(w_r * residual[:, 3:]) * _rotations(quats)
+        return positions + w_p * residual[:, :3], _wxyz(turned)
+
+
+def reach_weight(distance: NDArray[np.float64], reach: float) -> NDArray[np.float64]:
+    """``exp(-d² / 2ρ²)``; 0 everywhere for ``ρ = 0`` but at ``d = 0``, 1 everywhere for ``ρ = inf``."""
+    d = np.asarray(distance, float)
+    if math.isinf(reach):
+        return np.ones_like(d)
+    if reach <= 0:
+        return (d == 0).astype(float)
+    return np.exp(-0.5 * (d / reach) ** 2)
+
+
+def fit_residual_reach(
+    residuals: Sequence[NDArray[np.float64]], positions: Sequence[NDArray[np.float64]]
+) -> tuple[float, float]:
+    """The reaches of :data:`REACH_GRID` under which one run's residual best predicts another's.
+
+    For every ordered pair of runs of equal length and every frame, ``r_j(t)`` is predicted by
+    ``w(|p_i(t) - p_j(t)|) r_i(t)``; each reach (position, orientation) is the grid value of
+    least mean squared error (within 0.1 % of it, the shortest). Runs of one source's plans
+    share a frame layout, so frame ``t`` is the same phase of the task in each. No pair:
+    reaches 0 (the model alone).
+    """
+    pairs = [
+        (i, j)
+        for i in range(len(residuals))
+        for j in range(len(residuals))
+        if i != j and len(residuals[i]) == len(residuals[j])
+    ]
+    if not pairs:
+        return 0.0, 0.0
+    d = np.concatenate([np.linalg.norm(positions[i] - positions[j], axis=1) for i, j in pairs])
+    ri = np.concatenate([residuals[i] for i, _ in pairs])
+    rj = np.concatenate([residuals[j] for _, j in pairs])
+    best = []
+    for part in (slice(0, 3), slice(3, 6)):
+        errors = [
+            float(np.mean(np.sum((rj[:, part] - reach_weight(d, r)[:, None] * ri[:, part]) ** 2, axis=1)))
+            for r in REACH_GRID
+        ]
+        # Near-ties go to the shorter reach (less of the source's own residual): noise that
+        # transfers between no runs must not earn a reach by a rounding-sized gain.
+        e = np.asarray(errors)
+        best.append(REACH_GRID[int(np.flatnonzero(e <= e.min() * (1 + _REACH_TIE))[0])])
+    return best[0], best[1]
+
 
 def fit_arm_model(
     targets: Sequence[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
@@ -126,6 +215,7 @@ def fit_arm_model(
     ridge: float = DEFAULT_RIDGE,
     source: str = "",
     env_id: str = "",
+    source_residual: bool = True,
 ) -> ArmModel:
     """Fit the model to calibration executions.
 
@@ -137,6 +227,8 @@ def fit_arm_model(
         ridge: ridge weight on the standardised features, relative to the frame count.
         source: a note of where the calibration came from.
         env_id: the env the runs were made in.
+        source_residual: fit the reaches of the source residual (:func:`fit_residual_reach`);
+            False leaves them 0 (the model alone).
 
     Raises:
         ConfigError: for no executions, mismatched lengths, or fewer frames than features.
@@ -164,21 +256,26 @@ def fit_arm_model(
     reg[-1, -1] = 0.0  # the constant is not shrunk
     weights = np.linalg.solve(z.T @ z + reg, z.T @ y)
     model = ArmModel(taps, mean, scale, weights, frames=len(x), source=source)
-    pos_err, rot_err = [], []
-    for (p, q, g), (op, oq) in zip(targets, observed, strict=True):
-        pp, pq = model.predict(p, q, g)
-        pos_err.append(np.linalg.norm(pp - op, axis=1))
-        rot_err.append((_rotations(pq).inv() * _rotations(oq)).magnitude())
+    residuals = [
+        model.residual(np.asarray(p, float), np.asarray(q, float), np.asarray(g, float), op, oq)
+        for (p, q, g), (op, oq) in zip(targets, observed, strict=True)
+    ]
+    reach_p, reach_r = (
+        fit_residual_reach(residuals, [np.asarray(p, float) for p, _, _ in targets]) if source_residual else (0.0, 0.0)
+    )
+    r = np.concatenate(residuals)
     return ArmModel(
         taps,
         mean,
         scale,
         weights,
         frames=len(x),
-        residual_mm=1000 * float(np.concatenate(pos_err).mean()),
-        residual_deg=float(np.degrees(np.concatenate(rot_err)).mean()),
+        residual_mm=1000 * float(np.linalg.norm(r[:, :3], axis=1).mean()),
+        residual_deg=float(np.degrees(np.linalg.norm(r[:, 3:], axis=1)).mean()),
         source=source,
         env_id=env_id,
+        reach_position=reach_p,
+        reach_rotation=reach_r,
     )
 
 
@@ -195,6 +292,9 @@ def save_arm_model(model: ArmModel, path: str | Path) -> Path:
         "residual_deg": model.residual_deg,
         "source": model.source,
         "env_id": model.env_id,
+        # JSON has no infinity: a reach that keeps the residual whole is null.
+        "reach_position": None if math.isinf(model.reach_position) else model.reach_position,
+        "reach_rotation": None if math.isinf(model.reach_rotation) else model.reach_rotation,
     }
     return write_text_atomic(path, json.dumps(doc))
 
@@ -227,11 +327,20 @@ def load_arm_model(path: str | Path) -> ArmModel:
         )
     if not (np.isfinite(mean).all() and np.isfinite(scale).all() and np.isfinite(weights).all()) or (scale <= 0).any():
         raise ConfigError(f"{p}: arm model has non-finite weights or non-positive scales")
+    reaches = []
+    for key in ("reach_position", "reach_rotation"):
+        value = doc.get(key, 0.0)
+        value = math.inf if value is None else value
+        if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
+            raise ConfigError(f"{p}: arm model {key} must be a non-negative number or null, got {value!r}")
+        reaches.append(float(value))
     return ArmModel(
         taps,
         mean,
         scale,
         weights,
+        reach_position=reaches[0],
+        reach_rotation=reaches[1],
         frames=int(doc.get("frames", 0)),
         residual_mm=float(doc.get("residual_mm", math.nan)),
         residual_deg=float(doc.get("residual_deg", math.nan)),

@@ -37,6 +37,16 @@ with the source: so it is an option, not the default. The robot's points keep th
 ``C`` either way: turned to the response orientation they land farther from the rendered
 hand (PickCube 6.25 against 5.96 mm, a probe).
 
+Both models are fitted to the one source, which shows the arm's tilt only along its own
+motion. An **identified arm** (``GenerationConfig.arm``, :mod:`~.arm_identification`: a
+linear model of the observed pose in the recent targets, fitted to a few open-loop
+calibration executions) predicts position and orientation from the new targets instead, and
+the robot's points move from the source's observed hand to the predicted one. Against
+replays it is nearer on MetaWorld (PickCube 5.4 mm / 2.2 deg against 6.4 mm / 2.8 deg with
+the default; Assembly 4.2 mm / 1.5 deg against 5.9 / 3.4) and farther on robosuite's Panda
+(RobosuiteLift 1.3 mm / 0.7 deg against 0.4 / 0.02), which its IK already tracks to within
+a millimetre: an option that costs a calibration run.
+
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
 
@@ -143,6 +153,9 @@ class SourceAnalysis:
             pose is its prediction from the new targets, and the robot's points move from
             the source's observed hand to it; the lag model and the orientation mode then
             only time the skills.
+        arm_residual: ``(T, 6)`` the source's observed pose minus the arm's prediction of it
+            (position, world-frame rotation vector), which synthesis adds back near the
+            source's configuration (:meth:`~.arm_identification.ArmModel.correct`).
     """
 
     stage: NDArray[np.int8]
@@ -157,6 +170,7 @@ class SourceAnalysis:
     orientation_offset: NDArray[np.float64] | None = None
     orientation_lag: int = 0
     arm: ArmModel | None = None
+    arm_residual: NDArray[np.float64] | None = None
 
     @property
     def tracking_weights(self) -> NDArray[np.float64]:
@@ -325,7 +339,17 @@ def analyse_source(
     src_response = sum(
         w * source.actions[np.maximum(np.arange(t_len) - i, 0), action_pose.position] for i, w in enumerate(weights)
     )
-    analysis = replace(analysis, source_response=np.asarray(src_response, float), arm=arm)
+    analysis = replace(analysis, source_response=np.asarray(src_response, float))
+    if arm is not None:
+        a, seen = source.actions.astype(np.float64), source.agent_pos.astype(np.float64)
+        residual = arm.residual(
+            a[:, action_pose.position],
+            a[:, action_pose.quaternion],
+            source.action_layout.closed(a, action_pose.arm).astype(float),
+            seen[:, proprio_pose.position],
+            seen[:, proprio_pose.quaternion],
+        )
+        analysis = replace(analysis, arm=arm, arm_residual=residual)
     if ee_orientation == "response":
         offset, orientation_lag = _orientation_response(source)
         analysis = replace(analysis, orientation_offset=offset, orientation_lag=orientation_lag)
@@ -510,7 +534,7 @@ def _proprio(
     still = _is_identity(change)
     change[still] = np.eye(4)
     if analysis.arm is not None:
-        obs_pos, obs_quat, change = _identified(source, analysis.arm, actions, s)
+        obs_pos, obs_quat, change = _identified(source, analysis, actions, s)
         still = np.zeros(len(s), bool)  # the model predicts every frame, the source's included
     elif analysis.orientation_offset is None:
         q_change = quat_multiply(flat_actions[lagged][:, action_pose.quaternion], analysis.ee_quat_inverse[s[lagged]])
@@ -528,24 +552,25 @@ def _proprio(
 
 
 def _identified(
-    source: SourceDemo, arm: ArmModel, actions: NDArray[np.float64], s: NDArray[np.int64]
+    source: SourceDemo, analysis: SourceAnalysis, actions: NDArray[np.float64], s: NDArray[np.int64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The identified arm's EE positions, quaternions and robot-point changes of M demos (flattened).
 
-    No source residual is added: a model fitted on calibration runs already holds what the
-    residual stood for (the arm's response), and on MetaWorld the source's own left-over
-    turned the synthetic EE farther from the replays (PickCube 2.2 -> 2.3 deg, StackCube
-    1.1 -> 1.7, Assembly 1.5 -> 2.9; positions: PickCube 5.4 -> 4.7 mm, StackCube
-    2.5 -> 2.7, Assembly 4.2 -> 5.2; a probe, 10 replays each).
+    The source's residual is added back with the weight of its reach at each frame's distance
+    between the new target and the source frame's, so a zero change gives the source's pose.
     """
+    arm, residual = analysis.arm, analysis.arm_residual
+    assert arm is not None and residual is not None  # the caller's branch
     action_pose, proprio_pose, _ = _parts(source)
     pos, quat = [], []
     for a in actions:
         grip = source.action_layout.closed(a, action_pose.arm).astype(float)
-        p, q = arm.predict(a[:, action_pose.position], a[:, action_pose.quaternion], grip)
-        pos.append(p)
-        quat.append(q)
-    obs_pos, obs_quat = np.concatenate(pos), np.concatenate(quat)
+        pos_a, quat_a = arm.predict(a[:, action_pose.position], a[:, action_pose.quaternion], grip)
+        pos.append(pos_a)
+        quat.append(quat_a)
+    flat = actions.reshape(-1, actions.shape[-1])
+    distance = np.linalg.norm(flat[:, action_pose.position] - source.actions[s][:, action_pose.position], axis=1)
+    obs_pos, obs_quat = arm.correct(np.concatenate(pos), np.concatenate(quat), residual[s], distance)
     # The robot's points were seen on the source's real hand: they move from there to the predicted one.
     observed = pose_to_matrix(source.agent_pos[s][:, proprio_pose.slice].astype(np.float64))
     predicted = pose_to_matrix(np.concatenate([obs_pos, obs_quat], axis=1))
