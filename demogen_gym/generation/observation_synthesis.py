@@ -40,12 +40,14 @@ hand (PickCube 6.25 against 5.96 mm, a probe).
 Both models are fitted to the one source, which shows the arm's tilt only along its own
 motion. An **identified arm** (``GenerationConfig.arm``, :mod:`~.arm_identification`: a
 linear model of the observed pose in the recent targets, fitted to a few open-loop
-calibration executions) predicts position and orientation from the new targets instead, and
-the robot's points move from the source's observed hand to the predicted one. Against
-replays it is nearer on MetaWorld (PickCube 5.4 mm / 2.2 deg against 6.4 mm / 2.8 deg with
-the default; Assembly 4.2 mm / 1.5 deg against 5.9 / 3.4) and farther on robosuite's Panda
-(RobosuiteLift 1.3 mm / 0.7 deg against 0.4 / 0.02), which its IK already tracks to within
-a millimetre: an option that costs a calibration run.
+calibration executions) predicts position and orientation from the new targets instead,
+plus the source's own residual within a reach fitted on the calibration runs (so a zero
+change still gives the source back), and the robot's points move from the source's observed
+hand to the predicted one. Against replays it is nearer on MetaWorld (PickCube 4.5 mm /
+1.9 deg against 6.4 mm / 2.8 deg with the default; Assembly 3.7 mm / 2.1 deg against
+5.9 / 3.4) and farther on robosuite's Panda (RobosuiteLift 1.1 mm / 0.5 deg against
+0.4 / 0.02), which its IK already tracks to within a millimetre: an option that costs a
+calibration run.
 
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
