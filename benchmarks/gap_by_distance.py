@@ -183,8 +183,9 @@ def _block(result: dict[str, Any]) -> list[str]:
         lines.append("|---|" + "---|" * len(result["rows"]))
         for name, cells in evals.items():
             lines.append(f"| {name} | " + " | ".join(f"{s}/{n}" for s, n in cells) + " |")
+    tag = f" ({result['tag']})" if result.get("tag") else ""
     title = (
-        f"{result['env_id']}: generated demos of `{Path(result['dataset']).name}` ({result['demos']} demos), "
+        f"{result['env_id']}{tag}: generated demos of `{Path(result['dataset']).name}` ({result['demos']} demos), "
         f"commit {result.get('commit', '?')}."
     )
     return [title, "", *lines]
@@ -207,7 +208,7 @@ def write_report(results: list[dict[str, Any]], command: str) -> None:
         "of the real cloud's points on the arm. The policy rows: a table cell's evaluation episodes, binned by their "
         "object's distance the same way."
     )
-    blocks = ["\n".join(_block(r)) for r in sorted(results, key=lambda r: r["env_id"])]
+    blocks = ["\n".join(_block(r)) for r in sorted(results, key=lambda r: (r["env_id"], r.get("tag", "")))]
     write_section(SECTION, command, "\n\n".join([body, *blocks]))
 
 
@@ -220,6 +221,9 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=5, help="compare every k-th frame")
     parser.add_argument("--eval-report", type=Path, nargs="*", default=[], help="evaluations to bin the same way")
     parser.add_argument("--report-only", action="store_true", help="write the section from the result files")
+    parser.add_argument(
+        "--tag", default="", help="a name for a variant's data (its own result file, beside the task's plain one)"
+    )
     a = parser.parse_args()
     command = "python benchmarks/gap_by_distance.py --dataset DATA --source SOURCE --per-bin N"
     command += f" --bins {' '.join(f'{b:g}' for b in a.bins)} --eval-report CELLS"
@@ -238,6 +242,9 @@ def main() -> None:
         result["eval_by_bin"] = eval_by_bin(result, a.eval_report, a.bins)
     OUT.mkdir(parents=True, exist_ok=True)
     name = result["env_id"].split("/")[1].split("-")[0]
+    if a.tag:
+        result["tag"] = a.tag
+        name = f"{name}-{a.tag}"
     (OUT / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
     write_report(_results(), command)
 
