@@ -46,8 +46,10 @@ change still gives the source back), and the robot's points move from the source
 hand to the predicted one. Against replays it is nearer on MetaWorld (PickCube 4.5 mm /
 1.9 deg against 6.4 mm / 2.8 deg with the default; Assembly 3.7 mm / 2.1 deg against
 5.9 / 3.4) and farther on robosuite's Panda (RobosuiteLift 1.1 mm / 0.5 deg against
-0.4 / 0.02), which its IK already tracks to within a millimetre: an option that costs a
-calibration run.
+0.4 / 0.02), which its IK already tracks to within a millimetre. DP3 on the same demos did
+not gain from the nearer EE (the table's ``demogen_arm`` column: PickCube, StackCube and
+Assembly within a few episodes of the paper's synthesis), so it is an option, not the
+default, and it costs a calibration run.
 
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is
