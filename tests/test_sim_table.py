@@ -306,6 +306,14 @@ def test_camera_cells_skip_with_a_message_while_the_generation_has_no_visibility
     assert core.cell_state(plan, tmp_path / "results", tmp_path / "runs", plan.cells()[0]) == "unavailable"
 
 
+def _index_a_built_source(plan, tmp_path):
+    """Index the task's one-source dataset as built (an empty folder), so that only the generation is left to run."""
+    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
+    index = {f"source_1-{core.digest(source['identity'])}": source}
+    core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
+    (tmp_path / "s.zarr").mkdir()
+
+
 def test_camera_setting_passes_visibility_through_the_generation_config(tmp_path, monkeypatch, with_camera):
     assert core.visibility_supported()
     plan = tiny_plan(settings=("demogen", "demogen_camera"))
@@ -324,10 +332,7 @@ def test_camera_setting_passes_visibility_through_the_generation_config(tmp_path
         raise Stop
 
     monkeypatch.setattr(core, "run_generation", run_generation)
-    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
-    root = tmp_path / "data" / "PickCube"
-    core.write_json(root / "data.json", {f"source_1-{core.digest(source['identity'])}": source})
-    (tmp_path / "s.zarr").mkdir()
+    _index_a_built_source(plan, tmp_path)
     with pytest.raises(Stop):
         core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_camera_ok"])
     assert given == [({"visibility": "camera"}, f"generated_camera_ok-{core.digest(camera)}.all.zarr")]
@@ -371,10 +376,7 @@ def test_response_setting_is_its_own_dataset_and_leaves_the_plain_cells_alone(tm
         raise Stop
 
     monkeypatch.setattr(core, "run_generation", run_generation)
-    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
-    index = {f"source_1-{core.digest(source['identity'])}": source}
-    core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
-    (tmp_path / "s.zarr").mkdir()
+    _index_a_built_source(plan, tmp_path)
     with pytest.raises(Stop):
         core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_response_ok"])
     assert given == [{"visibility": "none", "ee_orientation": "response"}]
@@ -410,10 +412,7 @@ def test_arm_setting_calibrates_from_the_one_source_and_hands_the_model_file_to_
     monkeypatch.setattr(core, "calibrate_arm", calibrate_arm)
     monkeypatch.setattr(core, "save_arm_model", save_arm_model)
     monkeypatch.setattr(core, "run_generation", run_generation)
-    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
-    index = {f"source_1-{core.digest(source['identity'])}": source}
-    core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
-    (tmp_path / "s.zarr").mkdir()
+    _index_a_built_source(plan, tmp_path)
     with pytest.raises(Stop):
         core.prepare_data(plan, tmp_path / "data", TASK, names=["generated_arm_ok"])
     key = f"generated_arm_ok-{core.digest(arm)}"
