@@ -171,6 +171,12 @@ def test_the_config_key_is_checked():
     validate_config({"arm_model": None})
     with pytest.raises(ConfigError, match="arm_model must be the path of an arm model"):
         validate_config({"arm_model": 3})
+    # The arm predicts the orientation: a second orientation model beside it would be dropped silently.
+    with pytest.raises(ConfigError, match=r"arm_model and ee_orientation = 'response' both set the synthetic EE"):
+        validate_config({"arm_model": "arm.json", "ee_orientation": "response"})
+    validate_config({"arm_model": "arm.json", "ee_orientation": "source"})
+    with pytest.raises(ValueError, match="both set the synthetic EE orientation"):
+        GenerationConfig(arm=calibrated(), ee_orientation="response")
 
 
 def test_batched_synthesis_with_an_identified_arm_equals_one_demo_at_a_time():

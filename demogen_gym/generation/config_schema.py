@@ -143,3 +143,9 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         _validate_obstacles(cfg["obstacles"])
     if "adr" in cfg:
         adr_config_from_table(cfg["adr"])  # every [adr] key and value, named in its message
+    if cfg.get("arm_model") is not None and cfg.get("ee_orientation", "source") != "source":
+        # Both would set the synthetic EE orientation; one would be dropped without a word.
+        raise ConfigError(
+            f"arm_model and ee_orientation = {cfg['ee_orientation']!r} both set the synthetic EE orientation; "
+            "set one (the identified arm predicts it)"
+        )

@@ -121,6 +121,10 @@ class GenerationConfig:
     def __post_init__(self) -> None:
         if self.ee_orientation not in EE_ORIENTATIONS:
             raise ValueError(f"ee_orientation must be one of {list(EE_ORIENTATIONS)}, got {self.ee_orientation!r}")
+        if self.arm is not None and self.ee_orientation != "source":
+            raise ValueError(
+                f"an identified arm and ee_orientation={self.ee_orientation!r} both set the synthetic EE orientation"
+            )
         if self.visibility not in VISIBILITY_MODES:
             raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {self.visibility!r}")
         if self.motion_length not in ("source", "speed"):
