@@ -338,20 +338,22 @@ def test_camera_setting_passes_visibility_through_the_generation_config(tmp_path
     assert given == [({"visibility": "camera"}, f"generated_camera_ok-{core.digest(camera)}.all.zarr")]
 
 
-def test_report_checks_the_goals_for_the_response_variant_too_and_compares_it_with_plain(tmp_path, with_camera):
-    settings = ("source1", "demogen", "demogen_response", "sources25")
+def test_report_checks_the_goals_for_every_variant_too_and_compares_it_with_plain(tmp_path, with_camera):
+    settings = ("source1", "demogen", "demogen_camera", "demogen_response", "sources25")
     plan = core.Plan("quick", (TASK,), settings, (0,), "cpu", budgets=(30_000,))
     results = tmp_path / "results"
-    rates = {"source1": 0.2, "demogen": 0.5, "demogen_response": 0.9, "sources25": 0.8}
+    rates = {"source1": 0.2, "demogen": 0.5, "demogen_camera": 0.7, "demogen_response": 0.9, "sources25": 0.8}
     for cell in plan.cells():
         gen = 3.0 if cell.setting.startswith("demogen") else None
         core.write_json(core.cell_path(results, plan, cell), fake_record(plan, cell, rates[cell.setting], gen))
     text = report.table_text(plan, core.load_cells(plan, results))
-    assert "| generation (s): plain / response |" in text
+    assert "| generation (s): plain / camera / response |" in text
     assert "- DemoGen (1 source) >= 25 sources: 50 vs 80 % (-30 points)" in text
     assert "- DemoGen response orientation (1 source) >= 25 sources: 90 vs 80 % (+10 points)" in text
     assert "- DemoGen response orientation (1 source) >= 4x 1 source: 90 vs 20 % = 4.5x" in text
     assert "DemoGen response orientation (1 source) against DemoGen (1 source) per task" in text
+    assert "- DemoGen camera-aware (1 source) >= 25 sources: 70 vs 80 % (-10 points)" in text
+    assert "DemoGen camera-aware (1 source) against DemoGen (1 source) per task" in text
 
 
 def test_response_setting_is_its_own_dataset_and_leaves_the_plain_cells_alone(tmp_path, monkeypatch, with_camera):
@@ -564,18 +566,21 @@ def test_the_comparison_pools_the_seeds_both_settings_have_and_tests_the_counts(
     assert "BoxLid" not in text and report.comparison_text(plan, {}) == []
 
 
-def test_the_goals_say_met_or_missed_only_when_every_metaworld_task_is_in(no_camera):
+def test_the_goals_say_met_or_missed_only_when_every_metaworld_task_and_seed_is_in(no_camera):
     plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(["--quick"]))
     metaworld = [t for t in plan.tasks if t in core.METAWORLD_TASKS]
     rates = {}
     for t in metaworld:
-        rates[t, "demogen", 30_000] = [1.0, 0.8]  # avg 90
-        rates[t, "sources25", 30_000] = [0.95]
-        rates[t, "source1", 30_000] = [0.2]  # 90 / 20 = 4.5x
+        rates[t, "demogen", 30_000] = [1.0, 0.8, 0.9]  # avg 90
+        rates[t, "sources25", 30_000] = [0.95, 0.95, 0.95]
+        rates[t, "source1", 30_000] = [0.2, 0.2, 0.2]  # 90 / 20 = 4.5x
     rates[core.ROBOSUITE[0], "source1", 30_000] = [1.0]  # robosuite cells do not enter the MetaWorld goals
     text = "\n".join(report.goals_text(plan, rates, 30_000))
-    assert "90 vs 95 % (-5 points) on the mean over 8 MetaWorld tasks (1-2 seeds per task): **missed**" in text
-    assert "90 vs 20 % = 4.5x on the mean over 8 MetaWorld tasks (1-2 seeds per task): **met**" in text
+    assert "90 vs 95 % (-5 points) on the mean over 8 MetaWorld tasks (3 seeds per task): **missed**" in text
+    assert "90 vs 20 % = 4.5x on the mean over 8 MetaWorld tasks (3 seeds per task): **met**" in text
+    rates[metaworld[0], "sources25", 30_000] = [0.95]  # every task, not every seed: no verdict yet
+    text = "\n".join(report.goals_text(plan, rates, 30_000))
+    assert "(1-3 seeds per task): below it so far (not every seed in)" in text and "**met**" in text
     del rates[metaworld[0], "source1", 30_000]  # one task short: no verdict yet
     text = "\n".join(report.goals_text(plan, rates, 30_000))
     assert "90 vs 20 % = 4.5x on the mean over 7 MetaWorld tasks" in text and "above it so far (7/8 tasks)" in text

@@ -21,6 +21,7 @@ from simtable.core import (
     METAWORLD_TASKS,
     PAPER,
     ROBOSUITE,
+    VARIANTS,
     Cell,
     Plan,
     budget_label,
@@ -139,11 +140,11 @@ def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budge
     """The table's two goals checked on the MetaWorld mean: DemoGen >= 25 sources and >= 4x one source.
 
     Each comparison averages the per-task avg over seeds on the MetaWorld tasks that have both
-    settings; it says met or missed only when all of them are in, "so far" otherwise, so that a
-    partial table never reads as a verdict. Empty when no MetaWorld task has DemoGen.
+    settings; it says met or missed only when all of them are in with every seed of the plan,
+    "so far" otherwise, so that a partial table never reads as a verdict. Empty when no MetaWorld task has DemoGen.
     """
     tasks = [t for t in plan.tasks if t in METAWORLD_TASKS]
-    mine = [s for s in ("demogen", "demogen_response", "demogen_arm") if s in plan.settings]
+    mine = [s for s in ("demogen", *VARIANTS) if s in plan.settings]
     if not mine or not tasks:
         return []
     lines = []
@@ -161,11 +162,13 @@ def goals_text(plan: Plan, rates: dict[tuple[str, str, int], list[float]], budge
         else:
             ratio = a / b if b > 0 else float("inf")
             met, measure = ratio >= GOAL_RATIO, f"{a:.0f} vs {b:.0f} % = {ratio:.1f}x"
-        verdict = (
-            f"**{'met' if met else 'missed'}**"
-            if len(both) == len(tasks)
-            else f"{'above' if met else 'below'} it so far ({len(both)}/{len(tasks)} tasks)"
-        )
+        seeds_in = {len(rates[t, s, budget]) for t in both for s in (gen, other)}
+        if len(both) == len(tasks) and seeds_in == {len(plan.seeds)}:
+            verdict = f"**{'met' if met else 'missed'}**"
+        elif len(both) == len(tasks):
+            verdict = f"{'above' if met else 'below'} it so far (not every seed in)"
+        else:
+            verdict = f"{'above' if met else 'below'} it so far ({len(both)}/{len(tasks)} tasks)"
         lines.append(
             f"- {LABELS[gen]} {goal} {LABELS[other]}: {measure} on the mean over {len(both)} MetaWorld "
             f"task{'s' if len(both) > 1 else ''} ({seeds} per task): {verdict}."
@@ -264,7 +267,7 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     lines += goals_text(plan, rates, budget)
     if "demogen" in plan.settings and "sources25" in plan.settings:
         lines += comparison_text(plan, mine)
-    for variant in ("demogen_response", "demogen_arm"):
+    for variant in VARIANTS:
         if variant in plan.settings and "demogen" in plan.settings:
             lines += comparison_text(plan, mine, variant, "demogen")
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
