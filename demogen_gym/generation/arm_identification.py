@@ -41,7 +41,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -255,7 +255,7 @@ def fit_arm_model(
     reg = ridge * len(x) * np.eye(z.shape[1])
     reg[-1, -1] = 0.0  # the constant is not shrunk
     weights = np.linalg.solve(z.T @ z + reg, z.T @ y)
-    model = ArmModel(taps, mean, scale, weights, frames=len(x), source=source)
+    model = ArmModel(taps, mean, scale, weights, frames=len(x), source=source, env_id=env_id)
     residuals = [
         model.residual(np.asarray(p, float), np.asarray(q, float), np.asarray(g, float), op, oq)
         for (p, q, g), (op, oq) in zip(targets, observed, strict=True)
@@ -264,16 +264,11 @@ def fit_arm_model(
         fit_residual_reach(residuals, [np.asarray(p, float) for p, _, _ in targets]) if source_residual else (0.0, 0.0)
     )
     r = np.concatenate(residuals)
-    return ArmModel(
-        taps,
-        mean,
-        scale,
-        weights,
-        frames=len(x),
+    # The same model with what its fit measured on the calibration runs, for the record.
+    return replace(
+        model,
         residual_mm=1000 * float(np.linalg.norm(r[:, :3], axis=1).mean()),
         residual_deg=float(np.degrees(np.linalg.norm(r[:, 3:], axis=1)).mean()),
-        source=source,
-        env_id=env_id,
         reach_position=reach_p,
         reach_rotation=reach_r,
     )
