@@ -32,7 +32,8 @@ resumes from its last periodic checkpoint (:func:`demogen_gym.training.train` sa
 ``ckpt.pt`` every tenth of the run and resumes a partial run with the same arguments), so a kill
 costs at most a tenth of a cell's training. A ``--min-epochs`` cell whose floor leaves its budget
 as it is (a one-object task at 30k pairs) is the flat table's cell, and takes that cell's file
-(marked ``same_as``) instead of training it again.
+(marked ``same_as``) instead of training it again; the other way round, a flat cell (the budget
+study's 30k cells) takes the file of a 1-epoch cell that was computed first and trained for its budget.
 
 Modes:
 
@@ -86,7 +87,6 @@ from simtable.core import (  # noqa: E402
     cached_data,
     cell_state,
     data_identity,
-    flat_twin,
     install_sigterm_exit,
     load_cells,
     n_objects,
@@ -95,6 +95,7 @@ from simtable.core import (  # noqa: E402
     resolved_budget,
     run,
     short,
+    twin,
 )
 from simtable.report import section_text, study_plot  # noqa: E402
 
@@ -210,8 +211,9 @@ def describe(plan: Plan, options: Options) -> str:
         states: dict[str, list[str]] = {}
         for cell in (c for c in plan.cells() if c.task == task):
             state = cell_state(plan, options.results, options.runs, cell)
-            if state in ("todo", "stale") and floor_known and flat_twin(plan, cell, built, options.results):
-                state = "same"  # the flat table's cell: taken over, not trained
+            if state in ("todo", "stale") and (floor_known or not plan.min_epochs):
+                if twin(plan, cell, built, options.results):
+                    state = "same"  # the other table's cell: taken over, not trained
             states_all.append(state)
             states.setdefault(f"{cell.setting} {budget_label(cell.budget)}", []).append(f"seed {cell.seed} {state}")
         lines += [f"  {key:<24} {', '.join(v)}" for key, v in states.items()]

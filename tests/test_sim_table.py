@@ -261,6 +261,38 @@ def test_a_floor_cell_the_floor_does_not_raise_is_the_flat_cell_not_a_second_tra
     assert "| all tasks |" not in text  # it cost nothing here: no time row
 
 
+def test_a_flat_cell_takes_a_floor_cell_computed_first_only_where_that_floor_left_its_budget(
+    tmp_path, monkeypatch, fake_training, no_camera
+):
+    flat, opts = tiny_plan(budgets=(2000,)), options(tmp_path)
+    floor = tiny_plan(budgets=(2000,), min_epochs=1)  # 1 pass = 1,200 pairs < 2,000: the same training
+    raised = tiny_plan(budgets=(2000,), min_epochs=2)  # 2,400 > 2,000: another training
+    source, demogen = flat.cells()
+    floor_record = core.run_cell(floor, demogen, FAKE_DATA, opts.results, opts.runs)
+    core.run_cell(raised, source, FAKE_DATA, opts.results, opts.runs)
+    forbid(monkeypatch, "train", "evaluate")
+    twin = core.run_cell(flat, demogen, FAKE_DATA, opts.results, opts.runs)
+    assert twin["same_as"] == "demogen_seed0_2k_e1.json" and twin["eval"] == floor_record["eval"]
+    assert twin["config_hash"] == core.config_hash(flat, demogen) != floor_record["config_hash"]
+    assert core.load_cells(flat, opts.results) == {demogen: twin}
+    with pytest.raises(AssertionError, match="train called"):  # its only floor cell trained for 2,400 pairs
+        core.run_cell(flat, source, FAKE_DATA, opts.results, opts.runs)
+    # A floor cell of another identity (here another evaluation) is not this cell's twin.
+    other = tiny_plan(budgets=(2000,), episodes=4)
+    with pytest.raises(AssertionError, match="train called"):
+        core.run_cell(other, other.cells()[1], FAKE_DATA, opts.results, opts.runs)
+    # A twin is never taken from a twin (the 2-epoch flat twin would chain back to nothing real).
+    core.write_json(
+        core.cell_path(opts.results, raised, demogen), {**twin, "config_hash": core.config_hash(raised, demogen)}
+    )
+    core.cell_path(opts.results, floor, demogen).unlink()
+    core.cell_path(opts.results, flat, demogen).unlink()
+    with pytest.raises(AssertionError, match="train called"):
+        core.run_cell(flat, demogen, FAKE_DATA, opts.results, opts.runs)
+    text = report.table_text(flat, {demogen: twin})
+    assert "1 of the 1 cells are an epoch-floor table's own" in text
+
+
 def test_a_min_epochs_cell_has_one_budget_and_hash_whichever_settings_a_run_has(tmp_path):
     """A table filled by ``--settings sources25`` then the rest must not mix budgets under one hash."""
     full = tiny_plan(settings=core.SETTINGS, min_epochs=10)

@@ -622,6 +622,38 @@ def flat_twin(plan: Plan, cell: Cell, data: dict[str, dict[str, Any]], results: 
     }
 
 
+def floor_twin(plan: Plan, cell: Cell, results: Path) -> dict[str, Any] | None:
+    """The epoch-floor table's record of a flat-budget cell that floor left at the flat budget, re-keyed; or None.
+
+    The converse of :func:`flat_twin`, for a floor cell computed before its flat-budget cell (the
+    budget study's 30k cells of a one-object task, whose 1-epoch cells trained for the same 30k
+    pairs): the floor record counts only if it carries its own plan's config hash (the same cell but
+    for ``min_epochs``) and says it trained for exactly this cell's budget.
+    """
+    if plan.min_epochs:
+        return None
+    stem = cell_stem(plan, cell)
+    for path in sorted(cell_path(results, plan, cell).parent.glob(f"{stem}_e*.json")):
+        epochs = path.stem[len(stem) + 2 :]
+        if not epochs.isdigit() or int(epochs) < 1:
+            continue
+        record = cached_cell(replace_plan(plan, min_epochs=int(epochs)), results, cell)
+        if record is None or record.get("same_as") or record.get("train", {}).get("budget") != cell.budget:
+            continue
+        return {
+            **record,
+            "config_hash": config_hash(plan, cell),
+            "identity": cell_identity(plan, cell),
+            "same_as": path.name,
+        }
+    return None
+
+
+def twin(plan: Plan, cell: Cell, data: dict[str, dict[str, Any]], results: Path) -> dict[str, Any] | None:
+    """The record of the other table's cell that trains and evaluates exactly as ``cell``, re-keyed; or None."""
+    return flat_twin(plan, cell, data, results) if plan.min_epochs else floor_twin(plan, cell, results)
+
+
 def run_cell(
     plan: Plan,
     cell: Cell,
@@ -639,7 +671,7 @@ def run_cell(
     record = cached_cell(plan, results, cell)
     if record is not None:
         return record
-    record = flat_twin(plan, cell, data, results)
+    record = twin(plan, cell, data, results)
     if record is not None:
         write_json(cell_path(results, plan, cell), record)
         return record

@@ -301,10 +301,16 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         "section is written from those files alone.",
     ]
     twins = sum(bool(r.get("same_as")) for r in mine.values())
-    if twins:
+    if twins and plan.min_epochs:
         lines.append(
             f"- {twins} of the {done} cells are the flat-budget table's own (their file says `same_as`): the floor "
             f"leaves their budget at {budget:,} pairs, so they train and are evaluated exactly as those cells "
+            "(DP3 training reproduces bit for bit), and they are not computed twice."
+        )
+    elif twins:
+        lines.append(
+            f"- {twins} of the {done} cells are an epoch-floor table's own (their file says `same_as`): that "
+            "table's floor left their budget as it is, so they trained and were evaluated exactly as these cells "
             "(DP3 training reproduces bit for bit), and they are not computed twice."
         )
     if commands:
