@@ -522,6 +522,21 @@ def test_report_only_writes_the_section_and_the_budget_plot_from_the_cell_files(
     assert (tmp_path / "study.png").stat().st_size > 10_000 and "![success against budget](study.png)" in text
 
 
+def test_the_budget_curve_is_drawn_over_the_seeds_every_budget_has():
+    study = tiny_plan(settings=("demogen",), seeds=(0, 1, 2), budgets=(100, 200, 400))
+    rates = {(0, 100): 0.1, (0, 200): 0.5, (1, 200): 0.9, (2, 200): 1.0, (0, 400): 0.6}
+    records = {}
+    for (seed, budget), rate in rates.items():
+        cell = core.Cell(TASK, "demogen", seed, budget)
+        records[cell] = fake_record(study, cell, rate)
+    common, points = report.study_curves(records, TASK, "demogen")
+    assert common == [0]
+    # 200: seed 0 alone on the curve (50 %), the mean of all three seeds (80 %) beside it.
+    assert points == [(100, 10.0, 10.0, 10.0, None), (200, 50.0, 50.0, 50.0, 80.0), (400, 60.0, 60.0, 60.0, None)]
+    assert report.study_curves(records, TASK, "sources25") == ([], [])
+    assert report._seed_list([0, 1, 2]) == "seeds 0-2" and report._seed_list([0, 2]) == "seeds 0, 2"
+
+
 def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsys, no_camera):
     forbid(monkeypatch, *HEAVY)
     argv = ["--quick", "--dry-run", "--results-dir", str(tmp_path / "r"), "--data-dir", str(tmp_path / "d")]

@@ -393,10 +393,56 @@ def study_text(plan: Plan, records: Records, plot: Path | None, commands: Sequen
     return "\n".join(lines)
 
 
+def _seed_list(seeds: Sequence[int]) -> str:
+    """``[0, 1, 2]`` -> ``seeds 0-2``; ``[0]`` -> ``seed 0``; ``[0, 2]`` -> ``seeds 0, 2``."""
+    seeds = sorted(seeds)
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"seeds {seeds[0]}-{seeds[-1]}"
+    return "seeds " + ", ".join(map(str, seeds))
+
+
+def study_curves(
+    records: Records, task: str, setting: str
+) -> tuple[list[int], list[tuple[int, float, float, float, float | None]]]:
+    """One setting's budget curve over the seeds that every budget done has.
+
+    A curve that averaged whatever seeds each point has would mix the seeds' spread into the budget's
+    effect (the 30k points with 3 seeds beside others with seed 0 alone), so the curve is drawn over
+    the common seeds and the mean over all seeds done is given beside it where a point has more.
+
+    Returns:
+        The common seeds, and per budget ``(budget, avg, min, max)`` over them (%) with the mean over
+        every seed of that budget when it has more than the common ones (else None).
+    """
+    by_budget: dict[int, dict[int, float]] = {}
+    for cell, record in records.items():
+        if cell.task == task and cell.setting == setting:
+            by_budget.setdefault(cell.budget, {})[cell.seed] = 100 * record["eval"]["success_rate"]
+    if not by_budget:
+        return [], []
+    common = sorted(set.intersection(*(set(v) for v in by_budget.values())))
+    points = []
+    for budget in sorted(by_budget):
+        mine = [by_budget[budget][k] for k in common]
+        every = list(by_budget[budget].values())
+        extra = float(np.mean(every)) if len(every) > len(common) else None
+        if mine:
+            points.append((budget, float(np.mean(mine)), min(mine), max(mine), extra))
+        else:
+            points.append((budget, float("nan"), float("nan"), float("nan"), extra))
+    return common, points
+
+
 def study_plot(plan: Plan, records: Records, path: Path) -> Path | None:
-    """Write the budget-study PNG (one panel per task, avg success with the seeds' min-max band); None if no cell."""
-    rates = success_rates({c: r for c, r in records.items() if c.task in plan.tasks})
-    if not rates:
+    """Write the budget-study PNG: one panel per task, per setting the avg over the seeds every budget has.
+
+    The band is those seeds' min-max; an open marker is the avg over all seeds done, where a budget has
+    more seeds than the curve's.
+    """
+    mine = {c: r for c, r in records.items() if c.task in plan.tasks}
+    if not mine:
         return None
     import matplotlib
 
@@ -407,25 +453,28 @@ def study_plot(plan: Plan, records: Records, path: Path) -> Path | None:
     for ax, task in zip(axes[0], plan.tasks, strict=True):
         for j, setting in enumerate(plan.settings):
             color = f"C{j}"  # one colour per setting in every panel
-            points = [(b, rates[(task, setting, b)]) for b in plan.budgets if (task, setting, b) in rates]
+            common, points = study_curves(mine, task, setting)
             if not points:
                 continue
-            x = np.array([b for b, _ in points])
-            avg = np.array([100 * np.mean(r) for _, r in points])
-            lo = np.array([100 * min(r) for _, r in points])
-            hi = np.array([100 * max(r) for _, r in points])
-            ax.plot(x, avg, marker="o", color=color, label=LABELS[setting])
-            ax.fill_between(x, lo, hi, color=color, alpha=0.15)
+            x = np.array([p[0] for p in points])
+            label = f"{LABELS[setting]}: {_seed_list(common) if common else 'no seed at every budget'}"
+            ax.plot(x, [p[1] for p in points], marker="o", color=color, label=label)
+            ax.fill_between(x, [p[2] for p in points], [p[3] for p in points], color=color, alpha=0.15)
+            extra = [(p[0], p[4]) for p in points if p[4] is not None]
+            if extra:
+                ax.scatter(*zip(*extra, strict=True), facecolors="none", edgecolors=color, s=60, zorder=3)
         ax.set_xscale("log")
         ax.set_xticks(list(plan.budgets), [budget_label(b) for b in plan.budgets])
         ax.minorticks_off()
         ax.set_ylim(-2, 102)
         ax.set_xlabel("obs-action pairs (budget)")
         ax.set_ylabel("success (%)")
-        ax.set_title(f"{short(task)}: avg over seeds, band min-max")
+        ax.set_title(
+            f"{short(task)}: avg over the seeds of the legend, band min-max;\nopen: avg over all seeds done", fontsize=9
+        )
         ax.grid(alpha=0.3)
     # The legend goes on the panel with the most settings drawn: the first may have none yet.
-    max(axes[0], key=lambda a: len(a.get_lines())).legend(fontsize=8, loc="lower right")
+    max(axes[0], key=lambda a: len(a.get_lines())).legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
