@@ -456,6 +456,24 @@ def test_arm_setting_calibrates_from_the_one_source_and_hands_the_model_file_to_
     assert model_path.exists()
 
 
+def test_the_generation_column_gives_the_newest_build_and_names_its_machine(no_camera):
+    plan = core.Plan("quick", (TASK, STACK), ("demogen", "sources25"), (0, 1), "cpu", budgets=(30_000,))
+    old, new, stack = core.Cell(TASK, "demogen", 0, 30_000), core.Cell(TASK, "demogen", 1, 30_000), None
+    records = {old: fake_record(plan, old, 0.5, 17.0), new: fake_record(plan, new, 0.5, 6.0)}
+    records[old]["finished"] = "2026-12-15T17:24:04+0000"  # a build on an older machine, no machine recorded
+    records[new].update(finished="2026-12-16T01:02:41+0000")
+    records[new]["data"]["machine"] = "AMD EPYC 7B13"
+    stack = core.Cell(STACK, "demogen", 0, 30_000)
+    records[stack] = fake_record(plan, stack, 0.5, 9.0)
+    records[stack]["data"]["machine"] = "AMD EPYC 7B13"
+    text = report.table_text(plan, records)
+    assert "| PickCube | 50/50 | … | 6 |" in text and "| StackCube | 50/50 (1/2 seeds) | … | 9 |" in text
+    assert "measured on: AMD EPYC 7B13 (2 figures)." in text
+    del records[new]
+    assert "| PickCube | 50/50 (1/2 seeds) | … | 17 |" in report.table_text(plan, records)
+    assert "a machine that older cell files do not name (1 figure)" in report.table_text(plan, records)
+
+
 def test_report_from_fake_cell_files_with_missing_cells(tmp_path, no_camera):
     settings = tuple(s for s in core.SETTINGS if s not in ("demogen_response", "demogen_arm"))
     plan = core.Plan("quick", (TASK, STACK, LIFT), settings, (0, 1, 2), "cpu", budgets=(30_000,))
@@ -584,6 +602,7 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
         assert (core.run_dir(opts.runs, plan, cell) / "eval.json").is_file()
     demogen = first[plan.cells()[1]]
     assert demogen["data"]["generated"] == 4 and 0 < demogen["data"]["kept"] <= 4 and demogen["generation_s"] > 0
+    assert demogen["data"]["machine"] == demogen["train"]["machine"] == core.cpu_model()  # what the times are of
     text = report.table_text(plan, core.load_cells(plan, opts.results))
     assert "| PickCube |" in text and f"{len(settings)}/{len(settings)} cells done" in text
     if "demogen_camera" in settings:

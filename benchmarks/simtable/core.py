@@ -561,7 +561,12 @@ def prepare_data(
                     f"{identity['seed']} ({stats.tried} tried) in {time.perf_counter() - t0:.0f} s",
                     flush=True,
                 )
-            entry.update(identity=identity, seconds=time.perf_counter() - t0, **_dataset_summary(Path(entry["path"])))
+            entry.update(
+                identity=identity,
+                seconds=time.perf_counter() - t0,
+                machine=cpu_model(),  # the timings above are this machine's
+                **_dataset_summary(Path(entry["path"])),
+            )
             index[key] = entry
             write_json(index_path, index)
             out[name] = entry
@@ -594,8 +599,19 @@ def resolved_budget(plan: Plan, cell: Cell, data: dict[str, dict[str, Any]]) -> 
 
 
 # --- cells -----------------------------------------------------------------------------
+def cpu_model() -> str:
+    """This machine's CPU model (what a timing in a cell file was measured on)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        import platform
+
+        return platform.processor() or "unknown CPU"
+
+
 def _data_summary(entry: dict[str, Any]) -> dict[str, Any]:
-    keep = ("episodes", "pairs", "generated", "kept", "generate_s", "validate_s", "seconds")
+    keep = ("episodes", "pairs", "generated", "kept", "generate_s", "validate_s", "seconds", "machine")
     return {k: entry[k] for k in keep if k in entry}
 
 
@@ -698,6 +714,7 @@ def run_cell(
                 "device": log.get("device"),
                 "device_name": _device_name(log.get("device")),
                 "torch_threads": _torch_threads(),
+                "machine": cpu_model(),
             },
         }
         # The training is kept on its own (in the runs folder), so a run killed during evaluation does not

@@ -78,9 +78,28 @@ def _generation_cell(records: Records, plan: Plan, task: str) -> str:
     for setting in GENERATED:
         if setting not in plan.settings:
             continue
-        record = _first(records, task, setting)
+        # The newest build's figure: a dataset rebuilt on another machine is timed again, and the cells trained
+        # on it carry the new figure; the first cell's would keep the oldest machine's.
+        record = _newest(records, task, setting)
         parts.append(_seconds(None if record is None else record.get("generation_s")))
     return " / ".join(parts)
+
+
+def _newest(records: Records, task: str, setting: str) -> dict[str, Any] | None:
+    built = [r for c, r in records.items() if c.task == task and c.setting == setting]
+    return max(built, key=lambda r: r.get("finished", ""), default=None)
+
+
+def generation_machines(records: Records, plan: Plan) -> str:
+    """Where the generation column's figures were measured: each machine with its count of figures."""
+    counts: dict[str, int] = {}
+    for task in plan.tasks:
+        for setting in GENERATED:
+            record = _newest(records, task, setting) if setting in plan.settings else None
+            if record is not None and record.get("generation_s") is not None:
+                name = record.get("data", {}).get("machine") or "a machine that older cell files do not name"
+                counts[name] = counts.get(name, 0) + 1
+    return "; ".join(f"{name} ({n} figure{'s' * (n != 1)})" for name, n in sorted(counts.items()))
 
 
 def _seconds(x: float | None) -> str:
@@ -257,7 +276,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         f"seed {plan.eval_seed}, {limit}). "
         "The paper's row is its DP3 average over its 8 tasks, to compare with the MetaWorld mean; a mean with "
         "(k/n tasks) covers only the tasks done. Generation: seconds to generate each task's DemoGen dataset "
-        "(before the open-loop check; the identified arm's includes its calibration run).",
+        "(its newest build among the cells, before the open-loop check; the identified arm's includes its "
+        f"calibration run); measured on: {generation_machines(mine, plan) or MISSING}.",
         "",
         head,
         rule,
