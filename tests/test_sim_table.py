@@ -340,7 +340,7 @@ def test_camera_cells_skip_with_a_message_while_the_generation_has_no_visibility
 
 def _index_a_built_source(plan, tmp_path):
     """Index the task's one-source dataset as built (an empty folder), so that only the generation is left to run."""
-    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1")}
+    source = {"path": str(tmp_path / "s.zarr"), "identity": core.data_identity(plan, TASK, "source_1"), "content": "-"}
     index = {f"source_1-{core.digest(source['identity'])}": source}
     core.write_json(tmp_path / "data" / "PickCube" / "data.json", index)
     (tmp_path / "s.zarr").mkdir()
@@ -474,6 +474,22 @@ def test_the_generation_column_gives_the_newest_build_and_names_its_machine(no_c
     assert "a machine that older cell files do not name (1 figure)" in report.table_text(plan, records)
 
 
+def test_the_report_says_whether_the_cells_of_one_recipe_trained_on_one_build_of_their_data(no_camera):
+    plan = core.Plan("quick", (TASK,), ("demogen", "sources25"), (0, 1), "cpu", budgets=(30_000,))
+    cells = [core.Cell(TASK, s, k, 30_000) for s in ("demogen", "sources25") for k in (0, 1)]
+    records = {c: fake_record(plan, c, 0.5) for c in cells}
+    assert "no cell file names the content hash" in report.table_text(plan, records)
+    for c in cells:
+        records[c]["data"]["content"] = f"{c.setting}-a"
+    assert "4 of the 4 cells name the content hash of their data; every task and setting" in report.table_text(
+        plan, records
+    )
+    records[cells[1]]["data"]["content"] = "demogen-b"  # seed 1 trained on a rebuild that came out different
+    assert "**cells of one recipe trained on different data**: PickCube DemoGen (1 source) (2 builds)." in (
+        report.table_text(plan, records)
+    )
+
+
 def test_report_from_fake_cell_files_with_missing_cells(tmp_path, no_camera):
     settings = tuple(s for s in core.SETTINGS if s not in ("demogen_response", "demogen_arm"))
     plan = core.Plan("quick", (TASK, STACK, LIFT), settings, (0, 1, 2), "cpu", budgets=(30_000,))
@@ -603,6 +619,8 @@ def test_tiny_table_end_to_end_then_fully_cached(tmp_path, monkeypatch):
     demogen = first[plan.cells()[1]]
     assert demogen["data"]["generated"] == 4 and 0 < demogen["data"]["kept"] <= 4 and demogen["generation_s"] > 0
     assert demogen["data"]["machine"] == demogen["train"]["machine"] == core.cpu_model()  # what the times are of
+    built = core.load_dataset(core.cached_data(plan, opts.data, TASK)["generated_ok"]["path"])
+    assert demogen["data"]["content"] == core.content_digest(built)  # the hash of what it trained on
     text = report.table_text(plan, core.load_cells(plan, opts.results))
     assert "| PickCube |" in text and f"{len(settings)}/{len(settings)} cells done" in text
     if "demogen_camera" in settings:

@@ -475,7 +475,23 @@ def task_lock(folder: Path) -> Iterator[None]:
 
 def _dataset_summary(path: Path) -> dict[str, Any]:
     ds = load_dataset(path)
-    return {"episodes": ds.num_episodes, "pairs": ds.num_steps}
+    return {"episodes": ds.num_episodes, "pairs": ds.num_steps, "content": content_digest(ds)}
+
+
+def content_digest(ds: Any) -> str:
+    """A hash of what the policy trains on: every per-step array (bytes, dtype, shape) and the episode ends.
+
+    A cell's identity is the recipe of its data (seeds, options), not the code that ran it, so that
+    a change elsewhere does not mark every committed cell stale; this hash, kept in each cell file,
+    is what shows whether a rebuild of the same recipe gave the same data.
+    """
+    h = hashlib.sha256()
+    for key in sorted(ds.data):
+        arr = np.ascontiguousarray(ds.data[key])
+        h.update(f"{key}:{arr.dtype.str}:{arr.shape}".encode())
+        h.update(arr.tobytes())
+    h.update(np.asarray(ds.episode_ends, dtype=np.int64).tobytes())
+    return h.hexdigest()[:16]
 
 
 def prepare_data(
@@ -513,6 +529,9 @@ def prepare_data(
             key = f"{name}-{digest(identity)}"
             entry = index.get(key)
             if entry is not None and entry.get("identity") == identity and Path(entry["path"]).exists():
+                if "content" not in entry:  # built before the content hash was kept: hash it once
+                    entry["content"] = content_digest(load_dataset(entry["path"]))
+                    write_json(index_path, index)
                 out[name] = entry
                 continue
             t0 = time.perf_counter()
@@ -611,7 +630,7 @@ def cpu_model() -> str:
 
 
 def _data_summary(entry: dict[str, Any]) -> dict[str, Any]:
-    keep = ("episodes", "pairs", "generated", "kept", "generate_s", "validate_s", "seconds", "machine")
+    keep = ("episodes", "pairs", "generated", "kept", "generate_s", "validate_s", "seconds", "machine", "content")
     return {k: entry[k] for k in keep if k in entry}
 
 

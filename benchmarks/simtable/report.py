@@ -90,6 +90,25 @@ def _newest(records: Records, task: str, setting: str) -> dict[str, Any] | None:
     return max(built, key=lambda r: r.get("finished", ""), default=None)
 
 
+def content_line(records: Records) -> str:
+    """Whether the cells of each (task, setting) trained on the same data, by the content hash they record."""
+    hashes: dict[tuple[str, str], set[str]] = {}
+    named = 0
+    for cell, record in records.items():
+        content = record.get("data", {}).get("content")
+        if content:
+            named += 1
+            hashes.setdefault((cell.task, cell.setting), set()).add(content)
+    if not named:
+        return "- Data content: no cell file names the content hash of its data (older files)."
+    split = [f"{short(t)} {LABELS[s]} ({len(h)} builds)" for (t, s), h in sorted(hashes.items()) if len(h) > 1]
+    return f"- Data content: {named} of the {len(records)} cells name the content hash of their data; " + (
+        "every task and setting among them trained on one build."
+        if not split
+        else "**cells of one recipe trained on different data**: " + ", ".join(split) + "."
+    )
+
+
 def generation_machines(records: Records, plan: Plan) -> str:
     """Where the generation column's figures were measured: each machine with its count of figures."""
     counts: dict[str, int] = {}
@@ -320,6 +339,7 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         "- Each cell is a file `benchmarks/results/sim_table/<mode>/<task>/<setting>_seed<k>_<budget>.json`; this "
         "section is written from those files alone.",
     ]
+    lines.append(content_line(mine))
     twins = sum(bool(r.get("same_as")) for r in mine.values())
     if twins and plan.min_epochs:
         lines.append(
