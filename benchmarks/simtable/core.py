@@ -42,7 +42,7 @@ import numpy as np
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym.arm_calibration import CALIBRATION_SEED, calibrate_arm
 from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.dataset import DemoDataset, load_dataset
 from demogen_gym.distributed import start_ray, uses_ray
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS
 from demogen_gym.envs.tasks import TASKS, task_class
@@ -478,7 +478,7 @@ def _dataset_summary(path: Path) -> dict[str, Any]:
     return {"episodes": ds.num_episodes, "pairs": ds.num_steps, "content": content_digest(ds)}
 
 
-def content_digest(ds: Any) -> str:
+def content_digest(ds: DemoDataset) -> str:
     """A hash of what the policy trains on: every per-step array (bytes, dtype, shape) and the episode ends.
 
     A cell's identity is the recipe of its data (seeds, options), not the code that ran it, so that
@@ -487,9 +487,9 @@ def content_digest(ds: Any) -> str:
     """
     h = hashlib.sha256()
     for key in sorted(ds.data):
-        arr = np.ascontiguousarray(ds.data[key])
+        arr = np.ascontiguousarray(ds.data[key])  # a view where it already is (no copy of the clouds)
         h.update(f"{key}:{arr.dtype.str}:{arr.shape}".encode())
-        h.update(arr.tobytes())
+        h.update(memoryview(arr).cast("B"))
     h.update(np.asarray(ds.episode_ends, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
 
