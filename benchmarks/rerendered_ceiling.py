@@ -96,8 +96,11 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
     import gymnasium as gym
 
     ds = load_dataset(generated)
-    kwargs = {k: v for k, v in ds.info.env_kwargs.items() if k not in ("terminate_on_success", "workspace")}
-    env = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, **kwargs)
+    drop = ("terminate_on_success", "workspace", "point_labels")
+    kwargs = {k: v for k, v in ds.info.env_kwargs.items() if k not in drop}
+    # The simulator's per-point labels are kept too: the part mixes (`robot`, `objects`) take one part of
+    # the cloud from the re-rendering by them. They do not change the cloud.
+    env = gym.make(ds.info.env_id, workspace="generation", terminate_on_success=False, point_labels=True, **kwargs)
     writer = DemoWriter.create_like(out, ds)
     names, target_key = ds.info.object_names, keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
     successes, t0 = 0, time.perf_counter()
@@ -106,10 +109,11 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
             ep = ds.episode(i)
             poses = dict(zip(names, np.asarray(ep.extras[target_key]).tolist(), strict=True))
             obs, _ = env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses, keys.OPT_CHECK_RANGE: False})
-            clouds, proprio, success = [], [], False
+            clouds, proprio, labels, success = [], [], [], False
             for action in ep.action:
                 clouds.append(obs[keys.POINT_CLOUD])
                 proprio.append(obs[keys.AGENT_POS])
+                labels.append(obs[keys.POINT_LABELS])
                 obs, _, _, _, info = env.step(action)
                 success = success or bool(info[keys.IS_SUCCESS])
             successes += success
@@ -118,6 +122,7 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
                     point_cloud=np.asarray(clouds, np.float32),
                     agent_pos=np.asarray(proprio, np.float32),
                     action=ep.action,
+                    point_labels=np.asarray(labels, np.int32),
                     initial_object_poses=ep.initial_object_poses,
                     first_frame_labels=ep.first_frame_labels,
                     seed=i,

@@ -33,6 +33,8 @@ def test_a_recorded_demo_rerendered_gets_back_its_own_observations(tmp_path):
     # The same reset (seed 0, the same poses) and the same actions: the simulator's own observations again.
     assert np.abs(again.agent_pos - ep.agent_pos).max() < 1e-4
     assert np.abs(again.point_cloud - ep.point_cloud).max() < 1e-4
+    # With the simulator's labels of every point (the part mixes split the cloud by them).
+    assert again.point_labels is not None and np.array_equal(again.point_labels, ep.point_labels)
 
 
 def test_a_mix_takes_one_input_from_the_rendering_and_the_other_from_the_synthesis(tmp_path):
