@@ -17,11 +17,14 @@ the synthetic proprio, or the measured proprio with the synthetic clouds (the sa
 frame for frame), trained and evaluated the same way; ``position`` / ``orientation`` take only
 the EE positions / quaternions of the measured proprio (everything else synthetic). The cost
 split between what the policy sees of the scene and what it reads of its own EE says which
-half of the synthesis a fidelity fix has to improve.
+half of the synthesis a fidelity fix has to improve. ``robot`` / ``objects`` split the cloud
+the same way (with the synthetic proprio): the rendered cloud with its object points / its
+robot points replaced by the synthesis's (the simulator's labels say which rendered point is
+which, the synthesis's own segmentation which synthetic point is: :func:`synthesis_labels`).
 
 Usage:
     python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
-        [--observation rendered|cloud|proprio|position|orientation]
+        [--observation rendered|cloud|proprio|position|orientation|robot|objects]
     python benchmarks/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
@@ -37,10 +40,12 @@ import dataclasses
 import json
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -51,6 +56,7 @@ from simtable import core  # noqa: E402
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.pointcloud import farthest_point_sample  # noqa: E402
 
 SECTION = "Re-rendering ceiling of the synthesis"
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,9 +67,11 @@ COMMAND = (
     "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
     "python benchmarks/rerendered_ceiling.py --report-only"
 )
-OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation")
-"""What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone, or
-of the proprio only the EE positions / only the EE orientations (quaternions)."""
+OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation", "robot", "objects")
+"""What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone, of
+the proprio only the EE positions / only the EE orientations (quaternions), or of the cloud only the robot's
+points / only the objects' (:func:`part_cloud`)."""
+PARTS = ("robot", "objects")
 
 
 def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
@@ -136,25 +144,43 @@ def rerender(generated: Path, out: Path) -> dict[str, Any]:
     return {"episodes": ds.num_episodes, "replay_successes": successes, "seconds": time.perf_counter() - t0}
 
 
-def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> None:
+def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
     """Write ``out``: the demos of ``synthetic`` with ``rendered``'s clouds, proprio, EE positions or EE quaternions.
 
     ``rendered_part`` is one of :data:`OBSERVATIONS` but ``"rendered"``; the EE pose parts are
-    located by the proprio layout (every arm's, for a bimanual one).
+    located by the proprio layout (every arm's, for a bimanual one); the cloud's parts by the
+    rendered labels and :func:`synthesis_labels` (:func:`part_cloud`).
+
+    Returns:
+        For a part mix, the number of frames where the synthesis had no point of a replaced part.
 
     Raises:
-        ValueError: the two datasets are not the same demos (episode count, actions).
+        ValueError: the two datasets are not the same demos (episode count, actions), or a part mix
+            of a rendered dataset without labels.
     """
     syn, ren = load_dataset(synthetic), load_dataset(rendered)
     if syn.num_episodes != ren.num_episodes:
         raise ValueError(f"{rendered}: {ren.num_episodes} episodes, {synthetic} has {syn.num_episodes}")
+    labels = synthesis_labels(synthetic) if rendered_part in PARTS else None
+    missing = 0
     writer = DemoWriter.create_like(out, syn)
     try:
         for i in range(syn.num_episodes):
             a, b = syn.episode(i), ren.episode(i)
             if not np.array_equal(a.action, b.action):
                 raise ValueError(f"{rendered}: episode {i}'s actions are not those of {synthetic}")
-            if rendered_part == "cloud":
+            if labels is not None:
+                if b.point_labels is None:
+                    raise ValueError(f"{rendered}: no per-point labels (re-render it: this script records them)")
+                syn_labels, clouds = next(labels), []
+                for t in range(a.length):
+                    frame, gone = part_cloud(
+                        b.point_cloud[t], b.point_labels[t], a.point_cloud[t], syn_labels[t], rendered_part
+                    )
+                    clouds.append(frame)
+                    missing += gone > 0
+                writer.append(dataclasses.replace(a, point_cloud=np.asarray(clouds, np.float32)))
+            elif rendered_part == "cloud":
                 writer.append(dataclasses.replace(a, point_cloud=b.point_cloud))
             elif rendered_part == "proprio":
                 writer.append(dataclasses.replace(a, agent_pos=b.agent_pos))
@@ -166,6 +192,73 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> None:
                 writer.append(dataclasses.replace(a, agent_pos=agent))
     finally:
         writer.close()
+    return missing
+
+
+def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
+    """Per demo of ``generated``, the ``(T, N)`` part of every synthetic point: 0 the robot, ``k`` object ``k``.
+
+    The synthesis moves each point of a source frame with its segment (:mod:`~demogen_gym.generation.
+    observation_synthesis`), but a dataset stores neither the segments nor the source frame of each
+    output frame. So each demo is generated again from the run its dataset names (its ``generation``
+    attribute: the same source, config and target) and its labels are the source analysis's segment
+    of each point at that frame's source frame.
+
+    Raises:
+        ValueError: a regenerated demo is not the stored one (another source, config or code).
+    """
+    from demogen_gym.generation.cli import GenerateArgs, setup_generation
+    from demogen_gym.generation.pipeline import generate_one, target_seed
+
+    ds = load_dataset(generated)
+    run_args = ds.attrs.get(keys.ATTR_GENERATION)
+    if not run_args:
+        raise ValueError(f"{generated}: no {keys.ATTR_GENERATION!r} attribute: not a generated dataset")
+    setup = setup_generation(GenerateArgs(**run_args))
+    if setup.bimanual is not None or setup.config.visibility != "none":
+        raise ValueError(f"{generated}: part labels need the plain one-arm synthesis (every point kept)")
+    parsed = {p.source.index: p for p in setup.parsed}
+    target_key = keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
+    for i in range(ds.num_episodes):
+        ep = ds.episode(i)
+        one = dataclasses.replace(setup.config, seed=target_seed(setup.config.seed, ep.seed), adr=None)
+        p = parsed[int(ep.extras["source_index"])]
+        demo = generate_one(p, np.asarray(ep.extras[target_key], float), one)
+        same = demo.actions.shape == ep.action.shape and np.allclose(demo.actions, ep.action, atol=1e-5)
+        if not same or not np.allclose(demo.point_clouds, ep.point_cloud, atol=1e-4):
+            raise ValueError(f"{generated}: episode {i} generated again is not the stored demo")
+        yield p.analysis.group[demo.source_frame].astype(np.int32)
+
+
+def part_cloud(
+    rendered: NDArray[np.float32],
+    rendered_labels: NDArray[np.int32],
+    synthetic: NDArray[np.float32],
+    synthetic_labels: NDArray[np.int32],
+    keep: str,
+) -> tuple[NDArray[np.float32], int]:
+    """One frame's rendered cloud with the part other than ``keep`` taken from the synthetic cloud.
+
+    The rendered cloud's layout stays: each of its object-``k`` slots (``keep="robot"``) or robot
+    slots (``keep="objects"``) gets a point of the synthetic cloud's same part, farthest-point
+    sampled to the slot count (repeated where the synthesis has fewer). So both mixes have the
+    rendered part counts, and only where the replaced part's points lie comes from the synthesis.
+
+    Returns:
+        The mixed ``(N, D)`` cloud, and the number of parts the synthesis had no point of (their
+        slots keep the rendered points).
+    """
+    out = np.array(rendered, copy=True)
+    parts = [0] if keep == "objects" else [int(k) for k in np.unique(rendered_labels) if k > 0]
+    missing = 0
+    for k in parts:
+        slots = np.flatnonzero(rendered_labels == k)
+        mine = synthetic[synthetic_labels == k]
+        if len(mine) == 0:
+            missing += 1
+            continue
+        out[slots] = mine[farthest_point_sample(mine, len(slots))]
+    return out, missing
 
 
 def cell_name(seed: int, observation: str) -> str:
@@ -203,8 +296,10 @@ def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
         rendered, dataset = dataset, DATA / name / f"{generated.stem}.rendered_{observation}.zarr"
         done = dataset.with_suffix(".done")
         if not done.is_file():
-            mix(generated, rendered, dataset, observation)
-            done.write_text("")  # after the dataset, as above
+            missing = mix(generated, rendered, dataset, observation)
+            done.write_text(json.dumps({"frames_missing_a_part": missing}) + "\n")  # after the dataset, as above
+        if observation in PARTS:
+            stats = {**stats, **json.loads(done.read_text())}
     budget = core.resolved_budget(plan, cell, data)
     folder = RUNS / name / cell_name(seed, observation)
     result = core.train([str(dataset)], folder, plan.config(), budget, seed, plan.device, progress=False)
@@ -248,13 +343,18 @@ def section(records: list[dict[str, Any]]) -> str:
         "identically (config, budget, seed, the 20 evaluation episodes). The difference is what the synthesis "
         "costs; what both miss lies in the demos' actions. The two mixed columns take one input from the "
         "re-rendering and the other from the synthesis (`--observation cloud` / `proprio`): which half of the "
-        "synthesis costs the successes; the last two take of the proprio only the EE positions / only the EE "
-        "quaternions from the re-rendering (`--observation position` / `orientation`).",
+        "synthesis costs the successes; the next two take of the proprio only the EE positions / only the EE "
+        "quaternions from the re-rendering (`--observation position` / `orientation`); the last two, with the "
+        "synthetic proprio, take of the cloud only the robot's points / only the objects' from the re-rendering, "
+        "the other part from the synthesis (`--observation robot` / `objects`: the rendered cloud's slots of the "
+        "other part refilled with the synthesis's points of it, farthest-point sampled; which point is which, by "
+        "the simulator's labels and the synthesis's own segmentation).",
         "",
         "| task | seed | budget (pairs) | synthetic observations | rendered observations | rendered cloud, "
         "synthetic proprio | synthetic cloud, rendered proprio | rendered EE position only | rendered EE "
-        "orientation only | 25 sources (table) | replays that succeed | re-render (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "orientation only | rendered robot points only | rendered object points only | 25 sources (table) | "
+        "replays that succeed | re-render (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for r in records:
@@ -273,6 +373,7 @@ def section(records: list[dict[str, Any]]) -> str:
             f"| {core.short(task)} | {seed} | {any_cell['budget']:,} | {tc['successes']}/{ev['episodes']} | "
             f"{successes(cells, 'rendered')} | {successes(cells, 'cloud')} | {successes(cells, 'proprio')} | "
             f"{successes(cells, 'position')} | {successes(cells, 'orientation')} | "
+            f"{successes(cells, 'robot')} | {successes(cells, 'objects')} | "
             f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     lines += [

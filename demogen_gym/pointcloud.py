@@ -111,5 +111,8 @@ def farthest_point_sample(
     if m <= n:
         extra = rng.integers(0, m, n - m) if rng is not None else np.arange(n - m) % m
         return np.concatenate([np.arange(m), extra]).astype(np.int64)
-    idx = fpsample.bucket_fps_kdline_sampling(xyz, n, h=5 if m < 8000 else 7, start_idx=int(start_idx) % m)
+    # The kd-tree's height: fpsample needs 2**h <= m, so a handful of points (an object's few
+    # points in a cloud) takes a shallower tree; from 32 points on it is the tuned height.
+    h = min(5 if m < 8000 else 7, int(np.log2(m)))
+    idx = fpsample.bucket_fps_kdline_sampling(xyz, n, h=h, start_idx=int(start_idx) % m)
     return np.asarray(idx, dtype=np.int64)

@@ -60,6 +60,10 @@ def test_fps_spreads_points_and_pads():
     assert len(pad) == 8 and set(pad.tolist()) == {0, 1, 2}
     with pytest.raises(ValueError, match="empty"):
         farthest_point_sample(np.zeros((0, 3)), 4)
+    # Fewer candidates than fpsample's default tree has leaves (32): still n distinct farthest points.
+    few = farthest_point_sample(pts[997:], 4)
+    assert len(set(few.tolist())) == 4 and {3, 4, 5} <= set(few.tolist())
+    assert len(set(farthest_point_sample(pts[:2], 1).tolist())) == 1
 
 
 def test_wrapper_stack_geometry_and_check_env():

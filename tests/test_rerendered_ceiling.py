@@ -82,4 +82,66 @@ def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
 
     text = rerendered_ceiling.section([record("rendered", 19), record("proprio", 14)])
     row = next(line for line in text.splitlines() if line.startswith("| PickCube"))
-    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | 19/20 | 300/300 | 173 |"
+    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | 19/20 | 300/300 | 173 |"
+
+
+def test_a_part_mix_keeps_the_rendered_layout_and_takes_the_other_part_from_the_synthesis():
+    rng = np.random.default_rng(0)
+    rendered = rng.normal(size=(10, 3)).astype(np.float32)
+    rendered_labels = np.array([0] * 6 + [1] * 3 + [2])
+    synthetic = rng.normal(size=(10, 3)).astype(np.float32) + 5.0  # where a point came from is plain
+    synthetic_labels = np.array([0] * 5 + [1] * 4 + [2])
+    out, missing = rerendered_ceiling.part_cloud(rendered, rendered_labels, synthetic, synthetic_labels, "robot")
+    assert missing == 0 and out.shape == rendered.shape
+    assert np.array_equal(out[rendered_labels == 0], rendered[rendered_labels == 0])
+    # Object 1's three slots: three distinct points of the synthesis's four of object 1; object 2's its one.
+    mine = {tuple(p) for p in synthetic[synthetic_labels == 1]}
+    took = [tuple(p) for p in out[rendered_labels == 1]]
+    assert set(took) <= mine and len(set(took)) == 3
+    assert np.array_equal(out[rendered_labels == 2], synthetic[synthetic_labels == 2])
+    out, missing = rerendered_ceiling.part_cloud(rendered, rendered_labels, synthetic, synthetic_labels, "objects")
+    assert np.array_equal(out[rendered_labels > 0], rendered[rendered_labels > 0])
+    # Six robot slots from the synthesis's five robot points: all five, one of them twice.
+    took = {tuple(p) for p in out[rendered_labels == 0]}
+    assert took == {tuple(p) for p in synthetic[synthetic_labels == 0]}
+    # A part the synthesis has no point of keeps the rendered points, and is counted.
+    no_two = np.where(synthetic_labels == 2, 0, synthetic_labels)
+    out, missing = rerendered_ceiling.part_cloud(rendered, rendered_labels, synthetic, no_two, "robot")
+    assert missing == 1 and np.array_equal(out[rendered_labels == 2], rendered[rendered_labels == 2])
+
+
+def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_path):
+    from demogen_gym.generation.cli import GenerateArgs, run_generation
+
+    collect(ENV, episodes=1, seed=0, out=tmp_path / "src.zarr", progress=False)
+    run_generation(GenerateArgs(str(tmp_path / "src.zarr"), 2, seed=0), tmp_path / "gen.zarr", progress=False)
+    gen = load_dataset(tmp_path / "gen.zarr")
+    labels = list(rerendered_ceiling.synthesis_labels(tmp_path / "gen.zarr"))
+    assert len(labels) == 2
+    for i, frames in enumerate(labels):
+        ep = gen.episode(i)
+        assert frames.shape == ep.point_cloud.shape[:2] and set(np.unique(frames)) == {0, 1}
+        # At the first frame the cube's points are the 4 cm cube at its target, the robot's are not.
+        cube = ep.point_cloud[0][frames[0] == 1]
+        target = np.asarray(ep.extras[keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]])[0, :3]
+        assert np.abs(cube - target).max() < 0.03
+        assert np.abs(ep.point_cloud[0][frames[0] == 0] - target).max(axis=1).min() > 0.02
+    rerendered_ceiling.rerender(tmp_path / "gen.zarr", tmp_path / "ren.zarr")
+    ren = load_dataset(tmp_path / "ren.zarr")
+    for part in ("robot", "objects"):
+        missing = rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "ren.zarr", tmp_path / f"{part}.zarr", part)
+        mixed, real, syn = (d.episode(1) for d in (load_dataset(tmp_path / f"{part}.zarr"), ren, gen))
+        kept = real.point_labels == (0 if part == "robot" else 1)
+        assert missing == 0 and np.array_equal(mixed.point_cloud[kept], real.point_cloud[kept])
+        assert np.array_equal(mixed.agent_pos, syn.agent_pos) and np.array_equal(mixed.action, syn.action)
+        # The other part's slots hold synthetic points of that part.
+        frame = 10
+        other = ~kept[frame]
+        syn_part = {tuple(p) for p in syn.point_cloud[frame][labels[1][frame] == (1 if part == "robot" else 0)]}
+        assert {tuple(p) for p in mixed.point_cloud[frame][other]} <= syn_part
+    # A dataset whose demos the run it names does not give back is refused, naming it and the episode.
+    writer = DemoWriter.create_like(tmp_path / "edited.zarr", gen)
+    writer.append(dataclasses.replace(gen.episode(0), action=gen.episode(0).action + 0.01))
+    writer.close()
+    with pytest.raises(ValueError, match=r"edited\.zarr: episode 0 generated again is not the stored demo"):
+        list(rerendered_ceiling.synthesis_labels(tmp_path / "edited.zarr"))

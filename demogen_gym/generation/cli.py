@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from demogen_gym import keys
 from demogen_gym.cli_args import non_negative_arg, positive_arg, run_command
-from demogen_gym.dataset import BufferedCommits, DatasetInfo, DemoWriter, load_dataset
+from demogen_gym.dataset import BufferedCommits, DatasetInfo, DemoDataset, DemoWriter, load_dataset
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.exceptions import DatasetError
 from demogen_gym.generation.adr import adr_config_from_table
@@ -32,7 +32,7 @@ from demogen_gym.generation.motion_planning import Obstacles
 from demogen_gym.generation.obstacles import clear_targets, env_crop, load_obstacles, shapes_from_table
 from demogen_gym.generation.parsing import describe_segments
 from demogen_gym.generation.pipeline import BATCH_TARGETS, GenerationConfig, ParsedSource, generate_batch, parse_source
-from demogen_gym.generation.source import GeneratedDemo, GenerationError
+from demogen_gym.generation.source import GeneratedDemo, GenerationError, SourceDemo
 from demogen_gym.generation.target_configurations import (
     grid_targets,
     perturb_targets,
@@ -42,8 +42,9 @@ from demogen_gym.generation.target_configurations import (
 )
 from demogen_gym.generation.visibility import VISIBILITY_MODES
 from demogen_gym.safe_io import refuse_self_overwrite
+from demogen_gym.workspace import Workspace
 
-__all__ = ["GenerateArgs", "run_generation", "main"]
+__all__ = ["GenerateArgs", "GenerationSetup", "setup_generation", "run_generation", "main"]
 
 _CONFIG_KEYS = {
     "parse_threshold",
@@ -218,6 +219,75 @@ class _GenerationWorker:
         return list(generate_batch(self.parsed, self.targets[:hi], self.config, start=lo))
 
 
+@dataclass(frozen=True)
+class GenerationSetup:
+    """What a generation run reads before it generates anything (:func:`setup_generation`).
+
+    Attributes:
+        dataset: the source dataset.
+        sources: its episodes as sources.
+        workspace: the generation range the targets are drawn from (widened by ``object_yaw``).
+        config: the generation config the run's arguments make.
+        parsed: each source parsed and analysed (empty for a bimanual source).
+        bimanual: the two-arm generator of a bimanual source, else None.
+    """
+
+    dataset: DemoDataset
+    sources: list[SourceDemo]
+    workspace: Workspace
+    config: GenerationConfig
+    parsed: list[ParsedSource]
+    bimanual: Any | None
+
+
+def setup_generation(args: GenerateArgs) -> GenerationSetup:
+    """The source, config and parses that :func:`run_generation` generates ``args`` from.
+
+    Public so that a tool can regenerate a stored demo exactly: the generated dataset's
+    ``generation`` attribute is ``args.identity()``, and ``generate_one`` of the same parse,
+    target and config gives its demo back (with what a dataset does not store, e.g. each
+    frame's source frame).
+
+    Raises:
+        DemoGenError: for bad input (unreadable source, bad config, a parse without skills).
+    """
+    ds = load_dataset(args.source)
+    if ds.num_episodes == 0:
+        raise DatasetError(f"{ds.path}: the source dataset has no episodes")
+    sources = sources_from_dataset(ds)
+    workspace = workspace_from_dataset(ds, "generation")
+    config = dict(args.config or {})
+    validate_config(config)
+    if "object_yaw" in config:  # the orientation extension: targets turn the objects too
+        workspace = widen_yaw(workspace, config["object_yaw"], str(ds.path))
+    if "manual_segments" not in config and ds.attrs.get(keys.ATTR_MANUAL_SEGMENTS):
+        # A dataset that carries its parse by hand (an imported DemoGen release: its parsing
+        # frames) is parsed by it, unless the config says otherwise.
+        config["manual_segments"] = ds.attrs[keys.ATTR_MANUAL_SEGMENTS]
+    cfg = _generation_config(
+        config,
+        float(ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)),
+        args.seed,
+        str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
+    )
+    if cfg.arm is not None and cfg.arm.env_id and cfg.arm.env_id != ds.info.env_id:
+        raise GenerationError(
+            f"arm_model {config['arm_model']}: identified in {cfg.arm.env_id}, but the source {ds.path} is of "
+            f"{ds.info.env_id} (identify the arm in the source's env)"
+        )
+    if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
+        cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
+    if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
+        cfg = replace(cfg, obstacles=replace(cfg.obstacles, crop=env_crop(ds.info.env_id, ds.info.env_kwargs)))
+    bimanual = None
+    if len(ds.info.action_layout.arms) > 1:  # two arms: each adapted to its own objects (generation.bimanual)
+        from demogen_gym.generation.bimanual import BimanualGenerator
+
+        bimanual = BimanualGenerator.from_dataset(ds, args.config)
+    parsed = [] if bimanual is not None else [parse_source(s, cfg) for s in sources]
+    return GenerationSetup(ds, sources, workspace, cfg, parsed, bimanual)
+
+
 def run_generation(
     args: GenerateArgs,
     out: str | Path,
@@ -258,43 +328,19 @@ def run_generation(
         raise GenerationError(f"workers must be positive, got {workers}")
     if uses_ray(workers, ray_address):
         start_ray(workers, ray_address)  # before any work: a missing extra is said at once
-    ds = load_dataset(args.source)
-    if ds.num_episodes == 0:
-        raise DatasetError(f"{ds.path}: the source dataset has no episodes")
-    sources = sources_from_dataset(ds)
-    workspace = workspace_from_dataset(ds, "generation")
-    config = dict(args.config or {})
-    validate_config(config)
-    if "object_yaw" in config:  # the orientation extension: targets turn the objects too
-        workspace = widen_yaw(workspace, config["object_yaw"], str(ds.path))
-    if "manual_segments" not in config and ds.attrs.get(keys.ATTR_MANUAL_SEGMENTS):
-        # A dataset that carries its parse by hand (an imported DemoGen release: its parsing
-        # frames) is parsed by it, unless the config says otherwise.
-        config["manual_segments"] = ds.attrs[keys.ATTR_MANUAL_SEGMENTS]
-    cfg = _generation_config(
-        config,
-        float(ds.attrs.get(keys.ATTR_PARSE_DISTANCE, 0.05)),
-        args.seed,
-        str(ds.attrs.get(keys.ATTR_PARSE_METRIC, "centre")),
+    setup = setup_generation(args)
+    ds, sources, workspace, cfg, parsed, bimanual = (
+        setup.dataset,
+        setup.sources,
+        setup.workspace,
+        setup.config,
+        setup.parsed,
+        setup.bimanual,
     )
-    if cfg.arm is not None and cfg.arm.env_id and cfg.arm.env_id != ds.info.env_id:
-        raise GenerationError(
-            f"arm_model {config['arm_model']}: identified in {cfg.arm.env_id}, but the source {ds.path} is of "
-            f"{ds.info.env_id} (identify the arm in the source's env)"
-        )
-    if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
-        cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
-    if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
-        cfg = replace(cfg, obstacles=replace(cfg.obstacles, crop=env_crop(ds.info.env_id, ds.info.env_kwargs)))
-    bimanual = None
-    if len(ds.info.action_layout.arms) > 1:  # two arms: each adapted to its own objects (generation.bimanual)
-        from demogen_gym.generation.bimanual import BimanualGenerator
-
+    if bimanual is not None:
         if uses_ray(workers, ray_address):
             raise GenerationError("bimanual generation runs in one process: use --workers 1")
-        bimanual = BimanualGenerator.from_dataset(ds, args.config)
         print(bimanual.describe())
-    parsed = [] if bimanual is not None else [parse_source(s, cfg) for s in sources]
     for p in parsed:
         print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
         print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
