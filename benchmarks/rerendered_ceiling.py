@@ -21,6 +21,11 @@ half of the synthesis a fidelity fix has to improve. ``robot`` / ``objects`` spl
 the same way (with the synthetic proprio): the rendered cloud with its object points / its
 robot points replaced by the synthesis's (the simulator's labels say which rendered point is
 which, the synthesis's own segmentation which synthetic point is: :func:`synthesis_labels`).
+``robot_shape`` is ``robot`` with the rendered robot points moved rigidly by each frame's
+synthetic EE pose times the inverse of the measured one: the rendered hand's shape (which of
+it the camera sees, how it is sampled, the fingers) at the pose the synthesis gives it. Equal
+to ``robot``: the synthetic robot points cost through their shape; equal to the synthetic
+cell: through their pose.
 
 Usage:
     python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
@@ -56,7 +61,9 @@ from simtable import core  # noqa: E402
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.layout import Layout  # noqa: E402
 from demogen_gym.pointcloud import farthest_point_sample  # noqa: E402
+from demogen_gym.pose import invert, pose_to_matrix  # noqa: E402
 
 SECTION = "Re-rendering ceiling of the synthesis"
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,11 +74,12 @@ COMMAND = (
     "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
     "python benchmarks/rerendered_ceiling.py --report-only"
 )
-OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation", "robot", "objects")
+OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation", "robot", "objects", "robot_shape")
 """What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone, of
-the proprio only the EE positions / only the EE orientations (quaternions), or of the cloud only the robot's
-points / only the objects' (:func:`part_cloud`)."""
-PARTS = ("robot", "objects")
+the proprio only the EE positions / only the EE orientations (quaternions), of the cloud only the robot's
+points / only the objects' (:func:`part_cloud`), or the robot's points carried rigidly from the measured EE
+pose to the synthetic one (the rendered hand's shape at the synthesis's pose)."""
+PARTS = ("robot", "objects", "robot_shape")
 
 
 def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
@@ -173,10 +181,14 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
                 if b.point_labels is None:
                     raise ValueError(f"{rendered}: no per-point labels (re-render it: this script records them)")
                 syn_labels, clouds = next(labels), []
-                for t in range(a.length):
-                    frame, gone = part_cloud(
-                        b.point_cloud[t], b.point_labels[t], a.point_cloud[t], syn_labels[t], rendered_part
+                moved = b.point_cloud
+                if rendered_part == "robot_shape":
+                    moved = carried_robot(
+                        b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, syn.info.agent_pos_layout
                     )
+                keep = "objects" if rendered_part == "objects" else "robot"
+                for t in range(a.length):
+                    frame, gone = part_cloud(moved[t], b.point_labels[t], a.point_cloud[t], syn_labels[t], keep)
                     clouds.append(frame)
                     missing += gone > 0
                 writer.append(dataclasses.replace(a, point_cloud=np.asarray(clouds, np.float32)))
@@ -259,6 +271,30 @@ def part_cloud(
             continue
         out[slots] = mine[farthest_point_sample(mine, len(slots))]
     return out, missing
+
+
+def carried_robot(
+    cloud: NDArray[np.float32],
+    labels: NDArray[np.int32],
+    measured: NDArray[np.float32],
+    synthetic: NDArray[np.float32],
+    layout: Layout,
+) -> NDArray[np.float32]:
+    """``(T, N, D)`` ``cloud`` with its robot points (label 0) moved from the measured EE pose to the synthetic one.
+
+    Each frame's robot points take ``S_t · M_t^-1``, ``M_t`` / ``S_t`` the EE poses of the
+    ``measured`` / ``synthetic`` proprio (the first arm's, by the proprio ``layout``).
+    """
+    part = layout.pose_parts[0]
+    pose = np.r_[part.position.start : part.position.stop, part.quaternion.start : part.quaternion.stop]
+    change = pose_to_matrix(np.asarray(synthetic, float)[:, pose]) @ invert(
+        pose_to_matrix(np.asarray(measured, float)[:, pose])
+    )
+    out = np.array(cloud, copy=True)
+    xyz = np.einsum("tij,tnj->tni", change[:, :3, :3], out[..., :3].astype(float)) + change[:, None, :3, 3]
+    robot = labels == 0
+    out[..., :3][robot] = xyz[robot]
+    return out
 
 
 def cell_name(seed: int, observation: str) -> str:
@@ -344,17 +380,19 @@ def section(records: list[dict[str, Any]]) -> str:
         "costs; what both miss lies in the demos' actions. The two mixed columns take one input from the "
         "re-rendering and the other from the synthesis (`--observation cloud` / `proprio`): which half of the "
         "synthesis costs the successes; the next two take of the proprio only the EE positions / only the EE "
-        "quaternions from the re-rendering (`--observation position` / `orientation`); the last two, with the "
+        "quaternions from the re-rendering (`--observation position` / `orientation`); the next two, with the "
         "synthetic proprio, take of the cloud only the robot's points / only the objects' from the re-rendering, "
         "the other part from the synthesis (`--observation robot` / `objects`: the rendered cloud's slots of the "
         "other part refilled with the synthesis's points of it, farthest-point sampled; which point is which, by "
-        "the simulator's labels and the synthesis's own segmentation).",
+        "the simulator's labels and the synthesis's own segmentation); the last, the rendered robot points moved "
+        "rigidly from each frame's measured EE pose to its synthetic one (`--observation robot_shape`: the rendered "
+        "hand's shape at the synthesis's pose).",
         "",
         "| task | seed | budget (pairs) | synthetic observations | rendered observations | rendered cloud, "
         "synthetic proprio | synthetic cloud, rendered proprio | rendered EE position only | rendered EE "
-        "orientation only | rendered robot points only | rendered object points only | 25 sources (table) | "
-        "replays that succeed | re-render (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "orientation only | rendered robot points only | rendered object points only | rendered robot points "
+        "at the synthetic EE pose | 25 sources (table) | replays that succeed | re-render (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for r in records:
@@ -373,7 +411,7 @@ def section(records: list[dict[str, Any]]) -> str:
             f"| {core.short(task)} | {seed} | {any_cell['budget']:,} | {tc['successes']}/{ev['episodes']} | "
             f"{successes(cells, 'rendered')} | {successes(cells, 'cloud')} | {successes(cells, 'proprio')} | "
             f"{successes(cells, 'position')} | {successes(cells, 'orientation')} | "
-            f"{successes(cells, 'robot')} | {successes(cells, 'objects')} | "
+            f"{successes(cells, 'robot')} | {successes(cells, 'objects')} | {successes(cells, 'robot_shape')} | "
             f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     lines += [

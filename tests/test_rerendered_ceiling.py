@@ -12,6 +12,7 @@ from benchmarks import rerendered_ceiling  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.layout import SINGLE_ARM  # noqa: E402
 
 ENV = "DemoGen/PickCube-v0"
 
@@ -82,7 +83,7 @@ def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
 
     text = rerendered_ceiling.section([record("rendered", 19), record("proprio", 14)])
     row = next(line for line in text.splitlines() if line.startswith("| PickCube"))
-    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | 19/20 | 300/300 | 173 |"
+    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | … | 19/20 | 300/300 | 173 |"
 
 
 def test_a_part_mix_keeps_the_rendered_layout_and_takes_the_other_part_from_the_synthesis():
@@ -139,9 +140,35 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
         other = ~kept[frame]
         syn_part = {tuple(p) for p in syn.point_cloud[frame][labels[1][frame] == (1 if part == "robot" else 0)]}
         assert {tuple(p) for p in mixed.point_cloud[frame][other]} <= syn_part
+    # The rendered robot at the synthetic EE pose: the robot slots carried by S_t M_t^-1, the rest as `robot`.
+    rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "ren.zarr", tmp_path / "shape.zarr", "robot_shape")
+    shape, robot = (load_dataset(tmp_path / f"{n}.zarr").episode(1) for n in ("shape", "robot"))
+    real, syn = ren.episode(1), gen.episode(1)
+    carried = rerendered_ceiling.carried_robot(
+        real.point_cloud, real.point_labels, real.agent_pos, syn.agent_pos, gen.info.agent_pos_layout
+    )
+    body = real.point_labels == 0
+    assert np.allclose(shape.point_cloud[body], carried[body], atol=1e-6)
+    assert np.array_equal(shape.point_cloud[~body], robot.point_cloud[~body])
     # A dataset whose demos the run it names does not give back is refused, naming it and the episode.
     writer = DemoWriter.create_like(tmp_path / "edited.zarr", gen)
     writer.append(dataclasses.replace(gen.episode(0), action=gen.episode(0).action + 0.01))
     writer.close()
     with pytest.raises(ValueError, match=r"edited\.zarr: episode 0 generated again is not the stored demo"):
         list(rerendered_ceiling.synthesis_labels(tmp_path / "edited.zarr"))
+
+
+def test_the_robot_is_carried_from_the_measured_ee_pose_to_the_synthetic_one():
+    from demogen_gym.pose import quat_to_matrix, yaw_quat
+
+    cloud = np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [2.0, 2.0, 2.0]]], np.float32)
+    labels = np.array([[0, 0, 1]])
+    measured = np.r_[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0][None].astype(np.float32)
+    q = yaw_quat(np.pi / 2)
+    synthetic = np.r_[0.1, 0.0, 0.0, q, 1.0][None].astype(np.float32)
+    out = rerendered_ceiling.carried_robot(
+        cloud, labels, measured, synthetic, SINGLE_ARM
+    )  # EE position 0:3, quaternion 3:7
+    expect = cloud[0, :2] @ quat_to_matrix(q).T + [0.1, 0.0, 0.0]
+    assert np.allclose(out[0, :2], expect, atol=1e-6) and np.allclose(out[0, :2], [[0.1, 1.0, 0.0], [-0.9, 0.0, 0.5]])
+    assert np.array_equal(out[0, 2], cloud[0, 2])  # an object's point stays
