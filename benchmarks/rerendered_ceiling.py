@@ -29,7 +29,7 @@ cell: through their pose.
 
 Usage:
     python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
-        [--observation rendered|cloud|proprio|position|orientation|robot|objects]
+        [--observation rendered|cloud|proprio|position|orientation|robot|objects|robot_shape]
     python benchmarks/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
@@ -231,10 +231,12 @@ def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
         raise ValueError(f"{generated}: part labels need the plain one-arm synthesis (every point kept)")
     parsed = {p.source.index: p for p in setup.parsed}
     target_key = keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
+    source_key = keys.META_SOURCE_INDEX.split("/", 1)[1]
     for i in range(ds.num_episodes):
         ep = ds.episode(i)
+        # The planner seed of the demo's own target (its episode seed is its index in the generation run).
         one = dataclasses.replace(setup.config, seed=target_seed(setup.config.seed, ep.seed), adr=None)
-        p = parsed[int(ep.extras["source_index"])]
+        p = parsed[int(ep.extras[source_key])]
         demo = generate_one(p, np.asarray(ep.extras[target_key], float), one)
         same = demo.actions.shape == ep.action.shape and np.allclose(demo.actions, ep.action, atol=1e-5)
         if not same or not np.allclose(demo.point_clouds, ep.point_cloud, atol=1e-4):
