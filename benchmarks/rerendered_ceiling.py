@@ -30,6 +30,7 @@ cell: through their pose.
 Usage:
     python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
         [--observation rendered|cloud|proprio|position|orientation|robot|objects|robot_shape]
+    python benchmarks/rerendered_ceiling.py --env PickCube --robot-gap
     python benchmarks/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
@@ -45,7 +46,7 @@ import dataclasses
 import json
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,7 @@ DATA = ROOT / "data" / "rerendered"
 RUNS = ROOT / "runs" / "rerendered"
 COMMAND = (
     "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
+    "python benchmarks/rerendered_ceiling.py --env TASK --robot-gap; "
     "python benchmarks/rerendered_ceiling.py --report-only"
 )
 OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation", "robot", "objects", "robot_shape")
@@ -299,9 +301,63 @@ def carried_robot(
     return out
 
 
+def robot_gap(generated: Path, rendered: Path, demo_every: int = 15, frame_every: int = 5) -> dict[str, Any]:
+    """How far the synthetic robot points lie from the rendered ones, as rendered and carried to the synthetic pose.
+
+    Over every ``demo_every``-th demo and its every ``frame_every``-th frame: the mean distance from
+    each rendered robot point to the nearest synthetic robot point, once as rendered and once
+    after :func:`carried_robot` (the rendered hand at the synthetic EE pose: what is left is the
+    shape's share, the rest the pose's), and the EE position distance. Median and p90 in mm.
+    """
+    from scipy.spatial import cKDTree
+
+    syn, ren = load_dataset(generated), load_dataset(rendered)
+    rows = []
+    for i, labels in enumerate(synthesis_labels(generated)):
+        if i % demo_every:
+            continue
+        a, b = syn.episode(i), ren.episode(i)
+        carried = carried_robot(b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, syn.info.agent_pos_layout)
+        pos = syn.info.agent_pos_layout.pose_parts[0].position
+        for t in range(0, a.length, frame_every):
+            tree, robot = cKDTree(a.point_cloud[t][labels[t] == 0, :3]), b.point_labels[t] == 0
+            rows.append(
+                (
+                    tree.query(b.point_cloud[t][robot, :3])[0].mean(),
+                    tree.query(carried[t][robot, :3])[0].mean(),
+                    np.linalg.norm(a.agent_pos[t, pos] - b.agent_pos[t, pos]),
+                )
+            )
+    mm = 1000 * np.asarray(rows)
+    names = ("rendered_mm", "carried_mm", "ee_position_mm")
+    return {
+        "frames": len(rows),
+        "demo_every": demo_every,
+        "frame_every": frame_every,
+        **{n: [float(np.median(mm[:, j])), float(np.percentile(mm[:, j], 90))] for j, n in enumerate(names)},
+    }
+
+
 def cell_name(seed: int, observation: str) -> str:
     """The cell file's stem: ``seed{K}`` for the rendered observations, ``seed{K}_{observation}`` for a mix."""
     return f"seed{seed}" if observation == "rendered" else f"seed{seed}_{observation}"
+
+
+def gap_cell(task: str) -> dict[str, Any]:
+    """:func:`robot_gap` of ``task``'s table DemoGen data and their re-rendering (computed or read)."""
+    plan = table_plan(task, 0)
+    name = core.short(plan.tasks[0])
+    target = OUT / name / "robot_gap.json"
+    if target.is_file():
+        return json.loads(target.read_text())
+    data = core.cached_data(plan, core.DATA_DIR, plan.tasks[0])
+    generated = Path(data["generated_ok"]["path"]) if "generated_ok" in data else None
+    rendered = None if generated is None else DATA / name / f"{generated.stem}.rendered.zarr"
+    if rendered is None or not rendered.with_suffix(".json").is_file():
+        raise SystemExit(f"rerendered_ceiling.py: error: {name}'s DemoGen data are not re-rendered yet (run a cell)")
+    record = {"task": plan.tasks[0], "commit": commit(), "generated": str(generated), **robot_gap(generated, rendered)}
+    core.write_json(target, record)
+    return record
 
 
 def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
@@ -372,8 +428,8 @@ def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
     return record
 
 
-def section(records: list[dict[str, Any]]) -> str:
-    """The RESULTS section body from the cell files (one row per task and seed)."""
+def section(records: list[dict[str, Any]], gaps: Sequence[dict[str, Any]] = ()) -> str:
+    """The RESULTS section body from the cell files (one row per task and seed) and the robot-gap files."""
     lines = [
         "The table's DemoGen demos of a task (same actions), once with their synthetic observations (the table's "
         "1-epoch DemoGen cell) and once with the observations the simulator renders along them (every demo "
@@ -416,10 +472,27 @@ def section(records: list[dict[str, Any]]) -> str:
             f"{successes(cells, 'robot')} | {successes(cells, 'objects')} | {successes(cells, 'robot_shape')} | "
             f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
+    if gaps:
+        lines += [
+            "",
+            "The synthetic robot points against the rendered ones (`--robot-gap`: every 15th demo, every 5th frame; "
+            "the mean distance from each rendered robot point to the nearest synthetic one, median / p90): as "
+            "rendered, and with the rendered points carried to the synthetic EE pose first (what is left is the "
+            "hand's shape, the difference its pose); and the EE position's distance.",
+            "",
+            "| task | frames | as rendered (mm) | carried to the synthetic EE pose (mm) | EE position (mm) |",
+            "|---|---|---|---|---|",
+        ]
+        for g in sorted(gaps, key=lambda g: core.short(g["task"])):
+            lines.append(
+                f"| {core.short(g['task'])} | {g['frames']} | "
+                + " | ".join(f"{g[k][0]:.1f} / {g[k][1]:.1f}" for k in ("rendered_mm", "carried_mm", "ee_position_mm"))
+                + " |"
+            )
+    commits = sorted({r["commit"] for r in [*records, *gaps]})
     lines += [
         "",
-        f"Commit(s): {', '.join(sorted({r['commit'] for r in records}))}; table cells from "
-        "`benchmarks/results/sim_table/quick/`.",
+        f"Commit(s): {', '.join(commits)}; table cells from `benchmarks/results/sim_table/quick/`.",
     ]
     return "\n".join(lines)
 
@@ -433,6 +506,9 @@ def main(argv: list[str] | None = None) -> int:
         "--observation", choices=OBSERVATIONS, default="rendered", help="what comes from the re-rendering"
     )
     parser.add_argument("--report-only", action="store_true", help="write the section from the cell files")
+    parser.add_argument(
+        "--robot-gap", action="store_true", help="measure the synthetic robot points against the re-rendered ones"
+    )
     args = parser.parse_args(argv)
     if not args.env and not args.report_only:
         parser.error("give --env TASK ... or --report-only")
@@ -441,7 +517,14 @@ def main(argv: list[str] | None = None) -> int:
             core.resolve_task(task)
         except ValueError as err:
             parser.error(str(err))
-    for task in args.env:
+    for task in args.env if args.robot_gap else ():
+        g = gap_cell(task)
+        print(
+            f"{core.short(g['task'])}: robot points {g['rendered_mm'][0]:.1f} mm as rendered, "
+            f"{g['carried_mm'][0]:.1f} mm carried to the synthetic pose ({g['frames']} frames)",
+            flush=True,
+        )
+    for task in args.env if not args.robot_gap else ():
         r = run(task, args.seed, args.observation)
         print(
             f"{core.short(r['task'])} seed {r['seed']}: {args.observation} "
@@ -450,8 +533,9 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     records = [json.loads(p.read_text()) for p in sorted(OUT.glob("*/seed*.json"))]
+    gaps = [json.loads(p.read_text()) for p in sorted(OUT.glob("*/robot_gap.json"))]
     if records:
-        write_section(SECTION, COMMAND, section(records))
+        write_section(SECTION, COMMAND, section(records, gaps))
     print(f"{len(records)} cell(s) -> section {SECTION!r}")
     return 0
 

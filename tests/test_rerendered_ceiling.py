@@ -81,9 +81,13 @@ def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
             "table_cell": {"successes": 13}, "dataset": {"replay_successes": 300, "episodes": 300, "seconds": 173.0},
         }  # fmt: skip
 
-    text = rerendered_ceiling.section([record("rendered", 19), record("proprio", 14)])
-    row = next(line for line in text.splitlines() if line.startswith("| PickCube"))
+    gap = {"task": ENV, "commit": "def", "frames": 340, "rendered_mm": [5.5, 10.8], "carried_mm": [4.0, 4.7]}
+    text = rerendered_ceiling.section(
+        [record("rendered", 19), record("proprio", 14)], [gap | {"ee_position_mm": [4.4, 13.1]}]
+    )
+    row = next(line for line in text.splitlines() if line.startswith("| PickCube | 0"))
     assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | … | 19/20 | 300/300 | 173 |"
+    assert "| PickCube | 340 | 5.5 / 10.8 | 4.0 / 4.7 | 4.4 / 13.1 |" in text and "Commit(s): abc, def;" in text
 
 
 def test_a_part_mix_keeps_the_rendered_layout_and_takes_the_other_part_from_the_synthesis():
@@ -150,6 +154,11 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
     body = real.point_labels == 0
     assert np.allclose(shape.point_cloud[body], carried[body], atol=1e-6)
     assert np.array_equal(shape.point_cloud[~body], robot.point_cloud[~body])
+    # The gap figures: the rendered hand carried to the synthetic pose lies nearer the synthetic points than as
+    # rendered (the pose's share is removed), and the EE distance is the proprio's.
+    gap = rerendered_ceiling.robot_gap(tmp_path / "gen.zarr", tmp_path / "ren.zarr", demo_every=1, frame_every=1)
+    assert gap["frames"] == sum(gen.episode(i).length for i in range(2))
+    assert gap["carried_mm"][0] < gap["rendered_mm"][0] and gap["ee_position_mm"][0] > 0
     # A dataset whose demos the run it names does not give back is refused, naming it and the episode.
     writer = DemoWriter.create_like(tmp_path / "edited.zarr", gen)
     writer.append(dataclasses.replace(gen.episode(0), action=gen.episode(0).action + 0.01))
