@@ -25,11 +25,13 @@ which, the synthesis's own segmentation which synthetic point is: :func:`synthes
 synthetic EE pose times the inverse of the measured one: the rendered hand's shape (which of
 it the camera sees, how it is sampled, the fingers) at the pose the synthesis gives it. Equal
 to ``robot``: the synthetic robot points cost through their shape; equal to the synthetic
-cell: through their pose.
+cell: through their pose. ``robot_pose`` is the converse and needs no rendered point: the
+synthetic cloud with its robot points carried from the synthetic EE pose to the measured one,
+what a synthesis that predicted the arm's pose exactly would give.
 
 Usage:
     python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
-        [--observation rendered|cloud|proprio|position|orientation|robot|objects|robot_shape]
+        [--observation rendered|cloud|proprio|position|orientation|robot|objects|robot_shape|robot_pose]
     python benchmarks/rerendered_ceiling.py --env PickCube --robot-gap
     python benchmarks/rerendered_ceiling.py --report-only
 
@@ -76,12 +78,24 @@ COMMAND = (
     "python benchmarks/rerendered_ceiling.py --env TASK --robot-gap; "
     "python benchmarks/rerendered_ceiling.py --report-only"
 )
-OBSERVATIONS = ("rendered", "cloud", "proprio", "position", "orientation", "robot", "objects", "robot_shape")
+OBSERVATIONS = (
+    "rendered",
+    "cloud",
+    "proprio",
+    "position",
+    "orientation",
+    "robot",
+    "objects",
+    "robot_shape",
+    "robot_pose",
+)
 """What the trained dataset takes from the re-rendering: everything, the clouds alone, the proprio alone, of
 the proprio only the EE positions / only the EE orientations (quaternions), of the cloud only the robot's
-points / only the objects' (:func:`part_cloud`), or the robot's points carried rigidly from the measured EE
-pose to the synthetic one (the rendered hand's shape at the synthesis's pose)."""
-PARTS = ("robot", "objects", "robot_shape")
+points / only the objects' (:func:`part_cloud`), the rendered robot points carried rigidly from the measured
+EE pose to the synthetic one (the rendered hand's shape at the synthesis's pose), or the synthetic cloud with
+its robot points carried from the synthetic EE pose to the measured one (the synthesis's hand at the real
+pose: what a synthesis that knew the arm's true pose would give)."""
+PARTS = ("robot", "objects", "robot_shape", "robot_pose")
 
 
 def table_plan(task: str, seed: int, setting: str = "demogen") -> core.Plan:
@@ -183,6 +197,11 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
                 if b.point_labels is None:
                     raise ValueError(f"{rendered}: no per-point labels (re-render it: this script records them)")
                 syn_labels, clouds = next(labels), []
+                if rendered_part == "robot_pose":  # the synthetic cloud alone, its hand at the measured pose
+                    layout = syn.info.agent_pos_layout
+                    moved = carried_robot(a.point_cloud, syn_labels, a.agent_pos, b.agent_pos, layout)
+                    writer.append(dataclasses.replace(a, point_cloud=moved))
+                    continue
                 moved = b.point_cloud
                 if rendered_part == "robot_shape":
                     moved = carried_robot(
@@ -280,20 +299,18 @@ def part_cloud(
 def carried_robot(
     cloud: NDArray[np.float32],
     labels: NDArray[np.int32],
-    measured: NDArray[np.float32],
-    synthetic: NDArray[np.float32],
+    at: NDArray[np.float32],
+    to: NDArray[np.float32],
     layout: Layout,
 ) -> NDArray[np.float32]:
-    """``(T, N, D)`` ``cloud`` with its robot points (label 0) moved from the measured EE pose to the synthetic one.
+    """``(T, N, D)`` ``cloud`` with its robot points (label 0) moved rigidly from one EE pose to another.
 
-    Each frame's robot points take ``S_t · M_t^-1``, ``M_t`` / ``S_t`` the EE poses of the
-    ``measured`` / ``synthetic`` proprio (the first arm's, by the proprio ``layout``).
+    Each frame's robot points take ``B_t · A_t^-1``, ``A_t`` / ``B_t`` the EE poses of the proprio
+    ``at`` (where the hand is in ``cloud``) / ``to`` (the first arm's, by the proprio ``layout``).
     """
     part = layout.pose_parts[0]
     pose = np.r_[part.position.start : part.position.stop, part.quaternion.start : part.quaternion.stop]
-    change = pose_to_matrix(np.asarray(synthetic, float)[:, pose]) @ invert(
-        pose_to_matrix(np.asarray(measured, float)[:, pose])
-    )
+    change = pose_to_matrix(np.asarray(to, float)[:, pose]) @ invert(pose_to_matrix(np.asarray(at, float)[:, pose]))
     out = np.array(cloud, copy=True)
     xyz = np.einsum("tij,tnj->tni", change[:, :3, :3], out[..., :3].astype(float)) + change[:, None, :3, 3]
     robot = labels == 0
@@ -442,15 +459,18 @@ def section(records: list[dict[str, Any]], gaps: Sequence[dict[str, Any]] = ()) 
         "synthetic proprio, take of the cloud only the robot's points / only the objects' from the re-rendering, "
         "the other part from the synthesis (`--observation robot` / `objects`: the rendered cloud's slots of the "
         "other part refilled with the synthesis's points of it, farthest-point sampled; which point is which, by "
-        "the simulator's labels and the synthesis's own segmentation); the last, the rendered robot points moved "
+        "the simulator's labels and the synthesis's own segmentation); the next, the rendered robot points moved "
         "rigidly from each frame's measured EE pose to its synthetic one (`--observation robot_shape`: the rendered "
-        "hand's shape at the synthesis's pose).",
+        "hand's shape at the synthesis's pose); the last, the converse: the synthetic cloud with its robot points "
+        "carried from the synthetic EE pose to the measured one (`--observation robot_pose`: the synthesis's hand "
+        "at the real pose).",
         "",
         "| task | seed | budget (pairs) | synthetic observations | rendered observations | rendered cloud, "
         "synthetic proprio | synthetic cloud, rendered proprio | rendered EE position only | rendered EE "
         "orientation only | rendered robot points only | rendered object points only | rendered robot points "
-        "at the synthetic EE pose | 25 sources (table) | replays that succeed | re-render (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "at the synthetic EE pose | synthetic robot points at the measured EE pose | 25 sources (table) | "
+        "replays that succeed | re-render (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows: dict[tuple[str, int], dict[str, dict[str, Any]]] = {}
     for r in records:
@@ -470,6 +490,7 @@ def section(records: list[dict[str, Any]], gaps: Sequence[dict[str, Any]] = ()) 
             f"{successes(cells, 'rendered')} | {successes(cells, 'cloud')} | {successes(cells, 'proprio')} | "
             f"{successes(cells, 'position')} | {successes(cells, 'orientation')} | "
             f"{successes(cells, 'robot')} | {successes(cells, 'objects')} | {successes(cells, 'robot_shape')} | "
+            f"{successes(cells, 'robot_pose')} | "
             f"{real_text} | {ds['replay_successes']}/{ds['episodes']} | {ds['seconds']:.0f} |"
         )
     if gaps:

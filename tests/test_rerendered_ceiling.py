@@ -86,7 +86,9 @@ def test_the_section_puts_the_mixes_of_a_task_and_seed_on_one_row(monkeypatch):
         [record("rendered", 19), record("proprio", 14)], [gap | {"ee_position_mm": [4.4, 13.1]}]
     )
     row = next(line for line in text.splitlines() if line.startswith("| PickCube | 0"))
-    assert row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | … | 19/20 | 300/300 | 173 |"
+    assert (
+        row == "| PickCube | 0 | 30,000 | 13/20 | 19/20 | … | 14/20 | … | … | … | … | … | … | 19/20 | 300/300 | 173 |"
+    )
     assert "| PickCube | 340 | 5.5 / 10.8 | 4.0 / 4.7 | 4.4 / 13.1 |" in text and "Commit(s): abc, def;" in text
 
 
@@ -147,13 +149,22 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
     # The rendered robot at the synthetic EE pose: the robot slots carried by S_t M_t^-1, the rest as `robot`.
     rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "ren.zarr", tmp_path / "shape.zarr", "robot_shape")
     shape, robot = (load_dataset(tmp_path / f"{n}.zarr").episode(1) for n in ("shape", "robot"))
-    real, syn = ren.episode(1), gen.episode(1)
+    real, syn, layout = ren.episode(1), gen.episode(1), gen.info.agent_pos_layout
     carried = rerendered_ceiling.carried_robot(
-        real.point_cloud, real.point_labels, real.agent_pos, syn.agent_pos, gen.info.agent_pos_layout
+        real.point_cloud, real.point_labels, real.agent_pos, syn.agent_pos, layout
     )
     body = real.point_labels == 0
     assert np.allclose(shape.point_cloud[body], carried[body], atol=1e-6)
     assert np.array_equal(shape.point_cloud[~body], robot.point_cloud[~body])
+    # The converse: the synthetic cloud, its robot points carried to the measured EE pose, its objects as they were.
+    rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "ren.zarr", tmp_path / "pose.zarr", "robot_pose")
+    pose = load_dataset(tmp_path / "pose.zarr").episode(1)
+    hand = labels[1] == 0
+    to_real = rerendered_ceiling.carried_robot(syn.point_cloud, labels[1], syn.agent_pos, real.agent_pos, layout)
+    assert np.allclose(pose.point_cloud[hand], to_real[hand], atol=1e-6)
+    assert np.array_equal(pose.point_cloud[~hand], syn.point_cloud[~hand]) and np.array_equal(
+        pose.agent_pos, syn.agent_pos
+    )
     # The gap figures: the rendered hand carried to the synthetic pose lies nearer the synthetic points than as
     # rendered (the pose's share is removed), and the EE distance is the proprio's.
     gap = rerendered_ceiling.robot_gap(tmp_path / "gen.zarr", tmp_path / "ren.zarr", demo_every=1, frame_every=1)
