@@ -247,7 +247,9 @@ def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
     run_args = ds.attrs.get(keys.ATTR_GENERATION)
     if not run_args:
         raise ValueError(f"{generated}: no {keys.ATTR_GENERATION!r} attribute: not a generated dataset")
-    setup = setup_generation(GenerateArgs(**run_args))
+    # The identity may hold more than the arguments (an arm model's file digest): take the arguments.
+    fields = {f.name for f in dataclasses.fields(GenerateArgs)}
+    setup = setup_generation(GenerateArgs(**{k: v for k, v in run_args.items() if k in fields}))
     if setup.bimanual is not None or setup.config.visibility != "none":
         raise ValueError(f"{generated}: part labels need the plain one-arm synthesis (every point kept)")
     parsed = {p.source.index: p for p in setup.parsed}

@@ -170,6 +170,15 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
     gap = rerendered_ceiling.robot_gap(tmp_path / "gen.zarr", tmp_path / "ren.zarr", demo_every=1, frame_every=1)
     assert gap["frames"] == sum(gen.episode(i).length for i in range(2))
     assert gap["carried_mm"][0] < gap["rendered_mm"][0] and gap["ee_position_mm"][0] > 0
+    # A run identity with more than the run's arguments (an arm model's file digest) still names the run.
+    attrs = {k: gen.attrs[k] for k in DemoWriter.DERIVED_ATTRS if k in gen.attrs}
+    attrs[keys.ATTR_GENERATION] = {**gen.attrs[keys.ATTR_GENERATION], "arm_model_sha256": None}
+    writer = DemoWriter.create(tmp_path / "digest.zarr", DatasetInfo(**gen.info.__dict__), attrs=attrs)
+    for i in range(2):
+        writer.append(gen.episode(i))
+    writer.close()
+    again = rerendered_ceiling.synthesis_labels(tmp_path / "digest.zarr")
+    assert all(np.array_equal(x, y) for x, y in zip(again, labels, strict=True))
     # A dataset whose demos the run it names does not give back is refused, naming it and the episode.
     writer = DemoWriter.create_like(tmp_path / "edited.zarr", gen)
     writer.append(dataclasses.replace(gen.episode(0), action=gen.episode(0).action + 0.01))
