@@ -48,7 +48,7 @@ import dataclasses
 import json
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +63,7 @@ from simtable import core  # noqa: E402
 
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.dataset import DemoWriter, Episode, load_dataset  # noqa: E402
 from demogen_gym.layout import Layout  # noqa: E402
 from demogen_gym.pointcloud import farthest_point_sample  # noqa: E402
 from demogen_gym.pose import invert, pose_to_matrix  # noqa: E402
@@ -185,28 +185,28 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
     syn, ren = load_dataset(synthetic), load_dataset(rendered)
     if syn.num_episodes != ren.num_episodes:
         raise ValueError(f"{rendered}: {ren.num_episodes} episodes, {synthetic} has {syn.num_episodes}")
-    labels = synthesis_labels(synthetic) if rendered_part in PARTS else None
-    missing = 0
+    # A part mix reads each synthetic demo once, with its labels (the regeneration loads it anyway).
+    episodes = (
+        synthesis_labels(synthetic)
+        if rendered_part in PARTS
+        else ((syn.episode(i), None) for i in range(syn.num_episodes))
+    )
+    layout, missing = syn.info.agent_pos_layout, 0
     writer = DemoWriter.create_like(out, syn)
     try:
-        for i in range(syn.num_episodes):
-            a, b = syn.episode(i), ren.episode(i)
+        for i, (a, syn_labels) in enumerate(episodes):
+            b = ren.episode(i)
             if not np.array_equal(a.action, b.action):
                 raise ValueError(f"{rendered}: episode {i}'s actions are not those of {synthetic}")
-            if labels is not None:
+            if rendered_part == "robot_pose":  # the synthetic cloud alone, its hand at the measured pose
+                moved = carried_robot(a.point_cloud, syn_labels, a.agent_pos, b.agent_pos, layout)
+                writer.append(dataclasses.replace(a, point_cloud=moved))
+            elif syn_labels is not None:
                 if b.point_labels is None:
                     raise ValueError(f"{rendered}: no per-point labels (re-render it: this script records them)")
-                syn_labels, clouds = next(labels), []
-                if rendered_part == "robot_pose":  # the synthetic cloud alone, its hand at the measured pose
-                    layout = syn.info.agent_pos_layout
-                    moved = carried_robot(a.point_cloud, syn_labels, a.agent_pos, b.agent_pos, layout)
-                    writer.append(dataclasses.replace(a, point_cloud=moved))
-                    continue
-                moved = b.point_cloud
+                clouds, moved = [], b.point_cloud
                 if rendered_part == "robot_shape":
-                    moved = carried_robot(
-                        b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, syn.info.agent_pos_layout
-                    )
+                    moved = carried_robot(b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, layout)
                 keep = "objects" if rendered_part == "objects" else "robot"
                 for t in range(a.length):
                     frame, gone = part_cloud(moved[t], b.point_labels[t], a.point_cloud[t], syn_labels[t], keep)
@@ -219,7 +219,7 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
                 writer.append(dataclasses.replace(a, agent_pos=b.agent_pos))
             else:
                 agent = np.array(a.agent_pos)
-                for part in syn.info.agent_pos_layout.pose_parts:
+                for part in layout.pose_parts:
                     cols = part.position if rendered_part == "position" else part.quaternion
                     agent[:, cols] = b.agent_pos[:, cols]
                 writer.append(dataclasses.replace(a, agent_pos=agent))
@@ -228,14 +228,18 @@ def mix(synthetic: Path, rendered: Path, out: Path, rendered_part: str) -> int:
     return missing
 
 
-def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
-    """Per demo of ``generated``, the ``(T, N)`` part of every synthetic point: 0 the robot, ``k`` object ``k``.
+def synthesis_labels(
+    generated: Path, episodes: Iterable[int] | None = None
+) -> Iterator[tuple[Episode, NDArray[np.int32]]]:
+    """Per demo of ``generated`` (or of its ``episodes``), the demo and the ``(T, N)`` part of every point.
+
+    The part is 0 for the robot, ``k`` for object ``k``.
 
     The synthesis moves each point of a source frame with its segment (:mod:`~demogen_gym.generation.
     observation_synthesis`), but a dataset stores neither the segments nor the source frame of each
     output frame. So each demo is generated again from the run its dataset names (its ``generation``
     attribute: the same source, config and target) and its labels are the source analysis's segment
-    of each point at that frame's source frame.
+    of each point at that frame's source frame. Only the demos asked for are generated again.
 
     Raises:
         ValueError: a regenerated demo is not the stored one (another source, config or code).
@@ -255,7 +259,7 @@ def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
     parsed = {p.source.index: p for p in setup.parsed}
     target_key = keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
     source_key = keys.META_SOURCE_INDEX.split("/", 1)[1]
-    for i in range(ds.num_episodes):
+    for i in range(ds.num_episodes) if episodes is None else episodes:
         ep = ds.episode(i)
         # The planner seed of the demo's own target (its episode seed is its index in the generation run).
         one = dataclasses.replace(setup.config, seed=target_seed(setup.config.seed, ep.seed), adr=None)
@@ -264,7 +268,7 @@ def synthesis_labels(generated: Path) -> Iterator[NDArray[np.int32]]:
         same = demo.actions.shape == ep.action.shape and np.allclose(demo.actions, ep.action, atol=1e-5)
         if not same or not np.allclose(demo.point_clouds, ep.point_cloud, atol=1e-4):
             raise ValueError(f"{generated}: episode {i} generated again is not the stored demo")
-        yield p.analysis.group[demo.source_frame].astype(np.int32)
+        yield ep, p.analysis.group[demo.source_frame].astype(np.int32)
 
 
 def part_cloud(
@@ -310,8 +314,7 @@ def carried_robot(
     Each frame's robot points take ``B_t · A_t^-1``, ``A_t`` / ``B_t`` the EE poses of the proprio
     ``at`` (where the hand is in ``cloud``) / ``to`` (the first arm's, by the proprio ``layout``).
     """
-    part = layout.pose_parts[0]
-    pose = np.r_[part.position.start : part.position.stop, part.quaternion.start : part.quaternion.stop]
+    pose = layout.pose_parts[0].slice  # position then quaternion, as pose_to_matrix reads them
     change = pose_to_matrix(np.asarray(to, float)[:, pose]) @ invert(pose_to_matrix(np.asarray(at, float)[:, pose]))
     out = np.array(cloud, copy=True)
     xyz = np.einsum("tij,tnj->tni", change[:, :3, :3], out[..., :3].astype(float)) + change[:, None, :3, 3]
@@ -331,13 +334,12 @@ def robot_gap(generated: Path, rendered: Path, demo_every: int = 15, frame_every
     from scipy.spatial import cKDTree
 
     syn, ren = load_dataset(generated), load_dataset(rendered)
-    rows = []
-    for i, labels in enumerate(synthesis_labels(generated)):
-        if i % demo_every:
-            continue
-        a, b = syn.episode(i), ren.episode(i)
-        carried = carried_robot(b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, syn.info.agent_pos_layout)
-        pos = syn.info.agent_pos_layout.pose_parts[0].position
+    layout, rows = syn.info.agent_pos_layout, []
+    pos = layout.pose_parts[0].position
+    sampled = range(0, syn.num_episodes, demo_every)
+    for i, (a, labels) in zip(sampled, synthesis_labels(generated, sampled), strict=True):
+        b = ren.episode(i)
+        carried = carried_robot(b.point_cloud, b.point_labels, b.agent_pos, a.agent_pos, layout)
         for t in range(0, a.length, frame_every):
             tree, robot = cKDTree(a.point_cloud[t][labels[t] == 0, :3]), b.point_labels[t] == 0
             rows.append(
@@ -362,6 +364,11 @@ def cell_name(seed: int, observation: str) -> str:
     return f"seed{seed}" if observation == "rendered" else f"seed{seed}_{observation}"
 
 
+def rendered_path(task_name: str, generated: Path) -> Path:
+    """Where the re-rendering of the generated dataset ``generated`` of task ``task_name`` is kept."""
+    return DATA / task_name / f"{generated.stem}.rendered.zarr"
+
+
 def gap_cell(task: str) -> dict[str, Any]:
     """:func:`robot_gap` of ``task``'s table DemoGen data and their re-rendering (computed or read)."""
     plan = table_plan(task, 0)
@@ -371,7 +378,7 @@ def gap_cell(task: str) -> dict[str, Any]:
         return json.loads(target.read_text())
     data = core.cached_data(plan, core.DATA_DIR, plan.tasks[0])
     generated = Path(data["generated_ok"]["path"]) if "generated_ok" in data else None
-    rendered = None if generated is None else DATA / name / f"{generated.stem}.rendered.zarr"
+    rendered = None if generated is None else rendered_path(name, generated)
     if rendered is None or not rendered.with_suffix(".json").is_file():
         raise SystemExit(f"rerendered_ceiling.py: error: {name}'s DemoGen data are not re-rendered yet (run a cell)")
     record = {"task": plan.tasks[0], "commit": commit(), "generated": str(generated), **robot_gap(generated, rendered)}
@@ -398,7 +405,7 @@ def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
     if table_cell is None:
         raise SystemExit(f"rerendered_ceiling.py: error: the table's DemoGen cell of {name}, seed {seed}, is not done")
     generated = Path(data["generated_ok"]["path"])
-    dataset = DATA / name / f"{generated.stem}.rendered.zarr"
+    dataset = rendered_path(name, generated)
     stats_path = dataset.with_suffix(".json")
     if stats_path.is_file():
         stats = json.loads(stats_path.read_text())

@@ -123,8 +123,15 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
     collect(ENV, episodes=1, seed=0, out=tmp_path / "src.zarr", progress=False)
     run_generation(GenerateArgs(str(tmp_path / "src.zarr"), 2, seed=0), tmp_path / "gen.zarr", progress=False)
     gen = load_dataset(tmp_path / "gen.zarr")
-    labels = list(rerendered_ceiling.synthesis_labels(tmp_path / "gen.zarr"))
-    assert len(labels) == 2
+    labelled = list(rerendered_ceiling.synthesis_labels(tmp_path / "gen.zarr"))
+    labels = [frames for _, frames in labelled]
+    assert len(labels) == 2 and all(
+        np.array_equal(ep.action, gen.episode(i).action) for i, (ep, _) in enumerate(labelled)
+    )
+    # Only the demos asked for: the same labels.
+    assert [
+        np.array_equal(f, labels[1]) for _, f in rerendered_ceiling.synthesis_labels(tmp_path / "gen.zarr", [1])
+    ] == [True]
     for i, frames in enumerate(labels):
         ep = gen.episode(i)
         assert frames.shape == ep.point_cloud.shape[:2] and set(np.unique(frames)) == {0, 1}
@@ -135,6 +142,9 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
         assert np.abs(ep.point_cloud[0][frames[0] == 0] - target).max(axis=1).min() > 0.02
     rerendered_ceiling.rerender(tmp_path / "gen.zarr", tmp_path / "ren.zarr")
     ren = load_dataset(tmp_path / "ren.zarr")
+    # A part mix needs the rendered side's labels: a dataset without them is refused, naming it.
+    with pytest.raises(ValueError, match=r"gen\.zarr: no per-point labels"):
+        rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "gen.zarr", tmp_path / "bad.zarr", "robot")
     for part in ("robot", "objects"):
         missing = rerendered_ceiling.mix(tmp_path / "gen.zarr", tmp_path / "ren.zarr", tmp_path / f"{part}.zarr", part)
         mixed, real, syn = (d.episode(1) for d in (load_dataset(tmp_path / f"{part}.zarr"), ren, gen))
@@ -178,7 +188,7 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
         writer.append(gen.episode(i))
     writer.close()
     again = rerendered_ceiling.synthesis_labels(tmp_path / "digest.zarr")
-    assert all(np.array_equal(x, y) for x, y in zip(again, labels, strict=True))
+    assert all(np.array_equal(x, y) for (_, x), y in zip(again, labels, strict=True))
     # A dataset whose demos the run it names does not give back is refused, naming it and the episode.
     writer = DemoWriter.create_like(tmp_path / "edited.zarr", gen)
     writer.append(dataclasses.replace(gen.episode(0), action=gen.episode(0).action + 0.01))
