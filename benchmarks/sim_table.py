@@ -15,6 +15,8 @@ seven datasets, every one for the same budget of obs-action pairs and over 3 tra
 * ``demogen_arm``: the same demos with the EE pose an identified arm model predicts
   (:mod:`demogen_gym.generation.arm_identification`, fitted per task to 10 open-loop calibration
   executions of the source adapted to configurations of seed 1000), the robot's points following it;
+* ``demogen_simarm``: the same demos with the EE pose of the robot's own simulated arm executing
+  their targets without the scene (:mod:`demogen_gym.arm_simulation`), the robot's points following it;
 * ``sources10`` / ``sources25``: 10 / 25 expert demos collected from reset seed 1 on.
 
 Each policy is evaluated on the fixed, seeded configuration set of :mod:`demogen_gym.evaluation`.

@@ -136,13 +136,14 @@ def fake_record(plan, cell, rate, generation_s=None):
 def test_plan_has_every_task_and_setting_and_generated_demos_per_object_count(no_camera):
     args = sim_table.build_parser().parse_args(["--quick"])
     plan = sim_table.plan_from_args(args)
-    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 7 * 3
+    assert len(plan.tasks) == 11 and len(plan.cells()) == 11 * 8 * 3
     assert plan.settings == (
         "source1",
         "demogen",
         "demogen_camera",
         "demogen_response",
         "demogen_arm",
+        "demogen_simarm",
         "sources10",
         "sources25",
     )
@@ -158,6 +159,7 @@ def test_plan_has_every_task_and_setting_and_generated_demos_per_object_count(no
         "generated_camera_ok",
         "generated_response_ok",
         "generated_arm_ok",
+        "generated_simarm_ok",
         "sources_10",
         "sources_25",
     ]
@@ -491,7 +493,7 @@ def test_the_report_says_whether_the_cells_of_one_recipe_trained_on_one_build_of
 
 
 def test_report_from_fake_cell_files_with_missing_cells(tmp_path, no_camera):
-    settings = tuple(s for s in core.SETTINGS if s not in ("demogen_response", "demogen_arm"))
+    settings = tuple(s for s in core.SETTINGS if s not in ("demogen_response", "demogen_arm", "demogen_simarm"))
     plan = core.Plan("quick", (TASK, STACK, LIFT), settings, (0, 1, 2), "cpu", budgets=(30_000,))
     rates = {
         (TASK, "source1"): (0.1, 0.2, 0.3),
@@ -550,7 +552,7 @@ def test_report_only_writes_the_section_and_the_budget_plot_from_the_cell_files(
     assert text.count(f"## {sim_table.SECTION}") == 1 and "keep me" in text
     assert "Reproduce: `python benchmarks/sim_table.py --quick --results-dir" in text
     # The table's PickCube / StackCube DemoGen and 25-source cells at 30k come from the study's files.
-    assert "Mode `quick`: 12/231 cells done" in text  # 11 tasks x 7 settings x 3 seeds
+    assert "Mode `quick`: 12/264 cells done" in text  # 11 tasks x 8 settings x 3 seeds
     assert "### Budget study" in text and "36/120 cells" in text
     assert "| PickCube | DemoGen (1 source) | 45/35 | 70/60 | 100/100 | … |" in text
     assert (tmp_path / "study.png").stat().st_size > 10_000 and "![success against budget](study.png)" in text
@@ -578,11 +580,11 @@ def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsy
     argv += ["--runs-dir", str(tmp_path / "runs")]
     assert sim_table.main([*argv, "--env", "PickCube"]) == 0
     out = capsys.readouterr().out
-    assert "1 tasks x 7 settings x 3 seeds = 21 cells" in out
+    assert "1 tasks x 8 settings x 3 seeds = 24 cells" in out
     assert "30,000 (938 steps) obs-action pairs" in out
-    # Without the generation's visibility the camera-aware, response-orientation and identified-arm cells
-    # cannot be made.
-    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 9 unavailable" in out
+    # Without the generation's visibility the camera-aware, response-orientation, identified-arm and
+    # simulated-arm cells cannot be made.
+    assert "cells: 0 done, 0 same, 0 trained, 12 todo, 0 stale, 12 unavailable" in out
     assert "generated_ok (300 generated, plain, validated)" in out  # the quick plan makes 3x the paper's demos
     assert not any(tmp_path.iterdir())
 

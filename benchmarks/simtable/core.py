@@ -67,6 +67,7 @@ SETTINGS: tuple[str, ...] = (
     "demogen_camera",
     "demogen_response",
     "demogen_arm",
+    "demogen_simarm",
     "sources10",
     "sources25",
 )
@@ -76,6 +77,7 @@ LABELS = {
     "demogen_camera": "DemoGen camera-aware (1 source)",
     "demogen_response": "DemoGen response orientation (1 source)",
     "demogen_arm": "DemoGen identified arm (1 source)",
+    "demogen_simarm": "DemoGen simulated arm (1 source)",
     "sources10": "10 sources",
     "sources25": "25 sources",
 }
@@ -86,6 +88,7 @@ SETTING_DATA = {
     "demogen_camera": "generated_camera_ok",
     "demogen_response": "generated_response_ok",
     "demogen_arm": "generated_arm_ok",
+    "demogen_simarm": "generated_simarm_ok",
     "sources10": "sources_10",
     "sources25": "sources_25",
 }
@@ -95,7 +98,7 @@ SETTING_DATA = {
 # camera-aware and response-orientation data are left out: they hold the same demos as the plain DemoGen
 # data (their synthesis changes the observations, not the actions, so the same demos pass the open-loop
 # check), which keeps every cell's budget the same whether or not those variants exist yet.
-VARIANTS = ("demogen_camera", "demogen_response", "demogen_arm")
+VARIANTS = ("demogen_camera", "demogen_response", "demogen_arm", "demogen_simarm")
 EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s not in VARIANTS)
 # The generation config of each DemoGen dataset: GenerationConfig.visibility ("none": the paper's synthesis,
 # every transformed point kept; "camera": only what the camera would see from its viewpoint) and, where not
@@ -104,7 +107,8 @@ EPOCH_DATASETS: tuple[str, ...] = tuple(SETTING_DATA[s] for s in SETTINGS if s n
 # ARM_IDENTIFICATION: the EE pose predicted by an arm model fitted to a calibration run (calibrate_arm: the
 # source adapted to `runs` configurations of `seed`, executed open-loop, with the source's residual added
 # back within its fitted reach; the model file is made per task beside the data and handed to the
-# generation as its arm_model).
+# generation as its arm_model); and arm_simulation: the EE pose of the robot's own arm executing the targets
+# without the scene (demogen_gym.arm_simulation), the source's residual added back.
 ARM_IDENTIFICATION = "arm_identification"
 SYNTHESIS: dict[str, dict[str, Any]] = {
     "generated_ok": {"visibility": "none"},
@@ -114,6 +118,7 @@ SYNTHESIS: dict[str, dict[str, Any]] = {
         "visibility": "none",
         ARM_IDENTIFICATION: {"runs": 10, "seed": CALIBRATION_SEED, "source_residual": True},
     },
+    "generated_simarm_ok": {"visibility": "none", "arm_simulation": True},
 }
 DATASETS: tuple[str, ...] = (
     "source_1",
@@ -121,6 +126,7 @@ DATASETS: tuple[str, ...] = (
     "generated_camera_ok",
     "generated_response_ok",
     "generated_arm_ok",
+    "generated_simarm_ok",
     "sources_10",
     "sources_25",
 )
@@ -132,6 +138,7 @@ PAPER: dict[str, tuple[int, int] | None] = {
     "demogen_camera": None,
     "demogen_response": None,
     "demogen_arm": None,
+    "demogen_simarm": None,
     "sources10": (70, 68),
     "sources25": (94, 91),
 }
@@ -144,7 +151,9 @@ STUDY_TASKS = ("DemoGen/PickCube-v0", "DemoGen/StackCube-v0")
 STUDY_BUDGETS = (15_000, 30_000, 60_000, 120_000)
 # The study measures budgets per dataset size; the response-orientation and identified-arm data are the plain
 # data (same demos).
-STUDY_SETTINGS: tuple[str, ...] = tuple(s for s in SETTINGS if s not in ("demogen_response", "demogen_arm"))
+STUDY_SETTINGS: tuple[str, ...] = tuple(
+    s for s in SETTINGS if s not in ("demogen_response", "demogen_arm", "demogen_simarm")
+)
 # The cpu preset keeps the paper's 500 warm-up steps; at a 30k-pair budget (938 steps of 32) that would be
 # half the run, so the quick plan warms up for 50 steps (~5 %, like 500 of the paper's 15.6k). And at 1.5 % of
 # the paper's budget lr 1e-4 leaves DP3 far from converged (PickCube on DemoGen data: final loss 0.0030 at
@@ -194,7 +203,7 @@ def generation_config(name: str) -> dict[str, Any]:
     config = SYNTHESIS[name]
     if visibility_supported():
         return dict(config)
-    if "ee_orientation" in config or ARM_IDENTIFICATION in config:
+    if "ee_orientation" in config or ARM_IDENTIFICATION in config or "arm_simulation" in config:
         raise SettingUnavailable(
             "response-orientation and identified-arm synthesis need the generation config's 'visibility'; this "
             "checkout's generation has none, so their cells are skipped"

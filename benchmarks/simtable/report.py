@@ -32,7 +32,13 @@ from simtable.core import (
 )
 
 MISSING = "…"
-GENERATED = {"demogen": "plain", "demogen_camera": "camera", "demogen_response": "response", "demogen_arm": "arm"}
+GENERATED = {
+    "demogen": "plain",
+    "demogen_camera": "camera",
+    "demogen_response": "response",
+    "demogen_arm": "arm",
+    "demogen_simarm": "simulated arm",
+}
 """The DemoGen settings, in the generation-cost column's order, with their names there."""
 
 Records = dict[Cell, dict[str, Any]]

@@ -43,6 +43,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,7 +52,17 @@ from scipy.spatial.transform import Rotation
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.safe_io import write_text_atomic
 
-__all__ = ["ArmModel", "arm_features", "fit_arm_model", "load_arm_model", "save_arm_model", "DEFAULT_TAPS"]
+__all__ = [
+    "ArmModel",
+    "ArmPredictor",
+    "DEFAULT_TAPS",
+    "apply_residual",
+    "arm_features",
+    "fit_arm_model",
+    "load_arm_model",
+    "pose_residual",
+    "save_arm_model",
+]
 
 DEFAULT_TAPS = 20
 """Targets the model looks back over (MetaWorld's response settles within ~15 steps)."""
@@ -89,6 +100,48 @@ def arm_features(
     pos = [positions[b] for b in back]
     turn = [(_rotations(quats[b]) * current.inv()).as_rotvec() for b in back[1:]]
     return np.concatenate([*pos, *turn, np.asarray(grip, float)[:, None]], axis=1)
+
+
+@runtime_checkable
+class ArmPredictor(Protocol):
+    """What observation synthesis asks of an arm model: where the arm is, given the poses it was sent.
+
+    Implemented by :class:`ArmModel` (identified from calibration runs) and by
+    :class:`~demogen_gym.arm_simulation.SimulatedArm` (the robot's own simulated model).
+    """
+
+    env_id: str
+    """The env the model is of ("" if unknown): generation refuses a source of another env."""
+
+    def predict(
+        self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Observed EE positions ``(T, 3)`` and orientations ``(T, 4)`` (w, x, y, z) of one target sequence.
+
+        ``grip`` ``(T,)`` is the gripper command, 1 closed and 0 open.
+        """
+        ...
+
+    def residual(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        grip: NDArray[np.float64],
+        observed_positions: NDArray[np.float64],
+        observed_quats: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
+        ...
+
+    def correct(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        residual: NDArray[np.float64],
+        distance: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Predicted poses plus the source's ``residual``, weighted by the distance ``(T,)`` from its targets."""
+        ...
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: equal only to itself
@@ -146,8 +199,7 @@ class ArmModel:
     ) -> NDArray[np.float64]:
         """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
         p, q = self.predict(positions, quats, grip)
-        turn = (_rotations(observed_quats) * _rotations(q).inv()).as_rotvec()
-        return np.concatenate([np.asarray(observed_positions, float) - p, turn], axis=1)
+        return pose_residual(p, q, observed_positions, observed_quats)
 
     def correct(
         self,
@@ -157,10 +209,32 @@ class ArmModel:
         distance: NDArray[np.float64],
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Predicted positions and orientations plus ``residual`` ``(T, 6)`` weighted by the reaches at ``distance``."""
-        w_p = reach_weight(distance, self.reach_position)[:, None]
-        w_r = reach_weight(distance, self.reach_rotation)[:, None]
-        turned = Rotation.from_rotvec(w_r * residual[:, 3:]) * _rotations(quats)
-        return positions + w_p * residual[:, :3], _wxyz(turned)
+        w_p = reach_weight(distance, self.reach_position)
+        w_r = reach_weight(distance, self.reach_rotation)
+        return apply_residual(positions, quats, residual, w_p, w_r)
+
+
+def pose_residual(
+    positions: NDArray[np.float64],
+    quats: NDArray[np.float64],
+    observed_positions: NDArray[np.float64],
+    observed_quats: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(T, 6)``: observed minus predicted poses, position (m) and world-frame rotation vector (rad)."""
+    turn = (_rotations(observed_quats) * _rotations(quats).inv()).as_rotvec()
+    return np.concatenate([np.asarray(observed_positions, float) - np.asarray(positions, float), turn], axis=1)
+
+
+def apply_residual(
+    positions: NDArray[np.float64],
+    quats: NDArray[np.float64],
+    residual: NDArray[np.float64],
+    position_weight: NDArray[np.float64],
+    rotation_weight: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Predicted poses plus a :func:`pose_residual` ``(T, 6)``, each frame's parts weighted ``(T,)``."""
+    turned = Rotation.from_rotvec(np.asarray(rotation_weight)[:, None] * residual[:, 3:]) * _rotations(quats)
+    return positions + np.asarray(position_weight)[:, None] * residual[:, :3], _wxyz(turned)
 
 
 def reach_weight(distance: NDArray[np.float64], reach: float) -> NDArray[np.float64]:

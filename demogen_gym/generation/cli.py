@@ -57,6 +57,7 @@ _CONFIG_KEYS = {
     "visibility",
     "ee_orientation",
     "arm_model",
+    "arm_simulation",
     "settle_steps",
     "skill_lead",
     "object_yaw",
@@ -275,6 +276,12 @@ def setup_generation(args: GenerateArgs) -> GenerationSetup:
             f"arm_model {config['arm_model']}: identified in {cfg.arm.env_id}, but the source {ds.path} is of "
             f"{ds.info.env_id} (identify the arm in the source's env)"
         )
+    if config.get("arm_simulation"):  # the robot's own arm, executed without the scene (demogen_gym.arm_simulation)
+        from demogen_gym.arm_simulation import SimulatedArm
+
+        arm = SimulatedArm(ds.info.env_id, dict(ds.info.env_kwargs))
+        arm.check_source(sources[0].agent_pos[0], f"source {ds.path}")
+        cfg = replace(cfg, arm=arm)
     if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
@@ -416,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
         "--config",
         default=None,
         help="TOML/JSON with parse_threshold, manual_segments, motion_length, obstacles, perturb_offset, tracking_lag, "
-        "visibility, ee_orientation, arm_model, settle_steps, skill_lead, object_yaw, adr",
+        "visibility, ee_orientation, arm_model, arm_simulation, settle_steps, skill_lead, object_yaw, adr",
     )
     parser.add_argument("--out", required=True, help="output .zarr (resumed if it exists from the same run)")
     parser.add_argument("--overwrite", action="store_true", help="start over even if --out exists")

@@ -77,6 +77,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
     "arm_model": (lambda v: v is None or (isinstance(v, str) and bool(v)), "the path of an arm model (.json) or null"),
+    "arm_simulation": (lambda v: isinstance(v, bool), "true or false (the robot's simulated arm predicts the EE pose)"),
     "settle_steps": (_non_negative_int, "a non-negative integer"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
     "object_yaw": (
@@ -143,6 +144,13 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         _validate_obstacles(cfg["obstacles"])
     if "adr" in cfg:
         adr_config_from_table(cfg["adr"])  # every [adr] key and value, named in its message
+    if cfg.get("arm_simulation") and cfg.get("arm_model") is not None:
+        raise ConfigError(f"arm_simulation = true and arm_model = {cfg['arm_model']!r} are two arm models; set one")
+    if cfg.get("arm_simulation") and cfg.get("ee_orientation", "source") != "source":
+        raise ConfigError(
+            f"arm_simulation = true and ee_orientation = {cfg['ee_orientation']!r} both set the synthetic EE "
+            "orientation; set one (the simulated arm predicts it)"
+        )
     if cfg.get("arm_model") is not None and cfg.get("ee_orientation", "source") != "source":
         # Both would set the synthetic EE orientation; one would be dropped without a word.
         raise ConfigError(

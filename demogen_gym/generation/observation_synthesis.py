@@ -90,7 +90,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.generation.action_adaptation import arm_columns
-from demogen_gym.generation.arm_identification import ArmModel
+from demogen_gym.generation.arm_identification import ArmPredictor
 from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
@@ -153,13 +153,13 @@ class SourceAnalysis:
             orientation.
         orientation_lag: steps the observed orientation trails the targets' (its own delay:
             an arm may turn faster than it travels).
-        arm: an identified arm (:mod:`~.arm_identification`): when set, the synthetic EE
+        arm: an arm model (:class:`~.arm_identification.ArmPredictor`): when set, the synthetic EE
             pose is its prediction from the new targets, and the robot's points move from
             the source's observed hand to it; the lag model and the orientation mode then
             only time the skills.
         arm_residual: ``(T, 6)`` the source's observed pose minus the arm's prediction of it
             (position, world-frame rotation vector), which synthesis adds back near the
-            source's configuration (:meth:`~.arm_identification.ArmModel.correct`).
+            source's configuration (:meth:`~.arm_identification.ArmPredictor.correct`).
     """
 
     stage: NDArray[np.int8]
@@ -173,7 +173,7 @@ class SourceAnalysis:
     source_response: NDArray[np.float64] | None = None
     orientation_offset: NDArray[np.float64] | None = None
     orientation_lag: int = 0
-    arm: ArmModel | None = None
+    arm: ArmPredictor | None = None
     arm_residual: NDArray[np.float64] | None = None
 
     @property
@@ -271,7 +271,7 @@ def analyse_source(
     segments: Sequence[Segment],
     lag: int | None = None,
     ee_orientation: str = "source",
-    arm: ArmModel | None = None,
+    arm: ArmPredictor | None = None,
 ) -> SourceAnalysis:
     """Stages, point membership, freeze frames and tracking lag of a parsed source demo.
 

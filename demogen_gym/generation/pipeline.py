@@ -33,7 +33,7 @@ from demogen_gym.generation.action_adaptation import (
     object_transforms,
 )
 from demogen_gym.generation.adr import AdrConfig, disturb_demo
-from demogen_gym.generation.arm_identification import ArmModel
+from demogen_gym.generation.arm_identification import ArmPredictor
 from demogen_gym.generation.motion_planning import Obstacles, source_body_points
 from demogen_gym.generation.observation_synthesis import (
     EE_ORIENTATIONS,
@@ -97,10 +97,12 @@ class GenerationConfig:
             (:mod:`~.observation_synthesis`).
         adr: disturbance resistance (:mod:`~.adr`): every demo of :func:`generate_batch` is
             disturbed this way; None generates plain demos.
-        arm: an identified arm (:mod:`~.arm_identification`, fitted by
-            ``scripts/identify_arm.py``): the synthetic EE pose is its prediction from the
-            new targets instead of the source-fitted response, and the robot's points follow
-            it; None (the default) needs no calibration run.
+        arm: an arm model (:class:`~.arm_identification.ArmPredictor`): an identified arm
+            (:mod:`~.arm_identification`, fitted by ``scripts/identify_arm.py``) or the
+            robot's simulated arm (:class:`~demogen_gym.arm_simulation.SimulatedArm`): the
+            synthetic EE pose is its prediction from the new targets instead of the
+            source-fitted response, and the robot's points follow it; None (the default)
+            needs neither a calibration run nor a model of the robot.
     """
 
     parse_threshold: float | tuple[float, ...] = 0.05
@@ -116,7 +118,7 @@ class GenerationConfig:
     skill_lead: int | None = None
     adr: AdrConfig | None = None
     ee_orientation: str = "source"
-    arm: ArmModel | None = None
+    arm: ArmPredictor | None = None
 
     def __post_init__(self) -> None:
         if self.ee_orientation not in EE_ORIENTATIONS:
