@@ -8,7 +8,9 @@ the paper's formula (an arm exactly at its targets, ``tracking_lag=0``), the con
 default); and the EE orientation against the measured one for the source's replayed
 orientation (every model above) and the response orientation (``ee_orientation="response"``);
 and the identified arm (:mod:`demogen_gym.generation.arm_identification`), fitted to 10
-calibration executions at configurations of another seed, for both.
+calibration executions at configurations of another seed, for both; and the simulated arm
+(:mod:`demogen_gym.arm_simulation`: the env's own arm executing the targets without the scene,
+the source's residual added back).
 Only the proprio differs between the models; actions and replays are shared.
 
 Usage: python benchmarks/tracking_models.py [--env ID ...] [--n 10]
@@ -31,6 +33,7 @@ import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
+from demogen_gym.arm_simulation import SimulatedArm  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
@@ -46,6 +49,7 @@ SECTION = "Synthetic EE against the real one"
 CALIBRATION_RUNS = 10
 """Open-loop executions the identified arm is fitted on (configurations of its own seed)."""
 IDENTIFIED = f"identified arm ({CALIBRATION_RUNS} calibration runs)"
+SIMULATED = "simulated arm (the env's arm without the scene)"
 ORACLE_TAPS = 20
 """Targets of the oracle's linear model (the response's delay and poles fit well within)."""
 
@@ -97,6 +101,7 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
             source, dataclasses.replace(cfg, ee_orientation="response")
         ),
         IDENTIFIED: parse_source(source, dataclasses.replace(cfg, arm=arm)),
+        SIMULATED: parse_source(source, dataclasses.replace(cfg, arm=SimulatedArm(env_id, dict(ds.info.env_kwargs)))),
     }
     env = gym.make(env_id, workspace="generation", terminate_on_success=False).unwrapped
     errors: dict[str, list[np.ndarray]] = {name: [] for name in models}
@@ -133,6 +138,10 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
     a = np.asarray(source.actions, float)
     predicted, _ = arm.predict(a[:, :3], a[:, 3:7], (a[:, 7] > 0).astype(float))
     fits[IDENTIFIED] = float(np.linalg.norm(source.agent_pos[:, :3] - predicted, axis=1).mean())
+    simulated = models[SIMULATED].analysis.arm
+    predicted, _ = simulated.predict(a[:, :3], a[:, 3:7], (a[:, 7] > 0).astype(float))
+    fits[SIMULATED] = float(np.linalg.norm(source.agent_pos[:, :3] - predicted, axis=1).mean())
+    simulated.close()
     if n >= 2:
         result[f"oracle: linear in {ORACLE_TAPS} targets, fitted on replays"] = oracle_errors(targets, reals)
     return result, fits, {name: np.concatenate(t) for name, t in turns.items()}
@@ -169,9 +178,12 @@ def main() -> None:
             "orientation turned by the change (the first three rows, the paper's) or the response orientation "
             "(`ee_orientation=\"response\"`: the targets' orientation with the source's mean offset); the "
             f"identified-arm row: both from the arm model fitted to {CALIBRATION_RUNS} open-loop calibration "
-            "executions of the source at configurations of another seed (`scripts/identify_arm.py`). "
+            "executions of the source at configurations of another seed (`scripts/identify_arm.py`); the "
+            "simulated-arm row: both from the env's own arm executing the targets with the objects out of "
+            "contact, the source's residual added back (`arm_simulation = true`). "
             "Source residual (mm): the model's response to the source's own targets against the source's "
-            "observed EE, mean offset removed (the identified arm: its prediction of the source). The oracle "
+            "observed EE, mean offset removed (the identified and simulated arms: their prediction of the source, "
+            "before the residual is added back). The oracle "
             "row: each EE coordinate least-squares linear in the "
             f"last {ORACLE_TAPS} targets (all three coordinates), fitted on half of these replays and measured "
             "on the other half, both ways round (the script's docstring).",

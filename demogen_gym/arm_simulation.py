@@ -23,8 +23,9 @@ skill segments that hold those contacts move with their object. A zero change th
 the source's pose back, and away from contacts the model stands alone (the residual is zero
 there: PickCube's, ~1 mm while the cube is held).
 
-No scene is simulated and nothing is rendered: MetaWorld, 81 steps, ~45 ms a demo (about
-0.5 ms a generated pair, against 0.15 ms for the whole synthesis in the paper).
+No scene is simulated and nothing is rendered, but every demo is one execution: PickCube's
+300 demos of 81 steps take 23 s to generate with it against 2 s without (~0.9 ms a pair,
+against the paper's 0.15 ms for the whole synthesis).
 
 Usage: the generation config's ``arm_simulation = true`` (``scripts/generate.py --config``).
 """

@@ -49,7 +49,12 @@ hand to the predicted one. Against replays it is nearer on MetaWorld (PickCube 4
 0.4 / 0.02), which its IK already tracks to within a millimetre. DP3 on the same demos did
 not gain from the nearer EE (the table's ``demogen_arm`` column: PickCube, StackCube and
 Assembly within a few episodes of the paper's synthesis), so it is an option, not the
-default, and it costs a calibration run.
+default, and it costs a calibration run. A **simulated arm**
+(:class:`~demogen_gym.arm_simulation.SimulatedArm`, config ``arm_simulation = true``) takes
+the same place with the robot's own model: the targets executed by the arm alone, the
+objects out of contact and nothing rendered, the source's residual (its contacts) added back
+whole. Both are :class:`~.arm_identification.ArmPredictor` s; this module only asks them
+where the arm is.
 
 Point clouds are segment-and-transform, using the first frame's labels only (what a real
 robot has). At each source frame every object is

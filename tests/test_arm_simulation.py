@@ -1,0 +1,134 @@
+"""The simulated arm against the simulator's own execution of the same targets.
+
+Ground truth is the task env itself: the targets executed open-loop from the reset, with the
+objects where the generated demo puts them, and the EE pose read before every step (what the
+env's proprio and a re-rendering would hold). The simulated arm must be that pose without
+the scene, and a demo generated with it must carry it.
+"""
+
+import pickle
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import demogen_gym  # noqa: F401  (registers the ids)
+from demogen_gym import keys
+from demogen_gym.arm_simulation import SimulatedArm
+from demogen_gym.collect import collect
+from demogen_gym.exceptions import ConfigError
+from demogen_gym.generation.cli import GenerateArgs, setup_generation
+from demogen_gym.generation.config_schema import validate_config
+from demogen_gym.generation.pipeline import generate_one, target_seed
+from demogen_gym.generation.target_configurations import random_targets
+from demogen_gym.pose import quat_angle
+
+ENV_ID = "DemoGen/PickCube-v0"
+
+
+@pytest.fixture(scope="module")
+def source_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("simarm") / "source.zarr"
+    collect(ENV_ID, episodes=1, seed=0, out=path, progress=False)
+    return path
+
+
+def executed(actions, object_poses=None, seed=0):
+    """EE poses ``(T, 7)`` before each action of ``actions`` executed in the full env (the truth)."""
+    env = gym.make(ENV_ID, workspace="generation", terminate_on_success=False).unwrapped
+    env.render_observations = False
+    options = None if object_poses is None else {keys.OPT_OBJECT_POSES: object_poses, keys.OPT_CHECK_RANGE: False}
+    try:
+        env.reset(seed=seed, options=options)
+        poses = []
+        for a in actions:
+            poses.append(env.ee_pose())
+            env.step(a)
+    finally:
+        env.close()
+    return np.asarray(poses)
+
+
+def free_motion(n=50):
+    """Targets from the rest pose 12 cm across and 8 cm up in 20 steps, then held: fast enough to lag."""
+    env = gym.make(ENV_ID).unwrapped
+    env.reset(seed=0)
+    start = env.ee_pose()
+    env.close()
+    s = np.clip(np.arange(n) / 20, 0, 1)[:, None]
+    pos = start[:3] + s * np.array([0.12, 0.0, 0.08])
+    quat = np.tile(start[3:7], (n, 1))
+    return np.concatenate([pos, quat, -np.ones((n, 1))], axis=1).astype(np.float32)
+
+
+def test_the_simulated_arm_is_the_envs_arm_away_from_the_objects():
+    actions = free_motion()
+    arm = SimulatedArm(ENV_ID)
+    pos, quat = arm.predict(actions[:, :3], actions[:, 3:7], np.zeros(len(actions)))
+    truth = executed(actions)
+    assert np.abs(pos - truth[:, :3]).max() < 1e-9
+    assert np.degrees(quat_angle(quat, truth[:, 3:7])).max() < 1e-4  # arccos rounding near 1
+    # The arm really trails its targets here: predicting the targets themselves would be centimetres off.
+    assert np.linalg.norm(actions[:, :3] - truth[:, :3], axis=1).max() > 0.01
+    # A copy shipped elsewhere (pickled: a Ray worker) makes its own env and predicts the same.
+    copy = pickle.loads(pickle.dumps(arm))
+    assert copy._env is None
+    np.testing.assert_array_equal(copy.predict(actions[:, :3], actions[:, 3:7], np.zeros(len(actions)))[0], pos)
+    arm.close()
+    copy.close()
+
+
+def test_generated_proprio_is_the_replayed_arms_pose_and_the_default_is_not(source_path):
+    runs = {
+        name: setup_generation(GenerateArgs(str(source_path), 3, config=config))
+        for name, config in (("default", {}), ("simulated", {"arm_simulation": True}))
+    }
+    parsed = {name: setup.parsed[0] for name, setup in runs.items()}
+    errors = {"default": [], "simulated": []}
+    angles = {"default": [], "simulated": []}
+    for i, target in enumerate(random_targets(runs["default"].workspace, 3, seed=0)):
+        demos = {}
+        for name, setup in runs.items():
+            demos[name] = generate_one(parsed[name], target, replace(setup.config, seed=target_seed(0, i)))
+        np.testing.assert_array_equal(demos["default"].actions, demos["simulated"].actions)  # observations only
+        truth = executed(demos["default"].actions, {"cube": target[0].tolist()}, seed=i)
+        for name, demo in demos.items():
+            errors[name].append(np.linalg.norm(demo.agent_pos[:, :3] - truth[:, :3], axis=1))
+            angles[name].append(np.degrees(quat_angle(demo.agent_pos[:, 3:7], truth[:, 3:7])))
+    err = {k: np.concatenate(v) for k, v in errors.items()}
+    ang = {k: np.concatenate(v) for k, v in angles.items()}
+    # The grasp's contacts are the source's residual, added back: sub-millimetre where the default is millimetres.
+    assert err["simulated"].mean() < 0.5e-3 and np.percentile(err["simulated"], 90) < 1.5e-3
+    assert err["default"].mean() > 2e-3
+    assert ang["simulated"].mean() < 0.2 and ang["default"].mean() > 1.0
+
+
+def test_a_zero_change_gives_the_source_pose_back(source_path):
+    setup = setup_generation(GenerateArgs(str(source_path), 1, config={"arm_simulation": True}))
+    parsed = setup.parsed[0]
+    demo = generate_one(parsed, parsed.source.object_poses, setup.config)
+    seen = parsed.source.agent_pos[demo.source_frame]
+    assert np.linalg.norm(demo.agent_pos[:, :3] - seen[:, :3], axis=1).max() < 1e-3
+    assert np.degrees(quat_angle(demo.agent_pos[:, 3:7], seen[:, 3:7])).max() < 0.1
+
+
+def test_the_config_is_checked_and_bad_sources_are_refused(source_path, tmp_path):
+    validate_config({"arm_simulation": True})
+    validate_config({"arm_simulation": False, "arm_model": "arm.json"})
+    with pytest.raises(ConfigError, match="arm_simulation must be true or false"):
+        validate_config({"arm_simulation": "yes"})
+    with pytest.raises(ConfigError, match="arm_simulation = true and arm_model = 'arm.json' are two arm models"):
+        validate_config({"arm_simulation": True, "arm_model": "arm.json"})
+    with pytest.raises(ConfigError, match="ee_orientation = 'response' both set the synthetic EE orientation"):
+        validate_config({"arm_simulation": True, "ee_orientation": "response"})
+    # A source that does not start where the arm resets: the simulated arm would start elsewhere.
+    arm = SimulatedArm(ENV_ID)
+    start = executed(free_motion(1))[0]
+    arm.check_source(start, "source s.zarr")
+    with pytest.raises(ConfigError, match=r"arm_simulation: source s.zarr starts 5.0 mm from where the"):
+        arm.check_source(start + np.array([0.005, 0, 0, 0, 0, 0, 0]), "source s.zarr")
+    arm.close()
+    # An env whose action is not one arm's EE pose.
+    with pytest.raises(ConfigError, match="DemoGen/BimanualBasket-v0 has no single-arm EE-pose action"):
+        SimulatedArm("DemoGen/BimanualBasket-v0").predict(np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, 1)), [0])
