@@ -132,3 +132,21 @@ def test_the_config_is_checked_and_bad_sources_are_refused(source_path, tmp_path
     # An env whose action is not one arm's EE pose.
     with pytest.raises(ConfigError, match="DemoGen/BimanualBasket-v0 has no single-arm EE-pose action"):
         SimulatedArm("DemoGen/BimanualBasket-v0").predict(np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, 1)), [0])
+
+
+def test_generate_cli_writes_the_simulated_arms_proprio(source_path, tmp_path):
+    from demogen_gym.dataset import load_dataset
+    from demogen_gym.generation.cli import main
+
+    config = tmp_path / "simarm.toml"
+    config.write_text("arm_simulation = true\n")
+    out = tmp_path / "gen.zarr"
+    argv = ["--source", str(source_path), "--n", "2", "--config", str(config), "--out", str(out)]
+    assert main(argv) == 0
+    ds = load_dataset(out)
+    assert ds.num_episodes == 2 and ds.attrs["generation"]["config"] == {"arm_simulation": True}
+    ep = ds.episode(1)
+    target = np.asarray(ep.extras["target_object_poses"], float)[0]
+    truth = executed(ep.action, {"cube": target.tolist()}, seed=1)
+    assert np.linalg.norm(ep.agent_pos[:, :3] - truth[:, :3], axis=1).mean() < 0.5e-3
+    assert main(argv) == 0  # a rerun of the same run resumes (nothing left to do)

@@ -348,61 +348,68 @@ def run_generation(
         if uses_ray(workers, ray_address):
             raise GenerationError("bimanual generation runs in one process: use --workers 1")
         print(bimanual.describe())
-    for p in parsed:
-        print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
-        print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
-    targets = make_targets(args, workspace)
+    try:
+        for p in parsed:
+            print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
+            print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
+        targets = make_targets(args, workspace)
 
-    out = Path(out)
-    identity = args.identity()
-    if out.exists() and not overwrite:
-        writer = DemoWriter.open(out)
-        previous = load_dataset(out, repair=True).attrs.get(keys.ATTR_GENERATION)
-        if previous != identity:
-            writer.close()
-            raise DatasetError(
-                f"{out}: exists and was made by a different run ({previous}); use --overwrite or another --out"
+        out = Path(out)
+        identity = args.identity()
+        if out.exists() and not overwrite:
+            writer = DemoWriter.open(out)
+            previous = load_dataset(out, repair=True).attrs.get(keys.ATTR_GENERATION)
+            if previous != identity:
+                writer.close()
+                raise DatasetError(
+                    f"{out}: exists and was made by a different run ({previous}); use --overwrite or another --out"
+                )
+        else:
+            info = DatasetInfo(
+                env_id=ds.info.env_id,
+                env_kwargs=dict(ds.info.env_kwargs),
+                object_names=ds.info.object_names,
+                camera_intrinsics=ds.info.camera_intrinsics,
+                camera_extrinsics=ds.info.camera_extrinsics,
+                camera_resolution=ds.info.camera_resolution,
+                action_layout=ds.info.action_layout,
+                agent_pos_layout=ds.info.agent_pos_layout,
             )
-    else:
-        info = DatasetInfo(
-            env_id=ds.info.env_id,
-            env_kwargs=dict(ds.info.env_kwargs),
-            object_names=ds.info.object_names,
-            camera_intrinsics=ds.info.camera_intrinsics,
-            camera_extrinsics=ds.info.camera_extrinsics,
-            camera_resolution=ds.info.camera_resolution,
-            action_layout=ds.info.action_layout,
-            agent_pos_layout=ds.info.agent_pos_layout,
-        )
-        # Every attribute a rerun checks is set before the output appears (a kill at any
-        # moment must leave an output that the same command resumes).
-        attrs = {name: ds.attrs[name] for name in (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE) if name in ds.attrs}
-        # The generation range the targets were drawn from (widened by object_yaw): what
-        # validation holds the targets to when it resets the sim to them.
-        attrs[keys.ATTR_WORKSPACES] = {**ds.attrs.get(keys.ATTR_WORKSPACES, {}), "generation": workspace.to_list()}
-        if cfg.obstacles is not None and cfg.obstacles.boxes:  # validation replays with them in the sim
-            attrs[keys.ATTR_OBSTACLES] = [s.to_dict() for s in cfg.obstacles.boxes]
-        writer = DemoWriter.create(out, info, overwrite=True, attrs={**attrs, keys.ATTR_GENERATION: identity})
-    with writer:
-        done = writer.num_episodes
-        labels = {s.index: s.first_frame_labels for s in sources}
-        bar = tqdm(total=len(targets), initial=done, desc="generate", unit="demo", disable=not progress)
-        with BufferedCommits(writer, every=commit_every, seconds=commit_seconds) as commits:
-            if bimanual is not None:
-                _write_demos(bimanual.demos(targets, start=done), done, labels, commits, bar)
-            elif uses_ray(workers, ray_address):
-                chunks = [
-                    (lo, min(lo + BATCH_TARGETS, len(targets))) for lo in range(done, len(targets), BATCH_TARGETS)
-                ]
-                with actor_pool(_GenerationWorker, workers, ray_address, (parsed, targets, cfg)) as pool:
-                    # ActorPool.map yields in submission order: episode i is written i-th.
-                    results = pool.map(lambda actor, c: actor.run.remote(*c), chunks)
-                    _write_demos((d for chunk in results for d in chunk), done, labels, commits, bar)
-            else:
-                _write_demos(generate_batch(parsed, targets, cfg, start=done), done, labels, commits, bar)
-        bar.close()
-        written = writer.num_episodes - done
-    return written
+            # Every attribute a rerun checks is set before the output appears (a kill at any
+            # moment must leave an output that the same command resumes).
+            attrs = {
+                name: ds.attrs[name] for name in (keys.ATTR_WORKSPACES, keys.ATTR_PARSE_DISTANCE) if name in ds.attrs
+            }
+            # The generation range the targets were drawn from (widened by object_yaw): what
+            # validation holds the targets to when it resets the sim to them.
+            attrs[keys.ATTR_WORKSPACES] = {**ds.attrs.get(keys.ATTR_WORKSPACES, {}), "generation": workspace.to_list()}
+            if cfg.obstacles is not None and cfg.obstacles.boxes:  # validation replays with them in the sim
+                attrs[keys.ATTR_OBSTACLES] = [s.to_dict() for s in cfg.obstacles.boxes]
+            writer = DemoWriter.create(out, info, overwrite=True, attrs={**attrs, keys.ATTR_GENERATION: identity})
+        with writer:
+            done = writer.num_episodes
+            labels = {s.index: s.first_frame_labels for s in sources}
+            bar = tqdm(total=len(targets), initial=done, desc="generate", unit="demo", disable=not progress)
+            with BufferedCommits(writer, every=commit_every, seconds=commit_seconds) as commits:
+                if bimanual is not None:
+                    _write_demos(bimanual.demos(targets, start=done), done, labels, commits, bar)
+                elif uses_ray(workers, ray_address):
+                    chunks = [
+                        (lo, min(lo + BATCH_TARGETS, len(targets))) for lo in range(done, len(targets), BATCH_TARGETS)
+                    ]
+                    with actor_pool(_GenerationWorker, workers, ray_address, (parsed, targets, cfg)) as pool:
+                        # ActorPool.map yields in submission order: episode i is written i-th.
+                        results = pool.map(lambda actor, c: actor.run.remote(*c), chunks)
+                        _write_demos((d for chunk in results for d in chunk), done, labels, commits, bar)
+                else:
+                    _write_demos(generate_batch(parsed, targets, cfg, start=done), done, labels, commits, bar)
+            bar.close()
+            written = writer.num_episodes - done
+        return written
+    finally:
+        close_arm = getattr(cfg.arm, "close", None)  # a simulated arm holds an env
+        if close_arm is not None:
+            close_arm()
 
 
 def _write_demos(demos: Any, start: int, labels: dict[int, np.ndarray], commits: BufferedCommits, bar: tqdm) -> None:
