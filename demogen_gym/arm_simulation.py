@@ -18,7 +18,7 @@ by the same IK); in simulation it is the simulator's own arm, so here it measure
 exact arm model is worth, not how well a twin of a real arm would do. What the model cannot
 know (the source's contacts, the weight of a held object) comes from the source: its
 observed pose minus the model's prediction of its own targets is added back whole
-(:func:`~demogen_gym.generation.arm_identification.apply_residual`, reach infinite), as the
+(:class:`~demogen_gym.generation.arm_identification.ReachCorrection`, reach infinite), as the
 skill segments that hold those contacts move with their object. A zero change therefore gives
 the source's pose back, and away from contacts the model stands alone (the residual is zero
 there: PickCube's, ~1 mm while the cube is held).
@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.exceptions import ConfigError
-from demogen_gym.generation.arm_identification import apply_residual, pose_residual, reach_weight
+from demogen_gym.generation.arm_identification import ReachCorrection
 
 __all__ = ["RESET_TOLERANCE", "SimulatedArm"]
 
@@ -50,7 +50,7 @@ _RESET_SEED = 0  # the arm's reset does not depend on it; the objects it samples
 
 
 @dataclass(eq=False)  # holds an env: equal only to itself
-class SimulatedArm:
+class SimulatedArm(ReachCorrection):
     """The robot's arm executed alone in its task env (see the module docstring).
 
     The env is made on first use and not pickled (a copy shipped to a Ray worker makes its
@@ -114,34 +114,6 @@ class SimulatedArm:
             poses[t] = env.ee_pose()  # before action t, as the env's proprio
             env.step(a)
         return poses[:, :3], poses[:, 3:]
-
-    def residual(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        grip: NDArray[np.float64],
-        observed_positions: NDArray[np.float64],
-        observed_quats: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """``(T, 6)``: observed minus predicted (position m, world-frame rotation vector rad)."""
-        p, q = self.predict(positions, quats, grip)
-        return pose_residual(p, q, observed_positions, observed_quats)
-
-    def correct(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        residual: NDArray[np.float64],
-        distance: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Predicted poses plus the source's ``residual``, weighted by the reaches at ``distance``."""
-        return apply_residual(
-            positions,
-            quats,
-            residual,
-            reach_weight(distance, self.reach_position),
-            reach_weight(distance, self.reach_rotation),
-        )
 
     def check_source(self, first_pose: NDArray[np.float64], where: str) -> None:
         """Refuse a source whose first observed EE position is not where the arm resets.

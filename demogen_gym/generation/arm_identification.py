@@ -56,11 +56,10 @@ __all__ = [
     "ArmModel",
     "ArmPredictor",
     "DEFAULT_TAPS",
-    "apply_residual",
+    "ReachCorrection",
     "arm_features",
     "fit_arm_model",
     "load_arm_model",
-    "pose_residual",
     "save_arm_model",
 ]
 
@@ -144,8 +143,52 @@ class ArmPredictor(Protocol):
         ...
 
 
+class ReachCorrection:
+    """The source-residual half of an arm model, on top of its ``predict``.
+
+    Synthesis adds the source's residual (observed minus predicted at the source frame) back,
+    weighted by ``exp(-d² / 2ρ²)`` in the distance of the new target from the source's
+    (:func:`reach_weight`; see the module docstring). A subclass has ``predict`` and the two
+    reaches ``reach_position`` and ``reach_rotation``.
+    """
+
+    reach_position: float
+    reach_rotation: float
+
+    def predict(
+        self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        raise NotImplementedError
+
+    def residual(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        grip: NDArray[np.float64],
+        observed_positions: NDArray[np.float64],
+        observed_quats: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
+        p, q = self.predict(positions, quats, grip)
+        turn = (_rotations(observed_quats) * _rotations(q).inv()).as_rotvec()
+        return np.concatenate([np.asarray(observed_positions, float) - p, turn], axis=1)
+
+    def correct(
+        self,
+        positions: NDArray[np.float64],
+        quats: NDArray[np.float64],
+        residual: NDArray[np.float64],
+        distance: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Predicted positions and orientations plus ``residual`` ``(T, 6)`` weighted by the reaches at ``distance``."""
+        w_p = reach_weight(distance, self.reach_position)[:, None]
+        w_r = reach_weight(distance, self.reach_rotation)[:, None]
+        turned = Rotation.from_rotvec(w_r * residual[:, 3:]) * _rotations(quats)
+        return positions + w_p * residual[:, :3], _wxyz(turned)
+
+
 @dataclass(frozen=True, eq=False)  # arrays inside: equal only to itself
-class ArmModel:
+class ArmModel(ReachCorrection):
     """An identified arm: observed EE pose as a linear function of the recent targets.
 
     Attributes:
@@ -188,53 +231,6 @@ class ArmModel:
         y = self._design(np.asarray(positions, float), np.asarray(quats, float), grip) @ self.weights
         turned = Rotation.from_rotvec(y[:, 3:]) * _rotations(quats)
         return y[:, :3], _wxyz(turned)
-
-    def residual(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        grip: NDArray[np.float64],
-        observed_positions: NDArray[np.float64],
-        observed_quats: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
-        p, q = self.predict(positions, quats, grip)
-        return pose_residual(p, q, observed_positions, observed_quats)
-
-    def correct(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        residual: NDArray[np.float64],
-        distance: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Predicted positions and orientations plus ``residual`` ``(T, 6)`` weighted by the reaches at ``distance``."""
-        w_p = reach_weight(distance, self.reach_position)
-        w_r = reach_weight(distance, self.reach_rotation)
-        return apply_residual(positions, quats, residual, w_p, w_r)
-
-
-def pose_residual(
-    positions: NDArray[np.float64],
-    quats: NDArray[np.float64],
-    observed_positions: NDArray[np.float64],
-    observed_quats: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """``(T, 6)``: observed minus predicted poses, position (m) and world-frame rotation vector (rad)."""
-    turn = (_rotations(observed_quats) * _rotations(quats).inv()).as_rotvec()
-    return np.concatenate([np.asarray(observed_positions, float) - np.asarray(positions, float), turn], axis=1)
-
-
-def apply_residual(
-    positions: NDArray[np.float64],
-    quats: NDArray[np.float64],
-    residual: NDArray[np.float64],
-    position_weight: NDArray[np.float64],
-    rotation_weight: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Predicted poses plus a :func:`pose_residual` ``(T, 6)``, each frame's parts weighted ``(T,)``."""
-    turned = Rotation.from_rotvec(np.asarray(rotation_weight)[:, None] * residual[:, 3:]) * _rotations(quats)
-    return positions + np.asarray(position_weight)[:, None] * residual[:, :3], _wxyz(turned)
 
 
 def reach_weight(distance: NDArray[np.float64], reach: float) -> NDArray[np.float64]:
