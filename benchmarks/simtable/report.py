@@ -293,8 +293,10 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         "DemoGen demos generated from that same source (plain synthesis; camera-aware synthesis: only the "
         "points the camera would see; response orientation: the same demos with the EE orientation of the "
         "targets, not the source hand's replayed wobble; identified arm: the same demos with the EE pose that an "
-        "arm model fitted to 10 calibration executions predicts, the robot's points following it), and 10 and 25 "
-        "expert source demos. Each cell: "
+        "arm model fitted to 10 calibration executions predicts, the robot's points following it; simulated arm: "
+        "the same demos with the EE pose of the robot's own simulated arm executing their targets without the "
+        "scene, the source's residual added back: a model of the robot, which the paper's synthesis does not "
+        "use), and 10 and 25 expert source demos. Each cell: "
         "**max/avg success (%) over "
         f"{n_seeds} training seeds** ({', '.join(map(str, plan.seeds))}), each policy evaluated on "
         f"{plan.episodes} episodes of the fixed configuration set of `demogen_gym.evaluation` (configuration "
@@ -302,7 +304,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
         "The paper's row is its DP3 average over its 8 tasks, to compare with the MetaWorld mean; a mean with "
         "(k/n tasks) covers only the tasks done. Generation: seconds to generate each task's DemoGen dataset "
         "(its newest build among the cells, before the open-loop check; the identified arm's includes its "
-        f"calibration run); measured on: {generation_machines(mine, plan) or MISSING}.",
+        "calibration run, the simulated arm's its executions); "
+        f"measured on: {generation_machines(mine, plan) or MISSING}.",
         "",
         head,
         rule,
