@@ -33,20 +33,62 @@ Usage: the generation config's ``arm_simulation = true`` (``scripts/generate.py 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.exceptions import ConfigError
+from demogen_gym.generation.action_adaptation import arm_columns
 from demogen_gym.generation.arm_identification import ReachCorrection
+from demogen_gym.generation.source import SourceDemo
 
-__all__ = ["RESET_TOLERANCE", "SimulatedArm"]
+__all__ = ["FIT_EVALUATIONS", "FIT_PARAMETERS", "RESET_TOLERANCE", "TWIN_PARAMETERS", "SimulatedArm", "fit_twin"]
+
+
+def _welds(model: Any) -> NDArray[np.int64]:
+    import mujoco
+
+    return np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
+
+
+def _damped_dofs(model: Any) -> NDArray[np.int64]:
+    return np.flatnonzero(model.dof_damping > 0)
+
+
+def _bodies(model: Any) -> NDArray[np.int64]:
+    return np.arange(1, model.nbody)
+
+
+TWIN_PARAMETERS: dict[str, tuple[str, Any, int | None]] = {
+    "weld_time_constant": ("eq_solref", _welds, 0),
+    "joint_damping": ("dof_damping", _damped_dofs, None),
+    "body_masses": ("body_mass", _bodies, None),
+}
+"""Per twin parameter: the model attribute it scales, its rows and column (a mocap-driven hand's
+weld stiffness, the damped joints' damping, every body's mass with its inertia)."""
+
+
+def _where(model: Any, name: str) -> tuple[NDArray[np.float64], Any, int]:
+    """The model array of twin parameter ``name``, the index of its entries, and how many there are."""
+    attribute, rows_of, column = TWIN_PARAMETERS[name]
+    rows = rows_of(model)
+    return getattr(model, attribute), (rows if column is None else (rows, column)), len(rows)
+
 
 RESET_TOLERANCE = 0.002
 """How far (m) the model's reset EE may lie from the source's first observed one."""
 _RESET_SEED = 0  # the arm's reset does not depend on it; the objects it samples are out of contact
+
+
+def _env_actions(positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]) -> NDArray:
+    """Single-arm env actions ``(T, 8)``: position, quaternion, gripper +1 (closed) / -1 (open)."""
+    grip_command = np.where(np.asarray(grip, float) > 0.5, 1.0, -1.0)
+    return np.concatenate(
+        [np.asarray(positions, float), np.asarray(quats, float), grip_command[:, None]], axis=1
+    ).astype(np.float32)
 
 
 @dataclass(eq=False)  # holds an env: equal only to itself
@@ -63,18 +105,49 @@ class SimulatedArm(ReachCorrection):
         env_kwargs: its keyword arguments (the source dataset's), rendering aside.
         reach_position: reach (m) of the source's position residual (infinite: kept whole).
         reach_rotation: the same for its orientation residual.
+        scales: ``((parameter, factor), ...)``: the twin's physical parameters of
+            :data:`TWIN_PARAMETERS` scaled from the env's (a twin that is off, or one fitted to
+            the source by :func:`fit_twin`); empty: the env's arm as it is.
     """
 
     env_id: str
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     reach_position: float = math.inf
     reach_rotation: float = math.inf
+    scales: tuple[tuple[str, float], ...] = ()
     _env: Any = field(default=None, init=False, repr=False)
+    _nominal: dict[str, Any] = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.scales = tuple((str(name), float(factor)) for name, factor in self.scales)
+        for name, factor in self.scales:
+            if name not in TWIN_PARAMETERS:
+                raise ConfigError(f"arm_simulation: unknown twin parameter {name!r}; known: {list(TWIN_PARAMETERS)}")
+            if not (math.isfinite(factor) and factor > 0):
+                raise ConfigError(f"arm_simulation: the scale of {name} must be a positive number, got {factor}")
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_env"] = None
+        state["_nominal"] = {}
         return state
+
+    def _set_scales(self, scales: tuple[tuple[str, float], ...]) -> None:
+        """Set the twin's parameters to the env's own times ``scales`` (the others to the env's own)."""
+        import mujoco
+
+        model = self._arm_env().model
+        factors = dict(scales)
+        for name in TWIN_PARAMETERS:
+            values, index, count = _where(model, name)
+            if not count:
+                if name in factors:
+                    raise ConfigError(f"arm_simulation: {self.env_id} has no {name.replace('_', ' ')} to scale")
+                continue
+            values[index] = self._nominal[name] * factors.get(name, 1.0)
+            if name == "body_masses":  # the inertia goes with the mass; then the derived constants
+                model.body_inertia[index] = self._nominal["inertia"] * factors.get(name, 1.0)
+        mujoco.mj_setConst(model, mujoco.MjData(model))
 
     def _arm_env(self) -> Any:
         if self._env is None:
@@ -97,22 +170,29 @@ class SimulatedArm(ReachCorrection):
             env.model.geom_contype[objects] = 0
             env.model.geom_conaffinity[objects] = 0
             self._env = env
+            for name in TWIN_PARAMETERS:
+                values, index, _ = _where(env.model, name)
+                self._nominal[name] = values[index].copy()
+            self._nominal["inertia"] = env.model.body_inertia[_bodies(env.model)].copy()
+            if self.scales:
+                self._set_scales(self.scales)
         return self._env
 
-    def predict(
-        self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Observed EE positions ``(T, 3)`` and orientations ``(T, 4)`` of one target sequence, executed."""
+    def execute(self, actions: NDArray[np.float32]) -> NDArray[np.float64]:
+        """EE poses ``(T, 7)`` before each of the env actions ``actions`` ``(T, 8)``, executed from the reset."""
         env = self._arm_env()
-        grip_command = np.where(np.asarray(grip, float) > 0.5, 1.0, -1.0)
-        actions = np.concatenate(
-            [np.asarray(positions, float), np.asarray(quats, float), grip_command[:, None]], axis=1
-        ).astype(np.float32)
         env.reset(seed=_RESET_SEED)
         poses = np.empty((len(actions), 7))
         for t, a in enumerate(actions):
             poses[t] = env.ee_pose()  # before action t, as the env's proprio
             env.step(a)
+        return poses
+
+    def predict(
+        self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Observed EE positions ``(T, 3)`` and orientations ``(T, 4)`` of one target sequence, executed."""
+        poses = self.execute(_env_actions(positions, quats, grip))
         return poses[:, :3], poses[:, 3:]
 
     def check_source(self, first_pose: NDArray[np.float64], where: str) -> None:
@@ -135,3 +215,65 @@ class SimulatedArm(ReachCorrection):
         if self._env is not None:
             self._env.close()
             self._env = None
+
+
+FIT_PARAMETERS = ("weld_time_constant", "joint_damping")
+"""What :func:`fit_twin` fits by default: how stiffly and how damped the arm follows its targets."""
+FIT_EVALUATIONS = 200
+"""Most executions of the source :func:`fit_twin` spends."""
+
+
+def fit_twin(
+    arm: SimulatedArm,
+    source: SourceDemo,
+    parameters: Sequence[str] = FIT_PARAMETERS,
+) -> tuple[SimulatedArm, float]:
+    """The twin's parameters fitted to the one source: a real arm's twin set right from its own demo.
+
+    The source is an execution of known targets by the real arm: the twin executing the same
+    targets should observe the same EE. Nelder-Mead (scipy) over the parameters' log2 factors,
+    from the twin's starting values, minimises the mean distance between the twin's EE and the
+    source's observed one over the source's frames (the source's contacts, which the twin does
+    not see, are the same for every candidate). Each evaluation is one execution of the source
+    (MetaWorld: ~50 ms); at most :data:`FIT_EVALUATIONS`.
+
+    Returns:
+        The fitted arm (``scales``: the starting ones times the fitted factors) and its mean
+        EE error on the source (m).
+
+    Raises:
+        ConfigError: a parameter that is not one of :data:`TWIN_PARAMETERS` or that the twin's
+            model does not have.
+    """
+    from scipy.optimize import minimize
+
+    action_pose, proprio_pose = arm_columns(source.action_layout)[0], arm_columns(source.agent_pos_layout)[0]
+    a = np.asarray(source.actions, float)
+    actions = _env_actions(
+        a[:, action_pose.position], a[:, action_pose.quaternion], source.action_layout.closed(a, action_pose.arm)
+    )
+    seen = np.asarray(source.agent_pos, float)[:, proprio_pose.position]
+    start = dict(arm.scales)
+    for name in parameters:
+        if name not in TWIN_PARAMETERS:
+            raise ConfigError(f"fit_twin: unknown twin parameter {name!r}; known: {list(TWIN_PARAMETERS)}")
+        start.setdefault(name, 1.0)
+
+    def scaled(x: NDArray[np.float64]) -> dict[str, float]:
+        return {**start, **{name: start[name] * 2.0 ** float(k) for name, k in zip(parameters, x, strict=True)}}
+
+    def error(x: NDArray[np.float64]) -> float:
+        arm._set_scales(tuple(scaled(x).items()))
+        return float(np.linalg.norm(arm.execute(actions)[:, :3] - seen, axis=1).mean())
+
+    x0 = np.zeros(len(parameters))
+    simplex = np.vstack([x0, *(0.5 * np.eye(len(parameters)))])  # first steps: x1.4 each way
+    result = minimize(
+        error,
+        x0,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "xatol": 0.01, "fatol": 1e-6, "maxfev": FIT_EVALUATIONS},
+    )
+    arm._set_scales(arm.scales)  # the arm as it was given
+    # The starting point is a vertex of the first simplex: the result is never worse than it.
+    return replace(arm, scales=tuple(scaled(result.x).items())), float(result.fun)

@@ -116,9 +116,9 @@ def test_a_zero_change_gives_the_source_pose_back(source_path):
 def test_the_config_is_checked_and_bad_sources_are_refused(source_path, tmp_path):
     validate_config({"arm_simulation": True})
     validate_config({"arm_simulation": False, "arm_model": "arm.json"})
-    with pytest.raises(ConfigError, match="arm_simulation must be true or false"):
+    with pytest.raises(ConfigError, match="arm_simulation must be true, false or a table"):
         validate_config({"arm_simulation": "yes"})
-    with pytest.raises(ConfigError, match="arm_simulation = true and arm_model = 'arm.json' are two arm models"):
+    with pytest.raises(ConfigError, match="arm_simulation and arm_model = 'arm.json' are two arm models"):
         validate_config({"arm_simulation": True, "arm_model": "arm.json"})
     with pytest.raises(ConfigError, match="ee_orientation = 'response' both set the synthetic EE orientation"):
         validate_config({"arm_simulation": True, "ee_orientation": "response"})
@@ -150,3 +150,39 @@ def test_generate_cli_writes_the_simulated_arms_proprio(source_path, tmp_path):
     truth = executed(ep.action, {"cube": target.tolist()}, seed=1)
     assert np.linalg.norm(ep.agent_pos[:, :3] - truth[:, :3], axis=1).mean() < 0.5e-3
     assert main(argv) == 0  # a rerun of the same run resumes (nothing left to do)
+
+
+def test_a_mis_set_twin_is_fitted_back_from_the_one_source(source_path, capsys):
+    from demogen_gym.arm_simulation import fit_twin
+
+    source = setup_generation(GenerateArgs(str(source_path), 1)).sources[0]
+    a = source.actions.astype(float)
+    off = SimulatedArm(ENV_ID, scales=(("weld_time_constant", 2.0), ("joint_damping", 0.5)))
+    pos, _ = off.predict(a[:, :3], a[:, 3:7], (a[:, 7] > 0).astype(float))
+    assert np.linalg.norm(pos - source.agent_pos[:, :3], axis=1).mean() > 2e-3  # the twin is really off
+    fitted, error = fit_twin(off, source)
+    factors = dict(fitted.scales)
+    assert abs(factors["weld_time_constant"] - 1.0) < 0.05 and abs(factors["joint_damping"] - 1.0) < 0.05
+    assert error < 0.5e-3
+    pos, _ = fitted.predict(a[:, :3], a[:, 3:7], (a[:, 7] > 0).astype(float))
+    assert np.linalg.norm(pos - source.agent_pos[:, :3], axis=1).mean() == pytest.approx(error, abs=1e-9)
+    # The same through the generation config: the fitted twin is the run's arm.
+    table = {"scales": {"weld_time_constant": 2.0, "joint_damping": 0.5}, "fit": True}
+    setup = setup_generation(GenerateArgs(str(source_path), 1, config={"arm_simulation": table}))
+    assert dict(setup.config.arm.scales)["weld_time_constant"] == pytest.approx(1.0, abs=0.05)
+    assert "arm_simulation: twin fitted to source episode 0: weld_time_constant x" in capsys.readouterr().out
+    off.close()
+    fitted.close()
+
+
+def test_the_twin_table_is_checked():
+    validate_config({"arm_simulation": {"fit": True, "scales": {"joint_damping": 2.0}, "env": ENV_ID}})
+    for bad in ({"fit": "yes"}, {"scales": {"joint_damping": -1.0}}, {"scales": [2.0]}, {"stiffness": 2.0}):
+        with pytest.raises(
+            ConfigError, match=r"arm_simulation must be true, false or a table with keys env \(the twin.s env id\), fit"
+        ):
+            validate_config({"arm_simulation": bad})
+    with pytest.raises(ConfigError, match="unknown twin parameter 'stiffness'; known: "):
+        SimulatedArm(ENV_ID, scales=(("stiffness", 2.0),))
+    with pytest.raises(ConfigError, match="the scale of joint_damping must be a positive number, got 0.0"):
+        SimulatedArm(ENV_ID, scales=(("joint_damping", 0.0),))

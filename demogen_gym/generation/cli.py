@@ -276,12 +276,11 @@ def setup_generation(args: GenerateArgs) -> GenerationSetup:
             f"arm_model {config['arm_model']}: identified in {cfg.arm.env_id}, but the source {ds.path} is of "
             f"{ds.info.env_id} (identify the arm in the source's env)"
         )
-    if config.get("arm_simulation"):  # the robot's own arm, executed without the scene (demogen_gym.arm_simulation)
-        from demogen_gym.arm_simulation import SimulatedArm
-
-        arm = SimulatedArm(ds.info.env_id, dict(ds.info.env_kwargs))
-        arm.check_source(sources[0].agent_pos[0], f"source {ds.path}")
-        cfg = replace(cfg, arm=arm)
+    if config.get("arm_simulation") not in (
+        None,
+        False,
+    ):  # the robot's own arm, executed without the scene (demogen_gym.arm_simulation)
+        cfg = replace(cfg, arm=_simulated_arm(config["arm_simulation"], ds, sources[0]))
     if "adr" in config:  # disturbed demos; displaced objects stay in the generation range
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
@@ -293,6 +292,22 @@ def setup_generation(args: GenerateArgs) -> GenerationSetup:
         bimanual = BimanualGenerator.from_dataset(ds, args.config)
     parsed = [] if bimanual is not None else [parse_source(s, cfg) for s in sources]
     return GenerationSetup(ds, sources, workspace, cfg, parsed, bimanual)
+
+
+def _simulated_arm(setting: Any, ds: DemoDataset, source: SourceDemo) -> Any:
+    """The config's ``arm_simulation`` (true or a table: env, fit, scales) as a checked SimulatedArm."""
+    from demogen_gym.arm_simulation import SimulatedArm, fit_twin
+
+    table = setting if isinstance(setting, dict) else {}
+    env_id = table.get("env") or ds.info.env_id
+    kwargs = dict(ds.info.env_kwargs) if env_id == ds.info.env_id else {}
+    arm = SimulatedArm(env_id, kwargs, scales=tuple(table.get("scales", {}).items()))
+    if table.get("fit"):
+        arm, error = fit_twin(arm, source)
+        fitted = ", ".join(f"{name} x{factor:.3g}" for name, factor in arm.scales)
+        print(f"arm_simulation: twin fitted to source episode {source.index}: {fitted} ({error * 1e3:.2f} mm mean)")
+    arm.check_source(source.agent_pos[0], f"source {ds.path}")  # a twin set wrong may rest elsewhere: after the fit
+    return arm
 
 
 def run_generation(

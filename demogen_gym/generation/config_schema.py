@@ -64,6 +64,20 @@ def _object_yaw(v: Any) -> bool:
     return _yaw_pair(v)
 
 
+def _arm_simulation(v: Any) -> bool:
+    if isinstance(v, bool):
+        return True
+    if not isinstance(v, Mapping) or set(v) - {"env", "fit", "scales"}:
+        return False
+    scales = v.get("scales", {})
+    return (
+        isinstance(v.get("env", ""), str)
+        and isinstance(v.get("fit", False), bool)
+        and isinstance(scales, Mapping)
+        and all(isinstance(k, str) and _is_number(f) and f > 0 for k, f in scales.items())
+    )
+
+
 _OBSTACLE_KEYS = ("points", "boxes", "cylinders", "cones", "file", "clearance", "insert_points")
 
 SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
@@ -77,7 +91,11 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
     "arm_model": (lambda v: v is None or (isinstance(v, str) and bool(v)), "the path of an arm model (.json) or null"),
-    "arm_simulation": (lambda v: isinstance(v, bool), "true or false (the robot's simulated arm predicts the EE pose)"),
+    "arm_simulation": (
+        _arm_simulation,
+        "true, false or a table with keys env (the twin's env id), fit (true or false) and scales "
+        "(a table of positive factors)",
+    ),
     "settle_steps": (_non_negative_int, "a non-negative integer"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
     "object_yaw": (
@@ -144,11 +162,12 @@ def validate_config(cfg: Mapping[str, Any]) -> None:
         _validate_obstacles(cfg["obstacles"])
     if "adr" in cfg:
         adr_config_from_table(cfg["adr"])  # every [adr] key and value, named in its message
-    if cfg.get("arm_simulation") and cfg.get("arm_model") is not None:
-        raise ConfigError(f"arm_simulation = true and arm_model = {cfg['arm_model']!r} are two arm models; set one")
-    if cfg.get("arm_simulation") and cfg.get("ee_orientation", "source") != "source":
+    simulated = cfg.get("arm_simulation") is True or isinstance(cfg.get("arm_simulation"), Mapping)
+    if simulated and cfg.get("arm_model") is not None:
+        raise ConfigError(f"arm_simulation and arm_model = {cfg['arm_model']!r} are two arm models; set one")
+    if simulated and cfg.get("ee_orientation", "source") != "source":
         raise ConfigError(
-            f"arm_simulation = true and ee_orientation = {cfg['ee_orientation']!r} both set the synthetic EE "
+            f"arm_simulation and ee_orientation = {cfg['ee_orientation']!r} both set the synthetic EE "
             "orientation; set one (the simulated arm predicts it)"
         )
     if cfg.get("arm_model") is not None and cfg.get("ee_orientation", "source") != "source":
