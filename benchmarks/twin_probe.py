@@ -1,0 +1,101 @@
+"""Probe: DemoGen with a mismatched twin of the arm, trained and evaluated as a table cell.
+
+The table's ``demogen_simarm`` data take the EE pose from the simulator's own arm, an exact
+twin. A real arm's twin is off; ``benchmarks/arm_twin_mismatch.py`` measures how far its EE
+then is. This measures what that costs the policy: the same demos (the table's DemoGen seed and
+targets, so the same actions, which all succeed open-loop) synthesised with a twin whose
+parameters are scaled (``--scales NAME=FACTOR``, :data:`demogen_gym.arm_simulation.TWIN_PARAMETERS`),
+trained and evaluated exactly as the 1-epoch table's cell of that task and seed (config,
+budget, evaluation episodes). Writes ``benchmarks/results/sim_table_probes/twin/<task>/
+<scales>_seed<k>.json``.
+
+Usage: python benchmarks/twin_probe.py --env PickCube --scales body_masses=1.25 --seed 0 [--generate-only]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
+import sim_table  # noqa: E402
+from simtable import core  # noqa: E402
+
+from demogen_gym.evaluation import evaluate  # noqa: E402
+from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.training import train  # noqa: E402
+
+OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "twin"
+
+
+def parse_scales(items: list[str]) -> dict[str, float]:
+    """``NAME=FACTOR`` items as a table (the generation config's ``arm_simulation.scales``)."""
+    scales = {}
+    for item in items:
+        name, sep, factor = item.partition("=")
+        try:
+            scales[name] = float(factor)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise SystemExit(f"--scales: expected NAME=FACTOR, got {item!r}")
+    return scales
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--scales", nargs="+", required=True, help="NAME=FACTOR of the twin's parameters")
+    p.add_argument("--data-dir", type=Path, default=core.DATA_DIR)
+    p.add_argument("--runs-dir", type=Path, default=core.RUNS_DIR)
+    p.add_argument("--generate-only", action="store_true", help="make the data and stop (before parallel seeds)")
+    a = p.parse_args()
+    scales = parse_scales(a.scales)
+    tag = "_".join(f"{k}{v:g}" for k, v in scales.items())
+    task = core.resolve_task(a.env)
+    # The 1-epoch quick table's own plan (its config overrides, generated demos and budget floor).
+    quick = ["--quick", "--min-epochs", "1", "--env", task, "--settings", "demogen_simarm"]
+    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(quick))
+    data = core.cached_data(plan, a.data_dir, task)
+    missing = [n for n in ("source_1", *core.EPOCH_DATASETS) if n not in data]
+    if missing:
+        raise SystemExit(f"{core.short(task)}: build the table's data first (missing {missing})")
+    cell = core.Cell(task, "demogen_simarm", a.seed, plan.budgets[0])
+    budget = core.resolved_budget(plan, cell, data)
+    out = a.data_dir / core.short(task) / f"twin_{tag}.zarr"
+    # Same seed and targets as the table's DemoGen data, so the same actions. A finished output is resumed with
+    # nothing left to do; a killed one is completed (run_generation refuses another run's output).
+    config = {"visibility": "none", "arm_simulation": {"scales": scales}}
+    args = GenerateArgs(data["source_1"]["path"], plan.n_generated(task), "random", False, core.GENERATION_SEED, config)
+    run_generation(args, out, overwrite=False, progress=False, commit_every=10)
+    if a.generate_only:
+        return
+    folder = a.runs_dir / "probes" / core.short(task) / f"twin_{tag}_seed{a.seed}"
+    t0 = time.perf_counter()
+    result = train([str(out)], folder, plan.config(), budget, a.seed, None, progress=False)
+    report = evaluate(task, str(folder / "ckpt.pt"), plan.episodes, plan.eval_seed, progress=False)
+    per_episode = [int(r.success) for r in report.results]
+    record = {
+        "task": task,
+        "seed": a.seed,
+        "scales": scales,
+        "budget": budget,
+        "steps": result.steps,
+        "successes": sum(per_episode),
+        "episodes": len(per_episode),
+        "per_episode": per_episode,
+        "seconds": time.perf_counter() - t0,
+        "commit": core.git_commit(),
+    }
+    dest = OUT / core.short(task) / f"{tag}_seed{a.seed}.json"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(json.dumps(record, indent=1) + "\n")
+    print(f"{core.short(task)} twin {tag}, seed {a.seed}: {sum(per_episode)}/{len(per_episode)}")
+
+
+if __name__ == "__main__":
+    main()
