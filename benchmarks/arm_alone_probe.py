@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
+import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
 from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
@@ -38,7 +39,10 @@ def main() -> None:
     p.add_argument("--generate-only", action="store_true", help="make the data and stop (before parallel seeds)")
     a = p.parse_args()
     task = core.resolve_task(a.env)
-    plan = core.Plan("quick", (task,), ("demogen_arm",), (a.seed,), "cpu", min_epochs=1)
+    # The 1-epoch quick table's own plan (its config overrides, generated demos and budget floor): a bare
+    # Plan would train at the preset's lr and look for 1x the paper's demos, which the table does not build.
+    quick = ["--quick", "--min-epochs", "1", "--env", task, "--settings", "demogen_arm"]
+    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(quick))
     data = core.cached_data(plan, a.data_dir, task)
     missing = [n for n in ("source_1", *core.EPOCH_DATASETS) if n not in data]
     if missing:
