@@ -318,6 +318,8 @@ def table_text(plan: Plan, records: Records, commands: Sequence[str] = ()) -> st
     for variant in VARIANTS:
         if variant in plan.settings and "demogen" in plan.settings:
             lines += comparison_text(plan, mine, variant, "demogen")
+        if variant in plan.settings and "sources25" in plan.settings:  # the goal's comparison, per task
+            lines += comparison_text(plan, mine, variant, "sources25")
     if "demogen_camera" in plan.settings and not any(c.setting == "demogen_camera" for c in mine):
         if not visibility_supported():
             lines += [
