@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own pack
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
+from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.evaluation import evaluate  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 from demogen_gym.training import train  # noqa: E402
@@ -71,7 +72,9 @@ def main() -> None:
     # nothing left to do; a killed one is completed (run_generation refuses another run's output).
     config = {"visibility": "none", "arm_simulation": {"scales": scales}}
     args = GenerateArgs(data["source_1"]["path"], plan.n_generated(task), "random", False, core.GENERATION_SEED, config)
-    run_generation(args, out, overwrite=False, progress=False, commit_every=10)
+    n = plan.n_generated(task)
+    if not out.exists() or load_dataset(out).num_episodes < n:  # seeds run in parallel read a finished output
+        run_generation(args, out, overwrite=False, progress=False, commit_every=10)
     if a.generate_only:
         return
     folder = a.runs_dir / "probes" / core.short(task) / f"twin_{tag}_seed{a.seed}"
