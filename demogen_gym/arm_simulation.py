@@ -158,7 +158,10 @@ class SimulatedArm(ReachCorrection):
 
             drop = ("terminate_on_success", "point_labels", "rgb", "labels")
             kwargs = {k: v for k, v in self.env_kwargs.items() if k not in drop}
-            env = gym.make(self.env_id, terminate_on_success=False, **kwargs).unwrapped
+            try:
+                env = gym.make(self.env_id, terminate_on_success=False, **kwargs).unwrapped
+            except (gym.error.Error, TypeError) as err:  # an unknown id, or one that takes other arguments
+                raise ConfigError(f"arm_simulation: cannot make the twin env {self.env_id!r} ({err})") from None
             if not callable(getattr(env, "ee_pose", None)) or env.action_space.shape != (8,):
                 env.close()
                 raise ConfigError(

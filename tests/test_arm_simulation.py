@@ -71,6 +71,11 @@ def test_the_simulated_arm_is_the_envs_arm_away_from_the_objects():
     assert np.degrees(quat_angle(quat, truth[:, 3:7])).max() < 1e-4  # arccos rounding near 1
     # The arm really trails its targets here: predicting the targets themselves would be centimetres off.
     assert np.linalg.norm(actions[:, :3] - truth[:, :3], axis=1).max() > 0.01
+    # Each execution starts from the reset, whatever ran before: a demo regenerated alone (a resumed run, a
+    # relabelling tool) is bit for bit the one generated in a batch.
+    other = free_motion(30)[::-1].copy()
+    arm.predict(other[:, :3], other[:, 3:7], np.ones(len(other)))
+    np.testing.assert_array_equal(arm.predict(actions[:, :3], actions[:, 3:7], np.zeros(len(actions)))[0], pos)
     # A copy shipped elsewhere (pickled: a Ray worker) makes its own env and predicts the same.
     copy = pickle.loads(pickle.dumps(arm))
     assert copy._env is None
@@ -129,6 +134,8 @@ def test_the_config_is_checked_and_bad_sources_are_refused(source_path, tmp_path
     with pytest.raises(ConfigError, match=r"arm_simulation: source s.zarr starts 5.0 mm from where the"):
         arm.check_source(start + np.array([0.005, 0, 0, 0, 0, 0, 0]), "source s.zarr")
     arm.close()
+    with pytest.raises(ConfigError, match="arm_simulation: cannot make the twin env 'DemoGen/NoSuchArm-v0'"):
+        SimulatedArm("DemoGen/NoSuchArm-v0").predict(np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, 1)), [0])
     # An env whose action is not one arm's EE pose.
     with pytest.raises(ConfigError, match="DemoGen/BimanualBasket-v0 has no single-arm EE-pose action"):
         SimulatedArm("DemoGen/BimanualBasket-v0").predict(np.zeros((1, 3)), np.tile([1.0, 0, 0, 0], (1, 1)), [0])
