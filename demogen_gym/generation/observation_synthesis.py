@@ -286,7 +286,7 @@ def analyse_source(
         lag: the arm's tracking lag in steps; None estimates it from the source.
         ee_orientation: one of :data:`EE_ORIENTATIONS`: ``"response"`` also fits the
             orientation offset (see the module docstring).
-        arm: an identified arm model that predicts the synthetic EE pose (None: the
+        arm: an arm model (identified or simulated) that predicts the synthetic EE pose (None: the
             source-fitted models above).
 
     Raises:

@@ -125,7 +125,7 @@ class GenerationConfig:
             raise ValueError(f"ee_orientation must be one of {list(EE_ORIENTATIONS)}, got {self.ee_orientation!r}")
         if self.arm is not None and self.ee_orientation != "source":
             raise ValueError(
-                f"an identified arm and ee_orientation={self.ee_orientation!r} both set the synthetic EE orientation"
+                f"an arm model and ee_orientation={self.ee_orientation!r} both set the synthetic EE orientation"
             )
         if self.visibility not in VISIBILITY_MODES:
             raise ValueError(f"visibility must be one of {VISIBILITY_MODES}, got {self.visibility!r}")
