@@ -123,6 +123,13 @@ def _parse_override(text: str) -> tuple[str, Any]:
     return name, tuple(parsed) if isinstance(parsed, list) else parsed
 
 
+def probe_plan(task: str, setting: str) -> Plan:
+    """The 1-epoch quick table's plan of one task and setting: what a probe trains and evaluates under."""
+    return plan_from_args(
+        build_parser().parse_args(["--quick", "--min-epochs", "1", "--env", task, "--settings", setting])
+    )
+
+
 def plan_from_args(args: argparse.Namespace, study: bool | None = None) -> Plan:
     """The table plan (``study=False``) or the budget-study plan (``study=True``) of the command line.
 

@@ -15,9 +15,7 @@ Usage: python benchmarks/twin_probe.py --env PickCube --scales body_masses=1.25 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
@@ -25,9 +23,7 @@ import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
 from demogen_gym.dataset import load_dataset  # noqa: E402
-from demogen_gym.evaluation import evaluate  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
-from demogen_gym.training import train  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "twin"
 
@@ -58,9 +54,7 @@ def main() -> None:
     scales = parse_scales(a.scales)
     tag = "_".join(f"{k}{v:g}" for k, v in scales.items())
     task = core.resolve_task(a.env)
-    # The 1-epoch quick table's own plan (its config overrides, generated demos and budget floor).
-    quick = ["--quick", "--min-epochs", "1", "--env", task, "--settings", "demogen_simarm"]
-    plan = sim_table.plan_from_args(sim_table.build_parser().parse_args(quick))
+    plan = sim_table.probe_plan(task, "demogen_simarm")  # the 1-epoch quick table's own plan
     data = core.cached_data(plan, a.data_dir, task)
     missing = [n for n in ("source_1", *core.EPOCH_DATASETS) if n not in data]
     if missing:
@@ -78,26 +72,9 @@ def main() -> None:
     if a.generate_only:
         return
     folder = a.runs_dir / "probes" / core.short(task) / f"twin_{tag}_seed{a.seed}"
-    t0 = time.perf_counter()
-    result = train([str(out)], folder, plan.config(), budget, a.seed, None, progress=False)
-    report = evaluate(task, str(folder / "ckpt.pt"), plan.episodes, plan.eval_seed, progress=False)
-    per_episode = [int(r.success) for r in report.results]
-    record = {
-        "task": task,
-        "seed": a.seed,
-        "scales": scales,
-        "budget": budget,
-        "steps": result.steps,
-        "successes": sum(per_episode),
-        "episodes": len(per_episode),
-        "per_episode": per_episode,
-        "seconds": time.perf_counter() - t0,
-        "commit": core.git_commit(),
-    }
     dest = OUT / core.short(task) / f"{tag}_seed{a.seed}.json"
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    dest.write_text(json.dumps(record, indent=1) + "\n")
-    print(f"{core.short(task)} twin {tag}, seed {a.seed}: {sum(per_episode)}/{len(per_episode)}")
+    record = core.probe_cell(plan, task, a.seed, budget, out, folder, dest, scales=scales)
+    print(f"{core.short(task)} twin {tag}, seed {a.seed}: {record['successes']}/{record['episodes']}")
 
 
 if __name__ == "__main__":

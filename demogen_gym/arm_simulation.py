@@ -18,7 +18,7 @@ by the same IK); in simulation it is the simulator's own arm, so here it measure
 exact arm model is worth, not how well a twin of a real arm would do. What the model cannot
 know (the source's contacts, the weight of a held object) comes from the source: its
 observed pose minus the model's prediction of its own targets is added back whole
-(:class:`~demogen_gym.generation.arm_identification.ReachCorrection`, reach infinite), as the
+(:class:`~demogen_gym.generation.arm_identification.ArmPredictor`, reach infinite), as the
 skill segments that hold those contacts move with their object. A zero change therefore gives
 the source's pose back, and away from contacts the model stands alone (the residual is zero
 there: PickCube's, ~1 mm while the cube is held).
@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.action_adaptation import arm_columns
-from demogen_gym.generation.arm_identification import ReachCorrection
+from demogen_gym.generation.arm_identification import ArmPredictor
 from demogen_gym.generation.source import SourceDemo
 
 __all__ = ["FIT_EVALUATIONS", "FIT_PARAMETERS", "RESET_TOLERANCE", "TWIN_PARAMETERS", "SimulatedArm", "fit_twin"]
@@ -92,7 +92,7 @@ def _env_actions(positions: NDArray[np.float64], quats: NDArray[np.float64], gri
 
 
 @dataclass(eq=False)  # holds an env: equal only to itself
-class SimulatedArm(ReachCorrection):
+class SimulatedArm(ArmPredictor):
     """The robot's arm executed alone in its task env (see the module docstring).
 
     The env is made on first use and not pickled (a copy shipped to a Ray worker makes its

@@ -469,6 +469,34 @@ def git_commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
+def probe_cell(
+    plan: Plan, task: str, seed: int, budget: int, dataset: Path, folder: Path, dest: Path, **extra: Any
+) -> dict:
+    """Train and evaluate a probe's dataset exactly as the table's cell (config, budget, evaluation); write its record.
+
+    The record (``dest``, JSON) holds ``extra`` too (what the probe changed).
+    """
+    t0 = time.perf_counter()
+    result = train([str(dataset)], folder, plan.config(), budget, seed, None, progress=False)
+    report = evaluate(task, str(folder / "ckpt.pt"), plan.episodes, plan.eval_seed, progress=False)
+    per_episode = [int(r.success) for r in report.results]
+    record = {
+        "task": task,
+        "seed": seed,
+        **extra,
+        "budget": budget,
+        "steps": result.steps,
+        "successes": sum(per_episode),
+        "episodes": len(per_episode),
+        "per_episode": per_episode,
+        "seconds": time.perf_counter() - t0,
+        "commit": git_commit(),
+    }
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(json.dumps(record, indent=1) + "\n")
+    return record
+
+
 # --- data ------------------------------------------------------------------------------
 @contextlib.contextmanager
 def task_lock(folder: Path) -> Iterator[None]:

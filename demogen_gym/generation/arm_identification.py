@@ -40,10 +40,10 @@ from __future__ import annotations
 
 import json
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,7 +56,6 @@ __all__ = [
     "ArmModel",
     "ArmPredictor",
     "DEFAULT_TAPS",
-    "ReachCorrection",
     "arm_features",
     "fit_arm_model",
     "load_arm_model",
@@ -101,17 +100,23 @@ def arm_features(
     return np.concatenate([*pos, *turn, np.asarray(grip, float)[:, None]], axis=1)
 
 
-@runtime_checkable
-class ArmPredictor(Protocol):
-    """What observation synthesis asks of an arm model: where the arm is, given the poses it was sent.
+class ArmPredictor(ABC):
+    """An arm model: where the arm is, given the poses it was sent (what observation synthesis asks of one).
 
-    Implemented by :class:`ArmModel` (identified from calibration runs) and by
-    :class:`~demogen_gym.arm_simulation.SimulatedArm` (the robot's own simulated model).
+    A subclass predicts (:class:`ArmModel`, identified from calibration runs;
+    :class:`~demogen_gym.arm_simulation.SimulatedArm`, the robot's simulated twin); the
+    source-residual half is shared: synthesis adds the source's residual (observed minus
+    predicted at the source frame) back, weighted by ``exp(-d² / 2ρ²)`` in the distance of
+    the new target from the source's (:func:`reach_weight`; see the module docstring), with
+    the subclass's reaches ``reach_position`` and ``reach_rotation``.
     """
 
     env_id: str
     """The env the model is of ("" if unknown): generation refuses a source of another env."""
+    reach_position: float
+    reach_rotation: float
 
+    @abstractmethod
     def predict(
         self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -119,46 +124,6 @@ class ArmPredictor(Protocol):
 
         ``grip`` ``(T,)`` is the gripper command, 1 closed and 0 open.
         """
-        ...
-
-    def residual(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        grip: NDArray[np.float64],
-        observed_positions: NDArray[np.float64],
-        observed_quats: NDArray[np.float64],
-    ) -> NDArray[np.float64]:
-        """``(T, 6)``: observed minus predicted, position (m) and world-frame rotation vector (rad)."""
-        ...
-
-    def correct(
-        self,
-        positions: NDArray[np.float64],
-        quats: NDArray[np.float64],
-        residual: NDArray[np.float64],
-        distance: NDArray[np.float64],
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Predicted poses plus the source's ``residual``, weighted by the distance ``(T,)`` from its targets."""
-        ...
-
-
-class ReachCorrection:
-    """The source-residual half of an arm model, on top of its ``predict``.
-
-    Synthesis adds the source's residual (observed minus predicted at the source frame) back,
-    weighted by ``exp(-d² / 2ρ²)`` in the distance of the new target from the source's
-    (:func:`reach_weight`; see the module docstring). A subclass has ``predict`` and the two
-    reaches ``reach_position`` and ``reach_rotation``.
-    """
-
-    reach_position: float
-    reach_rotation: float
-
-    def predict(
-        self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        raise NotImplementedError
 
     def residual(
         self,
@@ -188,7 +153,7 @@ class ReachCorrection:
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: equal only to itself
-class ArmModel(ReachCorrection):
+class ArmModel(ArmPredictor):
     """An identified arm: observed EE pose as a linear function of the recent targets.
 
     Attributes:
