@@ -36,12 +36,7 @@ def main() -> None:
     a = p.parse_args()
     task = core.resolve_task(a.env)
     plan = sim_table.probe_plan(task, "demogen_arm")  # the 1-epoch quick table's own plan
-    data = core.cached_data(plan, a.data_dir, task)
-    missing = [n for n in ("source_1", *core.EPOCH_DATASETS) if n not in data]
-    if missing:
-        raise SystemExit(f"{core.short(task)}: build the table's data first (missing {missing})")
-    cell = core.Cell(task, "demogen_arm", a.seed, plan.budgets[0])
-    budget = core.resolved_budget(plan, cell, data)
+    data, budget = core.probe_budget(plan, task, "demogen_arm", a.seed, a.data_dir)
     root = a.data_dir / core.short(task)
     arm = root / "arm_alone.arm.json"
     out = root / "arm_alone.zarr"

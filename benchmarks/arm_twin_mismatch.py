@@ -35,7 +35,7 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
-from demogen_gym.arm_simulation import SimulatedArm, fit_twin  # noqa: E402
+from demogen_gym.arm_simulation import SimulatedArm, executed_poses, fit_twin  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
@@ -90,14 +90,7 @@ def measure(env_id: str, n: int) -> list[tuple[str, np.ndarray, np.ndarray]]:
             }
             actions = next(iter(demos.values())).actions
             assert all(np.array_equal(d.actions, actions) for d in demos.values())
-            env.reset(
-                seed=i, options={keys.OPT_OBJECT_POSES: dict(zip(ds.info.object_names, target.tolist(), strict=True))}
-            )
-            real = []
-            for a in actions:
-                real.append(env.ee_pose())
-                env.step(a)
-            measured = np.asarray(real)
+            measured = executed_poses(env, actions, i, dict(zip(ds.info.object_names, target.tolist(), strict=True)))
             for name, d in demos.items():
                 errors[name].append(np.linalg.norm(d.agent_pos[:, :3] - measured[:, :3], axis=1))
                 turns[name].append(quat_angle(d.agent_pos[:, 3:7], measured[:, 3:7]))

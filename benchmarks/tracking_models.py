@@ -33,7 +33,7 @@ import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
-from demogen_gym.arm_simulation import SimulatedArm  # noqa: E402
+from demogen_gym.arm_simulation import SimulatedArm, executed_poses  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
@@ -117,13 +117,7 @@ def measure(env_id: str, n: int) -> tuple[dict[str, np.ndarray], dict[str, float
             }
             actions = next(iter(demos.values())).actions
             assert all(np.array_equal(d.actions, actions) for d in demos.values())
-            poses = dict(zip(ds.info.object_names, target.tolist(), strict=True))
-            env.reset(seed=i, options={keys.OPT_OBJECT_POSES: poses})
-            real = []
-            for a in actions:
-                real.append(env.ee_pose())
-                env.step(a)
-            measured = np.asarray(real)
+            measured = executed_poses(env, actions, i, dict(zip(ds.info.object_names, target.tolist(), strict=True)))
             real, real_quat = measured[:, :3], measured[:, 3:7]
             targets.append(np.asarray(actions[:, :3], float))
             reals.append(real)

@@ -55,18 +55,13 @@ def main() -> None:
     tag = "_".join(f"{k}{v:g}" for k, v in scales.items())
     task = core.resolve_task(a.env)
     plan = sim_table.probe_plan(task, "demogen_simarm")  # the 1-epoch quick table's own plan
-    data = core.cached_data(plan, a.data_dir, task)
-    missing = [n for n in ("source_1", *core.EPOCH_DATASETS) if n not in data]
-    if missing:
-        raise SystemExit(f"{core.short(task)}: build the table's data first (missing {missing})")
-    cell = core.Cell(task, "demogen_simarm", a.seed, plan.budgets[0])
-    budget = core.resolved_budget(plan, cell, data)
+    data, budget = core.probe_budget(plan, task, "demogen_simarm", a.seed, a.data_dir)
     out = a.data_dir / core.short(task) / f"twin_{tag}.zarr"
     # Same seed and targets as the table's DemoGen data, so the same actions. A finished output is resumed with
     # nothing left to do; a killed one is completed (run_generation refuses another run's output).
     config = {"visibility": "none", "arm_simulation": {"scales": scales}}
-    args = GenerateArgs(data["source_1"]["path"], plan.n_generated(task), "random", False, core.GENERATION_SEED, config)
     n = plan.n_generated(task)
+    args = GenerateArgs(data["source_1"]["path"], n, "random", False, core.GENERATION_SEED, config)
     if not out.exists() or load_dataset(out).num_episodes < n:  # seeds run in parallel read a finished output
         run_generation(args, out, overwrite=False, progress=False, commit_every=10)
     if a.generate_only:

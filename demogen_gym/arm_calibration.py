@@ -25,6 +25,7 @@ import numpy as np
 
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym import keys
+from demogen_gym.arm_simulation import executed_poses
 from demogen_gym.cli_args import positive_arg, run_command
 from demogen_gym.dataset import load_dataset
 from demogen_gym.exceptions import ConfigError
@@ -82,12 +83,7 @@ def calibrate_arm(
         for i, target in enumerate(random_targets(workspace_from_dataset(ds), n, seed=seed)):
             actions = generate_one(parsed, target, cfg).actions
             poses = dict(zip(ds.info.object_names, target.tolist(), strict=True))
-            env.reset(seed=seed + i, options={keys.OPT_OBJECT_POSES: poses})
-            measured = []
-            for a in actions:
-                measured.append(np.asarray(env.ee_pose(), float))
-                env.step(a)
-            m = np.asarray(measured)
+            m = executed_poses(env, actions, seed + i, poses)
             a = np.asarray(actions, float)
             grip = source.action_layout.closed(a, pose.arm).astype(float)
             targets.append((a[:, pose.position], a[:, pose.quaternion], grip))

@@ -45,7 +45,15 @@ from demogen_gym.generation.action_adaptation import arm_columns
 from demogen_gym.generation.arm_identification import ArmPredictor
 from demogen_gym.generation.source import SourceDemo
 
-__all__ = ["FIT_EVALUATIONS", "FIT_PARAMETERS", "RESET_TOLERANCE", "TWIN_PARAMETERS", "SimulatedArm", "fit_twin"]
+__all__ = [
+    "FIT_EVALUATIONS",
+    "FIT_PARAMETERS",
+    "RESET_TOLERANCE",
+    "TWIN_PARAMETERS",
+    "SimulatedArm",
+    "executed_poses",
+    "fit_twin",
+]
 
 
 def _welds(model: Any) -> NDArray[np.int64]:
@@ -81,6 +89,26 @@ def _where(model: Any, name: str) -> tuple[NDArray[np.float64], Any, int]:
 RESET_TOLERANCE = 0.002
 """How far (m) the model's reset EE may lie from the source's first observed one."""
 _RESET_SEED = 0  # the arm's reset does not depend on it; the objects it samples are out of contact
+
+
+def executed_poses(
+    env: Any, actions: NDArray, seed: int, object_poses: dict[str, list[float]] | None = None
+) -> NDArray[np.float64]:
+    """EE poses ``(T, 7)`` of ``env`` (unwrapped, with ``ee_pose()``) before each action, executed open-loop.
+
+    The env is reset with ``seed`` (and the objects placed at ``object_poses``, unchecked against
+    the ranges, when given): the one open-loop execution that the simulated arm, the
+    calibration run and the benchmarks' ground truth all read.
+    """
+    from demogen_gym import keys
+
+    options = None if object_poses is None else {keys.OPT_OBJECT_POSES: object_poses, keys.OPT_CHECK_RANGE: False}
+    env.reset(seed=seed, options=options)
+    poses = np.empty((len(actions), 7))
+    for t, a in enumerate(actions):
+        poses[t] = env.ee_pose()  # before action t, as the env's proprio
+        env.step(a)
+    return poses
 
 
 def _env_actions(positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]) -> NDArray:
@@ -183,13 +211,7 @@ class SimulatedArm(ArmPredictor):
 
     def execute(self, actions: NDArray[np.float32]) -> NDArray[np.float64]:
         """EE poses ``(T, 7)`` before each of the env actions ``actions`` ``(T, 8)``, executed from the reset."""
-        env = self._arm_env()
-        env.reset(seed=_RESET_SEED)
-        poses = np.empty((len(actions), 7))
-        for t, a in enumerate(actions):
-            poses[t] = env.ee_pose()  # before action t, as the env's proprio
-            env.step(a)
-        return poses
+        return executed_poses(self._arm_env(), actions, _RESET_SEED)
 
     def predict(
         self, positions: NDArray[np.float64], quats: NDArray[np.float64], grip: NDArray[np.float64]

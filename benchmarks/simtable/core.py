@@ -469,6 +469,21 @@ def git_commit() -> str:
     return head + ("+dirty" if dirty else "")
 
 
+def probe_budget(
+    plan: Plan, task: str, setting: str, seed: int, data_dir: Path
+) -> tuple[dict[str, dict[str, Any]], int]:
+    """A probe's view of the table's data: the task's built datasets and the budget its ``setting`` cell trains for.
+
+    Raises:
+        SystemExit: the table's data of ``task`` are not built yet (a probe only reuses them).
+    """
+    data = cached_data(plan, data_dir, task)
+    missing = [n for n in ("source_1", *EPOCH_DATASETS) if n not in data]
+    if missing:
+        raise SystemExit(f"{short(task)}: build the table's data first (missing {missing})")
+    return data, resolved_budget(plan, Cell(task, setting, seed, plan.budgets[0]), data)
+
+
 def probe_cell(
     plan: Plan, task: str, seed: int, budget: int, dataset: Path, folder: Path, dest: Path, **extra: Any
 ) -> dict:
