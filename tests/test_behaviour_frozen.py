@@ -15,9 +15,11 @@ cell trained on the old data goes stale when the table is rerun).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -41,8 +43,14 @@ def _env(task: str) -> str:
     return f"DemoGen/{task}-v0"
 
 
+def _attrs_digest(ds: Any, root: Path) -> str:
+    """A hash of a dataset's attributes (what it says of itself), the scratch folder's path left out."""
+    text = json.dumps(dict(ds.attrs), sort_keys=True, default=str).replace(str(root), "<root>")
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 def behaviour(root: Path) -> dict[str, str]:
-    """The content hashes of the data the current code makes, by name."""
+    """The content and attribute hashes of the data the current code makes, by name."""
     from benchmarks.simtable.core import (
         GENERATION_SEED,
         RECIPES,
@@ -56,17 +64,23 @@ def behaviour(root: Path) -> dict[str, str]:
     from demogen_gym.generation.cli import GenerateArgs, run_generation
 
     out: dict[str, str] = {}
+
+    def hashes(name: str, path: Path | str) -> None:
+        ds = load_dataset(path)
+        out[name] = content_digest(ds)
+        out[f"{name} attrs"] = _attrs_digest(ds, root)
+
     sources = {}
     for task in EXPERT_TASKS:
         sources[task] = root / f"{task}_source.zarr"
         collect(_env(task), episodes=1, seed=SOURCE_SEED, out=sources[task], progress=False)
-        out[f"expert {task}"] = content_digest(load_dataset(sources[task]))
+        hashes(f"expert {task}", sources[task])
     for task, name in GENERATED:
         config = {} if name == "default" else generation_config(name, _env(task))
         dest = root / f"{task}_{name}.zarr"
         args = GenerateArgs(str(sources[task]), N_GENERATED, "random", False, GENERATION_SEED, config)
         run_generation(args, dest, progress=False, commit_every=2)
-        out[f"generated {task} {name}"] = content_digest(load_dataset(dest))
+        hashes(f"generated {task} {name}", dest)
     identity = {
         "source": {"seed": SOURCE_SEED, "faults": {}},
         "n": N_GENERATED,
@@ -74,8 +88,8 @@ def behaviour(root: Path) -> dict[str, str]:
     }
     assert RECIPES["generated_recipe"] == type(RECIPES["generated_recipe"])()  # the recipe's driver: no faults
     recipe = build_recipe(_env("PickCube"), identity, root / "recipe_source.zarr", root / "recipe.zarr", False)
-    out["driver source PickCube"] = content_digest(load_dataset(recipe["source"]))
-    out["generated PickCube generated_recipe"] = content_digest(load_dataset(recipe["path"]))
+    hashes("driver source PickCube", recipe["source"])
+    hashes("generated PickCube generated_recipe", recipe["path"])
     return out
 
 
@@ -86,7 +100,7 @@ def current(tmp_path_factory) -> dict[str, str]:
 
 def test_the_data_are_the_recorded_ones_bit_for_bit(current):
     golden = json.loads(GOLDEN.read_text())
-    assert sorted(current) == sorted(golden), "record the hashes of new data: python tests/test_behaviour_frozen.py --record"
+    assert sorted(current) == sorted(golden), "new data: record them (python tests/test_behaviour_frozen.py --record)"
     moved = [f"{name}: {golden[name]} -> {current[name]}" for name in golden if current[name] != golden[name]]
     assert not moved, "the code now makes other data (every sim-table cell on them goes stale):\n" + "\n".join(moved)
 
