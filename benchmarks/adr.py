@@ -282,8 +282,8 @@ def picture(task: str, work: Path, out: Path, episode: int = 0) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from demogen_gym import keys
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data import keys
+    from demogen_gym.data.dataset import load_dataset
 
     log = work / "picture.log"
     data = work / f"{task}_adr_picture.zarr"

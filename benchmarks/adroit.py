@@ -41,10 +41,10 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.adroit_env import AdroitRelocate, AdroitRelocateEnv  # noqa: E402
 from demogen_gym.envs.registry import ENVS  # noqa: E402
-from demogen_gym.policies import make_expert  # noqa: E402
+from demogen_gym.experts import make_expert  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
 OUT = Path(__file__).parent / "results" / "adroit" / "expert.json"

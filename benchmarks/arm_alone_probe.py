@@ -19,9 +19,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own pack
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
-from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, run_generation  # noqa: E402
 from demogen_gym.generation.arm_identification import save_arm_model  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.robots.arm_calibration import calibrate_arm  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "arm_model_alone"
 

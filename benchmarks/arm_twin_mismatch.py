@@ -1,6 +1,6 @@
 """How good a model of the arm the simulated-arm synthesis needs: its EE error under a mismatched twin.
 
-In simulation the simulated arm (:mod:`demogen_gym.arm_simulation`) is the simulator's own
+In simulation the simulated arm (:mod:`demogen_gym.robots.arm_simulation`) is the simulator's own
 arm, an exact model. A real robot's twin is not: its damping, the stiffness of its
 controller and its links' masses are known to some tolerance. Here the twin is the task
 env's arm with one physical parameter scaled (the real arm is the unchanged env): per task,
@@ -10,10 +10,10 @@ the distance (mm) between the synthetic proprio's EE position and the measured o
 frame, and the angle (deg) between the orientations. The default synthesis (the tracking
 response fitted to the source) and the exact twin are the two ends.
 
-Parameters (:data:`~demogen_gym.arm_simulation.TWIN_PARAMETERS`; MetaWorld's Sawyer is driven
+Parameters (:data:`~demogen_gym.robots.arm_simulation.TWIN_PARAMETERS`; MetaWorld's Sawyer is driven
 by a mocap weld): the weld's time constant (``eq_solref[0]``, how stiffly the hand follows its
 target), the joints' damping, the bodies' masses. Each mismatched twin is also fitted to the
-one source (:func:`~demogen_gym.arm_simulation.fit_twin`: its weld time constant and damping,
+one source (:func:`~demogen_gym.robots.arm_simulation.fit_twin`: its weld time constant and damping,
 from its own starting values) and measured again: what a real arm's twin set from its demo gives.
 
 Usage: python benchmarks/arm_twin_mismatch.py [--env ID ...] [--n 10]
@@ -34,14 +34,14 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.arm_simulation import SimulatedArm, executed_poses, fit_twin  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source  # noqa: E402
 from demogen_gym.generation.target_configurations import random_targets  # noqa: E402
-from demogen_gym.pose import quat_angle  # noqa: E402
+from demogen_gym.geometry.pose import quat_angle  # noqa: E402
+from demogen_gym.robots.arm_simulation import SimulatedArm, executed_poses, fit_twin  # noqa: E402
 
 SECTION = "Simulated arm: a mismatched twin"
 MISMATCHES: tuple[tuple[tuple[str, float], ...], ...] = (
@@ -52,7 +52,7 @@ MISMATCHES: tuple[tuple[tuple[str, float], ...], ...] = (
     (("body_masses", 1.25),),
     (("weld_time_constant", 2.0), ("joint_damping", 0.5)),
 )
-"""The twins measured: each parameter of :data:`~demogen_gym.arm_simulation.TWIN_PARAMETERS` off by a factor."""
+"""The twins measured: each parameter of :data:`~demogen_gym.robots.arm_simulation.TWIN_PARAMETERS` off by a factor."""
 
 
 def _name(scales: tuple[tuple[str, float], ...]) -> str:

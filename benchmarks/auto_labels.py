@@ -34,10 +34,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from simtable.core import ALL_TASKS, resolve_task, short  # noqa: E402
 
 from benchmarks._results import RESULTS, commit, write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.camera import backproject  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.object_labels import labels_from_prompts  # noqa: E402
 from demogen_gym.envs.sim_driver import CLICK_PART, SensorFaults, noisy_depth, operator_clicks  # noqa: E402
+from demogen_gym.geometry.camera import backproject  # noqa: E402
 
 SECTION = "Automatic first-frame labels"
 OUT = Path(__file__).resolve().parent / "results" / "auto_labels"

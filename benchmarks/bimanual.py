@@ -34,8 +34,8 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import machine, write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.policies import make_expert  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.experts import make_expert  # noqa: E402
 
 ENV_ID = "DemoGen/BimanualBasket-v0"
 OUT = Path(__file__).parent / "results" / "bimanual" / "expert.json"
@@ -133,13 +133,13 @@ def picture(out: Path, seed: int = 0) -> None:
 
 def generation(n: int, workdir: Path, seed: int = 0) -> None:
     """Collect one source, generate ``n`` demos from it, validate them in the simulator."""
-    from demogen_gym.collect import collect
-    from demogen_gym.dataset import DemoWriter, load_dataset
+    from demogen_gym.data.dataset import DemoWriter, load_dataset
+    from demogen_gym.experts.collect import collect
     from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
     from demogen_gym.generation.dataset_io import episode_from_generated, source_from_dataset, workspace_from_dataset
     from demogen_gym.generation.parsing import describe_segments
     from demogen_gym.generation.target_configurations import random_targets
-    from demogen_gym.validation import summary, validate_dataset
+    from demogen_gym.learning.validation import summary, validate_dataset
 
     workdir.mkdir(parents=True, exist_ok=True)
     source_path, out = workdir / "source.zarr", workdir / "generated.zarr"
@@ -211,8 +211,8 @@ def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.layout import BIMANUAL
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.data.layout import BIMANUAL
 
     result = json.loads(OUT.with_name("generation.json").read_text())
     failed = set(result["failed_episodes"])
@@ -257,8 +257,8 @@ def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
 
 def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0, warmup: int | None = None) -> None:
     """DP3 from the one source vs from its generated demos, same budget, evaluated in the sim."""
-    from demogen_gym.evaluation import evaluate
-    from demogen_gym.training import main as train_main
+    from demogen_gym.learning.evaluation import evaluate
+    from demogen_gym.learning.training import main as train_main
 
     rows, results = [], {}
     for name, data in (("1 source", "source.zarr"), ("DemoGen (1 source -> generated)", "generated.zarr")):

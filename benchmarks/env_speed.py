@@ -23,10 +23,10 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.camera import backproject  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.tasks import TASKS  # noqa: E402
-from demogen_gym.pointcloud import crop_mask, dbscan_inlier_mask, farthest_point_sample  # noqa: E402
+from demogen_gym.geometry.camera import backproject  # noqa: E402
+from demogen_gym.geometry.pointcloud import crop_mask, dbscan_inlier_mask, farthest_point_sample  # noqa: E402
 
 
 def steps_per_second(env_id: str, steps: int, robosuite_step: bool = False, **kwargs) -> float:

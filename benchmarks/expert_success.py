@@ -17,9 +17,9 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.tasks import TASKS  # noqa: E402
-from demogen_gym.policies import make_expert  # noqa: E402
+from demogen_gym.experts import make_expert  # noqa: E402
 
 
 def success_rate(env_id: str, workspace: str, seeds: range) -> tuple[int, list[int], list[int]]:

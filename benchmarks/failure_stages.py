@@ -2,7 +2,7 @@
 
 A success rate says how many of 20 episodes failed, not where. This reruns the evaluation of
 finished ``sim_table`` cells (their kept checkpoint, their episodes, evaluation seed and limit)
-with the :class:`~demogen_gym.evaluation_protocols.ObjectStages` protocol, which reads the
+with the :class:`~demogen_gym.learning.evaluation_protocols.ObjectStages` protocol, which reads the
 simulator's EE and object poses at every step, and reports per cell and object how many
 failed episodes never reached the object, reached it without moving it, moved it without
 lifting it, or lifted it and still failed, with the median closest EE approach of the failed
@@ -62,8 +62,8 @@ def rerun(path: Path, runs: Path, out: Path) -> dict[str, Any]:
     target = out / path.parent.name / path.name
     if target.is_file():
         return json.loads(target.read_text())
-    from demogen_gym.evaluation import evaluate
-    from demogen_gym.evaluation_protocols import ObjectStages
+    from demogen_gym.learning.evaluation import evaluate
+    from demogen_gym.learning.evaluation_protocols import ObjectStages
 
     ident = record["identity"]
     protocol = ident.get("protocol")

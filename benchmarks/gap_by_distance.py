@@ -31,8 +31,8 @@ from scipy.spatial import cKDTree
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import commit, write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
 
 SECTION = "Synthetic-observation gap against distance from the source"
 OUT = Path(__file__).resolve().parent / "results" / "gap_by_distance"
@@ -132,7 +132,7 @@ def eval_by_bin(result: dict[str, Any], reports: list[Path], bins: list[float]) 
     import gymnasium as gym
 
     import demogen_gym  # noqa: F401
-    from demogen_gym.evaluation import evaluation_configurations
+    from demogen_gym.learning.evaluation import evaluation_configurations
 
     env = gym.make(result["env_id"], workspace="evaluation")
     name = env.unwrapped.object_names[0]

@@ -23,13 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from benchmarks._results import write_section
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data.layout import DEXTEROUS_HAND
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, generate
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.target_configurations import random_targets
-from demogen_gym.layout import DEXTEROUS_HAND
 
 FINGERS = 24
 HAND = DEXTEROUS_HAND(FINGERS)

@@ -44,11 +44,11 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401  (registers the ids)
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
 from demogen_gym.exceptions import DemoGenError  # noqa: E402
-from demogen_gym.pose import POS, QUAT  # noqa: E402
-from demogen_gym.training import load_checkpoint  # noqa: E402
+from demogen_gym.geometry.pose import POS, QUAT  # noqa: E402
+from demogen_gym.learning.training import load_checkpoint  # noqa: E402
 
 SECTION = "Policy input gap"
 

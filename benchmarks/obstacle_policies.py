@@ -33,10 +33,10 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import commit, write_section  # noqa: E402
 from benchmarks.simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
-from demogen_gym.evaluation_protocols import ObstacleCourse  # noqa: E402
-from demogen_gym.generation.obstacles import ContactCounter  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
+from demogen_gym.envs.obstacle_geoms import ContactCounter  # noqa: E402
+from demogen_gym.learning.evaluation_protocols import ObstacleCourse  # noqa: E402
 
 SECTION = "Obstacle augmentation: DP3 with and without the obstacle"
 ARMS = ("obstacle", "plain", "mixed")
@@ -76,7 +76,7 @@ class PhantomObstacles(ObstacleCourse):
 
 def phantom(data: Path, env_id: str, episodes: int, out: Path) -> None:
     """Evaluate every trained arm in ``data`` with the obstacle seen but not solid; add the figures to ``out``."""
-    from demogen_gym.evaluation import evaluate
+    from demogen_gym.learning.evaluation import evaluate
 
     result = json.loads(out.read_text())
     for arm in ARMS:

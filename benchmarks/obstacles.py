@@ -30,14 +30,14 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import commit, write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.dataset import DemoWriter, load_dataset  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, _generation_config, run_generation  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, _generation_config, run_generation  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset  # noqa: E402
 from demogen_gym.generation.obstacles import load_obstacles  # noqa: E402
 from demogen_gym.generation.pipeline import generate  # noqa: E402
-from demogen_gym.validation import validate_dataset  # noqa: E402
+from demogen_gym.learning.validation import validate_dataset  # noqa: E402
 
 SECTION = "Obstacle augmentation: validity and contacts"
 ROOT = Path(__file__).resolve().parents[1]

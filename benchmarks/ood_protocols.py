@@ -23,8 +23,8 @@ from pathlib import Path
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import machine, write_section  # noqa: E402
-from demogen_gym.evaluation import evaluate  # noqa: E402
-from demogen_gym.evaluation_protocols import Disturbances, YawOffsets  # noqa: E402
+from demogen_gym.learning.evaluation import evaluate  # noqa: E402
+from demogen_gym.learning.evaluation_protocols import Disturbances, YawOffsets  # noqa: E402
 
 SECTION = "Experts under the out-of-distribution protocols"
 # Offsets each task's objects can take (their yaw_limit): the cube any, the toaster ±30 degrees.

@@ -29,12 +29,12 @@ from _results import write_section  # noqa: E402
 from simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
 
 import demogen_gym  # noqa: E402,F401
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.registry import ENVS, ids_of_backend, resolve  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
-from demogen_gym.pose import quat_multiply, quat_to_yaw  # noqa: E402
-from demogen_gym.validation import validate_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
+from demogen_gym.geometry.pose import quat_multiply, quat_to_yaw  # noqa: E402
+from demogen_gym.learning.validation import validate_dataset  # noqa: E402
 
 OUT = Path(__file__).parent / "results" / "orientation" / "validity.json"
 GOAL = 0.95
@@ -65,8 +65,8 @@ def grasp_lag(env_id: str, generated: Path) -> dict[str, dict[str, float]]:
     """
     import gymnasium as gym
 
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.pose import quat_to_matrix
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.geometry.pose import quat_to_matrix
 
     ds = load_dataset(generated)
     targets = zarr.open(str(generated), mode="r")[keys.META_TARGET_OBJECT_POSES][:]
@@ -157,7 +157,7 @@ def picture(source: Path, generated: Path, out: Path, yaws_deg: tuple[float, ...
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
 
     ds = load_dataset(generated)
     targets = zarr.open(str(generated), mode="r")[keys.META_TARGET_OBJECT_POSES][:]
@@ -236,9 +236,9 @@ def policy_stage(
     the same, ``evaluate.py --env DemoGen/PickCube-v0 --policy RUN/ckpt.pt --episodes E
     --seed 0 --yaw-offsets 0 45 90 135 --report ...``).
     """
-    from demogen_gym.evaluation import EvalReport, evaluate
-    from demogen_gym.evaluation_protocols import YawOffsets
-    from demogen_gym.training import main as train_main
+    from demogen_gym.learning.evaluation import EvalReport, evaluate
+    from demogen_gym.learning.evaluation_protocols import YawOffsets
+    from demogen_gym.learning.training import main as train_main
 
     if env_id != "DemoGen/PickCube-v0":  # PickCube's files stay where its first run left them
         work = work / env_id.split("/")[1].split("-")[0]
@@ -336,7 +336,7 @@ def unrotated_replay(env_id: str, n: int, offsets: list[float], work: Path) -> d
     """
     import gymnasium as gym
 
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
 
     name = env_id.split("/")[1].split("-")[0]
     folder = work / "unrotated" / name

@@ -23,7 +23,7 @@ from pathlib import Path
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import machine, write_section  # noqa: E402
-from demogen_gym.evaluation import evaluate  # noqa: E402
+from demogen_gym.learning.evaluation import evaluate  # noqa: E402
 
 SECTION = "Parallel evaluation (Ray)"
 ENV = "DemoGen/PickCube-v0"

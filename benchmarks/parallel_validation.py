@@ -24,7 +24,7 @@ from typing import Any
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks._results import machine, write_section  # noqa: E402
-from demogen_gym.validation import validate_dataset  # noqa: E402
+from demogen_gym.learning.validation import validate_dataset  # noqa: E402
 
 SECTION = "Parallel validation (Ray)"
 ENV = "DemoGen/PickCube-v0"

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
 from demogen_gym.exceptions import DemoGenError, OutputLockedError  # noqa: E402
 from tests.reliability_tools import KILLED, run_killed, same_dataset  # noqa: E402
 from tests.test_reliability import writing_run  # noqa: E402

@@ -62,11 +62,11 @@ import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
 from benchmarks._results import commit, write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.dataset import DemoWriter, Episode, load_dataset  # noqa: E402
-from demogen_gym.layout import Layout  # noqa: E402
-from demogen_gym.pointcloud import farthest_point_sample  # noqa: E402
-from demogen_gym.pose import invert, pose_to_matrix  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import DemoWriter, Episode, load_dataset  # noqa: E402
+from demogen_gym.data.layout import Layout  # noqa: E402
+from demogen_gym.geometry.pointcloud import farthest_point_sample  # noqa: E402
+from demogen_gym.geometry.pose import invert, pose_to_matrix  # noqa: E402
 
 SECTION = "Re-rendering ceiling of the synthesis"
 ROOT = Path(__file__).resolve().parents[1]
@@ -242,7 +242,7 @@ def synthesis_labels(
     Raises:
         ValueError: a regenerated demo is not the stored one (another source, config or code).
     """
-    from demogen_gym.generation.cli import GenerateArgs, setup_generation
+    from demogen_gym.cli.generate import GenerateArgs, setup_generation
     from demogen_gym.generation.pipeline import generate_one, target_seed
 
     ds = load_dataset(generated)

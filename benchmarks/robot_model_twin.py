@@ -1,23 +1,23 @@
 """A real arm's twin from an installed robot model, fitted to the one source: its EE residual.
 
-:class:`demogen_gym.robot_model_arm.RobotModelArm` builds the twin from robosuite's robot
+:class:`demogen_gym.robots.robot_model_arm.RobotModelArm` builds the twin from robosuite's robot
 models (no task env: a bare world, the arm and its default gripper) under a controller model
-(IK + gravity-compensated joint PD, latency), and :func:`~demogen_gym.robot_model_arm.fit_robot_twin`
+(IK + gravity-compensated joint PD, latency), and :func:`~demogen_gym.robots.robot_model_arm.fit_robot_twin`
 fits its gains and latency to the source. Measured here:
 
 (a) **robosuite sources** (one each of RobosuiteLift, RobosuiteStack, RobosuiteNutAssembly,
-    ``demogen_gym.collect.collect(id, 1, 0, out)``): the twin from robosuite's Panda model,
+    ``demogen_gym.experts.collect.collect(id, 1, 0, out)``): the twin from robosuite's Panda model,
     based where robosuite's mounting rule puts it for a 0.8 m table
-    (:func:`~demogen_gym.robot_model_arm.table_base_pose`: the robot model's
+    (:func:`~demogen_gym.robots.robot_model_arm.table_base_pose`: the robot model's
     ``base_xpos_offset["table"]`` and ``bottom_offset``; no task env read), started wrong
     (kp 100, damping ratio 2, where the envs' controller has 300 and 1) and fitted with a
     latency grid of 0-3 periods, against the task-env twin
-    (:class:`~demogen_gym.arm_simulation.SimulatedArm` + :func:`~demogen_gym.arm_simulation.fit_twin`,
+    (:class:`~demogen_gym.robots.arm_simulation.SimulatedArm` + :func:`~demogen_gym.robots.arm_simulation.fit_twin`,
     the same latency grid);
 (b) **the DemoGen release's real sources** (``../shared/demogen_real``: flower, mug; imported by
     :func:`demogen_gym.interop.demogen_import.import_demogen`, episode 0 the source): the release
     does not say which arm recorded them, so every robot model of
-    :data:`~demogen_gym.robot_model_arm.ROBOTS` is tried with its base at the data's origin (the
+    :data:`~demogen_gym.robots.robot_model_arm.ROBOTS` is tried with its base at the data's origin (the
     data is in the robot base frame) and the first frame taken as the gripper pointing down
     (``tool_quat = "first_top_down"``: the release's orientations start at the identity); a
     model that reaches every target (the twin's own IK within 5 mm) is fitted at a control
@@ -51,7 +51,7 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._results import RESULTS, write_section  # noqa: E402
-from demogen_gym.robot_model_arm import (  # noqa: E402
+from demogen_gym.robots.robot_model_arm import (  # noqa: E402
     ROBOTS,
     RobotModelArm,
     fit_robot_twin,
@@ -79,7 +79,7 @@ REACH = 0.005
 
 def residuals(predicted: tuple[np.ndarray, np.ndarray], seen: np.ndarray) -> dict[str, float]:
     """Position residual statistics (mm) and the mean orientation angle (degrees)."""
-    from demogen_gym.pose import quat_angle
+    from demogen_gym.geometry.pose import quat_angle
 
     e = np.linalg.norm(predicted[0] - seen[:, :3], axis=1) * 1e3
     angle = np.degrees(np.asarray(quat_angle(predicted[1], seen[:, 3:7]), float))
@@ -113,10 +113,10 @@ def _fitted(arm: RobotModelArm) -> dict[str, Any]:
 
 def measure_robosuite(task: str, workdir: Path) -> dict[str, Any]:
     """Robot-model twin (Panda model, wrong start, fitted) against the task-env twin on one robosuite source."""
-    from demogen_gym.arm_simulation import SimulatedArm, fit_twin
-    from demogen_gym.collect import collect
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.experts.collect import collect
     from demogen_gym.generation.dataset_io import sources_from_dataset
+    from demogen_gym.robots.arm_simulation import SimulatedArm, fit_twin
 
     env_id = f"DemoGen/{task}-v0"
     path = workdir / f"{task}.zarr"
@@ -146,7 +146,7 @@ def measure_robosuite(task: str, workdir: Path) -> dict[str, Any]:
 
 def measure_real(task: str, workdir: Path) -> dict[str, Any]:
     """Every robot model on one of the release's real sources: reach, fit, residual."""
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.generation.dataset_io import sources_from_dataset
     from demogen_gym.interop.demogen_import import import_demogen
 
@@ -232,7 +232,7 @@ def _row(name: str, r: dict[str, float]) -> str:
 def section(records: list[dict[str, Any]]) -> str:
     """The RESULTS section."""
     lines = [
-        "A real arm's twin built from an installed robot model (robosuite's, `demogen_gym.robot_model_arm`), "
+        "A real arm's twin built from an installed robot model (robosuite's, `demogen_gym.robots.robot_model_arm`), "
         "no task env: the arm and its default gripper in a bare world, IK + gravity-compensated joint PD "
         "(robosuite's `JOINT_POSITION` law), fitted to the one source (Nelder-Mead over kp and the damping "
         "ratio, latency grid). Residual: the twin's EE position against the source's observed one, every frame.",

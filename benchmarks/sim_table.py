@@ -13,7 +13,7 @@ obs-action pairs and over 3 training seeds:
   lead-in), replayed open-loop in simulation, only the successful demos kept;
 * ``demogen_twin``: the same with the EE pose of a simulated arm started wrong (weld time constant
   x2 where the arm has a weld, joint damping x0.5, masses x1.25) and fitted from the one source
-  (:func:`demogen_gym.arm_simulation.fit_twin`): what a user with a real robot can reproduce;
+  (:func:`demogen_gym.robots.arm_simulation.fit_twin`): what a user with a real robot can reproduce;
 * ``sources10`` / ``sources25``: 10 / 25 expert demos collected from reset seed 1 on;
 * ``demogen_simarm`` (**oracle**): the EE pose of the evaluation simulator's own arm, an exact
   twin; shown, marked, never in a goal.

@@ -35,11 +35,11 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
 from demogen_gym.generation import GenerationConfig, random_targets  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
 from demogen_gym.generation.pipeline import generate_batch, generate_one, parse_source, target_seed  # noqa: E402
 
@@ -116,7 +116,7 @@ def measure(num_points: int, n: int, rollouts: int, repeats: int, tmp: Path) -> 
 FRESH = """
 import json, sys, time
 t0 = time.perf_counter()
-from demogen_gym.dataset import load_dataset
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.generation import config_for_dataset, generate, random_targets, workspace_from_dataset
 t1 = time.perf_counter()
 ds = load_dataset(sys.argv[1])

@@ -9,7 +9,7 @@ default); and the EE orientation against the measured one for the source's repla
 orientation (every model above) and the response orientation (``ee_orientation="response"``);
 and the identified arm (:mod:`demogen_gym.generation.arm_identification`), fitted to 10
 calibration executions at configurations of another seed, for both; and the simulated arm
-(:mod:`demogen_gym.arm_simulation`: the env's own arm executing the targets without the scene,
+(:mod:`demogen_gym.robots.arm_simulation`: the env's own arm executing the targets without the scene,
 the source's residual added back).
 Only the proprio differs between the models; actions and replays are shared.
 
@@ -31,17 +31,17 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import write_section  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
-from demogen_gym.arm_simulation import SimulatedArm, executed_poses  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.dataset import load_dataset  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
 from demogen_gym.generation.observation_synthesis import SourceAnalysis, lagged_targets  # noqa: E402
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source  # noqa: E402
 from demogen_gym.generation.source import SourceDemo  # noqa: E402
 from demogen_gym.generation.target_configurations import random_targets  # noqa: E402
-from demogen_gym.pose import quat_angle  # noqa: E402
+from demogen_gym.geometry.pose import quat_angle  # noqa: E402
+from demogen_gym.robots.arm_calibration import calibrate_arm  # noqa: E402
+from demogen_gym.robots.arm_simulation import SimulatedArm, executed_poses  # noqa: E402
 
 SECTION = "Synthetic EE against the real one"
 

@@ -4,7 +4,7 @@ The table's ``demogen_simarm`` data take the EE pose from the simulator's own ar
 twin. A real arm's twin is off; ``benchmarks/arm_twin_mismatch.py`` measures how far its EE
 then is. This measures what that costs the policy: the same demos (the table's DemoGen seed and
 targets, so the same actions, which all succeed open-loop) synthesised with a twin whose
-parameters are scaled (``--scales NAME=FACTOR``, :data:`demogen_gym.arm_simulation.TWIN_PARAMETERS`),
+parameters are scaled (``--scales NAME=FACTOR``, :data:`demogen_gym.robots.arm_simulation.TWIN_PARAMETERS`),
 trained and evaluated exactly as the 1-epoch table's cell of that task and seed (config,
 budget, evaluation episodes). Writes ``benchmarks/results/sim_table_probes/twin/<task>/
 <scales>_seed<k>.json``.
@@ -22,8 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own pack
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
-from demogen_gym.dataset import load_dataset  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.data.dataset import load_dataset  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "twin"
 

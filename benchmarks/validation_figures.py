@@ -32,12 +32,12 @@ if not __package__:  # run as a file (python benchmarks/X.py): the root makes `b
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
 from benchmarks._results import commit, write_section  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
+from demogen_gym.cli.generate import GenerateArgs, run_generation  # noqa: E402
+from demogen_gym.data.safe_io import write_text_atomic  # noqa: E402
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS  # noqa: E402
 from demogen_gym.envs.tasks import TASKS, task_class  # noqa: E402
-from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
-from demogen_gym.safe_io import write_text_atomic  # noqa: E402
-from demogen_gym.validation import validate_dataset  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
+from demogen_gym.learning.validation import validate_dataset  # noqa: E402
 
 RESULTS_DIR = Path(__file__).parent / "results" / "validation"
 SECTIONS = {"metaworld": "Generated-demo validation", "robosuite": "Generated-demo validation (robosuite)"}

@@ -6,7 +6,7 @@
 ``--grid 5`` instead of ``--episodes`` evaluates on the paper's uniform 5 x 5 grid per object
 (25 episodes) and the heatmap colours each cell by its success rate.
 
-Out-of-distribution protocols (:mod:`demogen_gym.evaluation_protocols`): ``--yaw-offsets 45 90 135``
+Out-of-distribution protocols (:mod:`demogen_gym.learning.evaluation_protocols`): ``--yaw-offsets 45 90 135``
 (every configuration once per offset, success per offset), ``--disturb K [--disturb-radius M]``
 (the object moved K times per episode), ``--obstacles FILE`` (obstacles in the sim, contacts
 counted). ``--workers N [--ray-address A]`` runs the episodes on Ray; the report is the same.
@@ -18,6 +18,6 @@ if __name__ == "__main__":
     import _startup  # first: a Ctrl-C during the imports below is one line too
 
     _startup.guard()
-    from demogen_gym.cli_args import run_script
+    from demogen_gym.cli.args import run_script
 
     sys.exit(run_script("evaluate"))

@@ -7,17 +7,17 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.cli.generate import GenerateArgs, run_generation
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.exceptions import ConfigError, GenerationError, InvalidPoseError, UnknownObjectError, WorkspaceError
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, random_targets
 from demogen_gym.generation.adr import AdrConfig, adr_config_from_table, disturbance_rows
-from demogen_gym.generation.cli import GenerateArgs, run_generation
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.pipeline import generate_batch, parse_source
-from demogen_gym.validation import validate_dataset
+from demogen_gym.learning.validation import validate_dataset
 
 # (env id, object, x-y displacement): a free-jointed cube, two world-fixed bodies with jointed
 # parts (the button box, the toaster with its lever), and robosuite's free-jointed cube.

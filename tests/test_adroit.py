@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.error import DependencyNotInstalled
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.registry import ENVS, require_backend
 from demogen_gym.exceptions import InvalidPoseError, WorkspaceError
 from tests.conftest import check_env_without_warnings
@@ -23,8 +23,8 @@ from demogen_gym.envs.adroit_env import (  # noqa: E402
     AdroitRelocate,
     AdroitRelocateEnv,
 )
-from demogen_gym.policies import make_expert  # noqa: E402
-from demogen_gym.policies.adroit_relocate import POWER_GRASP  # noqa: E402
+from demogen_gym.experts import make_expert  # noqa: E402
+from demogen_gym.experts.adroit_relocate import POWER_GRASP  # noqa: E402
 
 ENV_ID = AdroitRelocate.env_id
 
@@ -197,7 +197,7 @@ def test_translated_base_pose_with_copied_fingers_replays_the_demo():
 @pytest.fixture(scope="module")
 def source_path(tmp_path_factory):
     """One expert source demo (seed 0) recorded by collect(), as scripts/collect.py does."""
-    from demogen_gym.collect import collect
+    from demogen_gym.experts.collect import collect
 
     out = tmp_path_factory.mktemp("adroit") / "source.zarr"
     stats = collect(ENV_ID, episodes=1, seed=0, out=out, progress=False)
@@ -206,7 +206,7 @@ def source_path(tmp_path_factory):
 
 
 def test_collect_writes_a_31d_source_demo(source_path):
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
 
     ds = load_dataset(source_path)
     episode = ds.episode(0)
@@ -220,7 +220,7 @@ def test_generated_demos_move_the_base_copy_the_fingers_and_succeed_open_loop(so
     """DemoGen on the hand: 6 random generation-range targets; in every skill frame the base
     position is the source's plus its object's translation, every frame's finger targets are
     a source frame's, and each demo replayed open-loop in the simulator relocates the ball."""
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.generation import GenerationConfig, generate, random_targets
     from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
 

@@ -23,7 +23,7 @@ from demogen_gym.generation.arm_identification import (
 )
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.pipeline import parse_source
-from demogen_gym.pose import pose_to_matrix, quat_angle
+from demogen_gym.geometry.pose import pose_to_matrix, quat_angle
 
 LAG = 3
 LEAN = 5.0  # rad of tilt per m/step of target velocity (1 cm/step: 2.9 deg)

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym import keys
-from demogen_gym.arm_simulation import SimulatedArm
-from demogen_gym.collect import collect
+from demogen_gym.cli.generate import GenerateArgs, setup_generation
+from demogen_gym.data import keys
 from demogen_gym.exceptions import ConfigError
-from demogen_gym.generation.cli import GenerateArgs, setup_generation
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.pipeline import generate_one, target_seed
 from demogen_gym.generation.target_configurations import random_targets
-from demogen_gym.pose import quat_angle
+from demogen_gym.geometry.pose import quat_angle
+from demogen_gym.robots.arm_simulation import SimulatedArm
 
 ENV_ID = "DemoGen/PickCube-v0"
 
@@ -142,8 +142,8 @@ def test_the_config_is_checked_and_bad_sources_are_refused(source_path, tmp_path
 
 
 def test_generate_cli_writes_the_simulated_arms_proprio(source_path, tmp_path):
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.generation.cli import main
+    from demogen_gym.cli.generate import main
+    from demogen_gym.data.dataset import load_dataset
 
     config = tmp_path / "simarm.toml"
     config.write_text("arm_simulation = true\n")
@@ -160,7 +160,7 @@ def test_generate_cli_writes_the_simulated_arms_proprio(source_path, tmp_path):
 
 
 def test_a_mis_set_twin_is_fitted_back_from_the_one_source(source_path, capsys):
-    from demogen_gym.arm_simulation import fit_twin
+    from demogen_gym.robots.arm_simulation import fit_twin
 
     source = setup_generation(GenerateArgs(str(source_path), 1)).sources[0]
     a = source.actions.astype(float)
@@ -203,10 +203,10 @@ def test_a_controllers_latency_is_fitted_from_a_source_recorded_through_a_laggin
     sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     from simtable import core
 
-    from demogen_gym.arm_simulation import fit_twin
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.envs.sim_driver import SensorFaults
     from demogen_gym.generation.dataset_io import sources_from_dataset
+    from demogen_gym.robots.arm_simulation import fit_twin
 
     env = "DemoGen/PickCube-v0"
     path, _ = core.record_through_driver(env, range(0, 1), 1, tmp_path / "late.zarr", SensorFaults(latency=2))

@@ -8,11 +8,11 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import auto_labels  # noqa: E402
-from demogen_gym import keys  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 from demogen_gym.envs.object_labels import labels_from_prompts, surface_clusters  # noqa: E402
 from demogen_gym.envs.real_robot import make_real_robot_env  # noqa: E402
 from demogen_gym.envs.sim_driver import SimDriver  # noqa: E402
-from demogen_gym.pointcloud import Bounds  # noqa: E402
+from demogen_gym.geometry.pointcloud import Bounds  # noqa: E402
 
 
 @pytest.mark.parametrize(
@@ -43,7 +43,7 @@ def test_surfaces_split_at_depth_jumps_and_a_click_off_the_objects_or_two_on_one
     depth[5:13, 5:13] = 0.9
     depth[25:33, 25:33] = 0.9
     region = Bounds((-1, -1, -0.05), (1, 1, 0.5))
-    from demogen_gym.camera import backproject
+    from demogen_gym.geometry.camera import backproject
 
     points = backproject(depth, k, t).reshape(40, 40, 3)
     ids = surface_clusters(points, np.ones((40, 40), bool))

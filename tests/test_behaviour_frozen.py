@@ -59,9 +59,9 @@ def behaviour(root: Path) -> dict[str, str]:
         content_digest,
         generation_config,
     )
-    from demogen_gym.collect import collect
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.cli.generate import GenerateArgs, run_generation
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.experts.collect import collect
 
     out: dict[str, str] = {}
 

@@ -7,13 +7,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.registry import ENVS
 from tests.conftest import check_env_without_warnings
 
 pytest.importorskip("robosuite")
 pytest.importorskip("mink")
 
+from demogen_gym.data.layout import BIMANUAL  # noqa: E402
 from demogen_gym.envs.bimanual_env import (  # noqa: E402 -- after the skips: needs robosuite and mink
     BASKET_SIZE,
     BASKET_Z,
@@ -26,8 +27,7 @@ from demogen_gym.envs.bimanual_env import (  # noqa: E402 -- after the skips: ne
     basket_success,
 )
 from demogen_gym.exceptions import InvalidPoseError, WorkspaceError  # noqa: E402
-from demogen_gym.layout import BIMANUAL  # noqa: E402
-from demogen_gym.policies import make_expert  # noqa: E402
+from demogen_gym.experts import make_expert  # noqa: E402
 
 ENV_ID = "DemoGen/BimanualBasket-v0"
 
@@ -156,8 +156,8 @@ def test_missing_robosuite_is_one_line_at_make():
 @pytest.fixture(scope="module")
 def bimanual_source(tmp_path_factory):
     """One expert source of the task (seed 0) as the generation core reads it, with its labels."""
-    from demogen_gym.collect import collect
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.experts.collect import collect
     from demogen_gym.generation.dataset_io import source_from_dataset
 
     path = tmp_path_factory.mktemp("bimanual") / "source.zarr"
@@ -243,9 +243,9 @@ def test_moving_one_object_changes_only_its_arm(bimanual_source, moved, still):
 def test_bimanual_generation_refuses_a_single_arm_source_in_one_line(bimanual_source):
     from dataclasses import replace
 
+    from demogen_gym.data.layout import SINGLE_ARM
     from demogen_gym.generation.bimanual import parse_bimanual
     from demogen_gym.generation.source import GenerationError
-    from demogen_gym.layout import SINGLE_ARM
 
     _, source, labels = bimanual_source
     single = replace(
@@ -263,9 +263,9 @@ def test_bimanual_generation_refuses_a_single_arm_source_in_one_line(bimanual_so
 
 
 def test_generate_cli_takes_the_bimanual_path(bimanual_source, tmp_path, capsys):
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.cli.generate import main as generate_main
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
-    from demogen_gym.generation.cli import main as generate_main
 
     path, source, labels = bimanual_source
     out = tmp_path / "generated.zarr"
@@ -290,11 +290,11 @@ def test_generate_cli_takes_the_bimanual_path(bimanual_source, tmp_path, capsys)
 
 @pytest.mark.slow
 def test_generated_demos_succeed_open_loop_in_the_simulator(bimanual_source, tmp_path):
-    from demogen_gym.dataset import DemoWriter, load_dataset
+    from demogen_gym.data.dataset import DemoWriter, load_dataset
     from demogen_gym.generation.bimanual import generate_bimanual_one, parse_bimanual
     from demogen_gym.generation.dataset_io import episode_from_generated, workspace_from_dataset
     from demogen_gym.generation.target_configurations import random_targets
-    from demogen_gym.validation import validate_dataset
+    from demogen_gym.learning.validation import validate_dataset
 
     path, source, labels = bimanual_source
     ds = load_dataset(path)
@@ -314,9 +314,9 @@ def test_dp3_trains_on_generated_16d_demos_and_acts_in_the_env(bimanual_source, 
 
     import torch
 
-    from demogen_gym.evaluation import main as evaluate_main
-    from demogen_gym.generation.cli import main as generate_main
-    from demogen_gym.training import main as train_main
+    from demogen_gym.cli.generate import main as generate_main
+    from demogen_gym.learning.evaluation import main as evaluate_main
+    from demogen_gym.learning.training import main as train_main
 
     path, _, _ = bimanual_source
     generated, run = tmp_path / "generated.zarr", tmp_path / "run"

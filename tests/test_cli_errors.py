@@ -15,13 +15,13 @@ from pathlib import Path
 import pytest
 import zarr.storage._local as zarr_local
 
-from demogen_gym import collect as collect_mod
-from demogen_gym import evaluation, training, validation, visualize
-from demogen_gym.cli_args import INTERRUPTED
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.cli.args import INTERRUPTED
+from demogen_gym.data.dataset import DemoWriter, load_dataset
+from demogen_gym.data.safe_io import OutputLock
+from demogen_gym.experts import collect as collect_mod
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import cli as generate_cli
-from demogen_gym.safe_io import OutputLock
+from demogen_gym.learning import evaluation, training, validation, visualize
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]
@@ -299,7 +299,7 @@ def test_a_second_generate_on_the_same_out_stops_naming_the_first(paths, capsys)
         [
             sys.executable,
             "-c",
-            "import sys,time\nfrom demogen_gym.safe_io import OutputLock\n"
+            "import sys,time\nfrom demogen_gym.data.safe_io import OutputLock\n"
             "l = OutputLock(sys.argv[1]).acquire(); print('ok', flush=True); time.sleep(60)",
             str(out),
         ],
@@ -325,7 +325,7 @@ def test_same_file_by_two_names_is_refused_for_a_report(paths, capsys, tmp_path)
     link = tmp_path / "hard.json"
     link.hardlink_to(rep)
     with pytest.raises(Exception, match="would overwrite the input"):
-        from demogen_gym.safe_io import refuse_self_overwrite
+        from demogen_gym.data.safe_io import refuse_self_overwrite
 
         refuse_self_overwrite(link, [rep])
     assert OutputLock(tmp_path / "x").acquire().held

@@ -26,11 +26,11 @@ import numpy as np
 import pytest
 import torch
 
-from demogen_gym.collect import collect
-from demogen_gym.evaluation import EVALUATION_VERSION, dataset_hold_out, evaluate
-from demogen_gym.evaluation_protocols import EpisodeProtocol
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning.evaluation import EVALUATION_VERSION, dataset_hold_out, evaluate
+from demogen_gym.learning.evaluation_protocols import EpisodeProtocol
+from demogen_gym.learning.training import TRAINING_VERSION, train
 from demogen_gym.policies.dp3 import get_config
-from demogen_gym.training import TRAINING_VERSION, train
 
 GOLDEN = Path(__file__).parent / "golden" / "code_versions.json"
 ENV = "DemoGen/PickCube-v0"

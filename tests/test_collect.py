@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
-from demogen_gym.visualize import key_frames, plot_episode
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning.visualize import key_frames, plot_episode
 
 ROOT = Path(__file__).parents[1]
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import zarr
 
-from demogen_gym import keys
-from demogen_gym.dataset import BufferedCommits, DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import BufferedCommits, DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
 
 INFO = DatasetInfo(
@@ -131,7 +131,7 @@ _KILLED_WRITER = """
 import os, sys, numpy as np
 sys.path.insert(0, {root!r})
 from tests.test_dataset import make_episode, write
-from demogen_gym.dataset import DemoWriter
+from demogen_gym.data.dataset import DemoWriter
 import zarr.core.array as za
 w = write({path!r}, [make_episode(5, 0), make_episode(6, 1)])
 real = za.Array.append

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import zarr
 
-from demogen_gym.collect import collect
-from demogen_gym.dataset import check_dataset, load_dataset
+from demogen_gym.data.dataset import check_dataset, load_dataset
 from demogen_gym.exceptions import MalformedDatasetError
+from demogen_gym.experts.collect import collect
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 import zarr
 
-from demogen_gym import keys
-from demogen_gym.camera import project
-from demogen_gym.dataset import load_dataset
+from demogen_gym.cli.generate import GenerateArgs, load_config, run_generation
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
-from demogen_gym.generation.cli import GenerateArgs, load_config, run_generation
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source
+from demogen_gym.geometry.camera import project
+from demogen_gym.geometry.pose import quat_angle
 from demogen_gym.interop.demogen_import import (
     RELEASE_EXTRINSICS,
     RELEASE_INTRINSICS,
@@ -27,8 +28,7 @@ from demogen_gym.interop.demogen_import import (
     labels_from_masks,
     main,
 )
-from demogen_gym.pose import quat_angle
-from demogen_gym.visualize import plot_episode, plot_generation
+from demogen_gym.learning.visualize import plot_episode, plot_generation
 
 # The release's demos are test data kept out of the repository: beside the checkout (../shared), named by
 # DEMOGEN_REAL_DATA, or where this workplace keeps them (a clean clone elsewhere still finds them).

@@ -6,12 +6,12 @@ import sys
 import numpy as np
 import pytest
 
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.cli.generate import GenerateArgs, run_generation
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.distributed import INSTALL_RAY
-from demogen_gym.generation.cli import GenerateArgs, run_generation
-from demogen_gym.validation import main as validate_main
-from demogen_gym.validation import validate_dataset
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning.validation import main as validate_main
+from demogen_gym.learning.validation import validate_dataset
 
 
 @pytest.fixture(scope="module")

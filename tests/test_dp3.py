@@ -5,10 +5,19 @@ import numpy as np
 import pytest
 import torch
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, load_dataset
 from demogen_gym.exceptions import DatasetError
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning.training import (
+    CheckpointError,
+    SequenceDataset,
+    load_checkpoint,
+    lr_schedule,
+    main,
+    save_checkpoint,
+    train,
+)
 from demogen_gym.policies.dp3 import (
     ACTION,
     ConditionalUnet1D,
@@ -20,15 +29,6 @@ from demogen_gym.policies.dp3 import (
     Normalizer,
     PointNetEncoderXYZ,
     get_config,
-)
-from demogen_gym.training import (
-    CheckpointError,
-    SequenceDataset,
-    load_checkpoint,
-    lr_schedule,
-    main,
-    save_checkpoint,
-    train,
 )
 
 torch.set_num_threads(1)

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import demogen_gym  # noqa: F401
-from demogen_gym.dataset import load_dataset
-from demogen_gym.driver_recording import REAL_ENV_ID, initial_poses_from_labels, record_source
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.envs.real_robot import make_real_robot_env
 from demogen_gym.envs.sim_driver import SimDriver
 from demogen_gym.exceptions import DatasetError
-from demogen_gym.policies import make_expert
+from demogen_gym.experts import make_expert
+from demogen_gym.robots.driver_recording import REAL_ENV_ID, initial_poses_from_labels, record_source
 
 ENV = "DemoGen/PickCube-v0"
 
@@ -124,7 +124,7 @@ def test_an_articulated_task_recorded_through_the_driver_parses_with_the_parse_i
 
 
 def test_an_object_without_a_labelled_point_is_a_one_line_error():
-    from demogen_gym.workspace import ObjectRange, Workspace
+    from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
     ws = Workspace((ObjectRange("cube", (0.0, 0.6), (0.4, 0.4), 0.02),))
     with pytest.raises(DatasetError, match="no point labelled 'cube'"):
@@ -141,9 +141,9 @@ sys.meta_path.insert(0, Blind())
 import json
 import torch
 torch.set_num_threads(1)
-from demogen_gym.generation.cli import GenerateArgs, run_generation
+from demogen_gym.cli.generate import GenerateArgs, run_generation
 from demogen_gym.policies.dp3 import get_config
-from demogen_gym.training import train
+from demogen_gym.learning.training import train
 src, root = sys.argv[1], sys.argv[2]
 run_generation(GenerateArgs(src, 4, "random", False, 0, {"visibility": "none"}), root + "/gen.zarr", progress=False)
 tiny = dict(down_dims=(16, 32), encoder_channels=(16, 32), encoder_output_dim=16, state_mlp_dims=(16,),

@@ -3,9 +3,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.tasks import TASKS, task_class
-from demogen_gym.pose import quat_angle
+from demogen_gym.geometry.pose import quat_angle
 from tests.conftest import ENV_IDS, check_env_without_warnings
 
 

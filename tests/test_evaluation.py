@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.evaluation import (
+from demogen_gym.data import keys
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning.evaluation import (
     ActionChunking,
     PolicySpecError,
     evaluate,
@@ -15,7 +15,7 @@ from demogen_gym.evaluation import (
     load_policy,
     main,
 )
-from demogen_gym.training import CheckpointError, train
+from demogen_gym.learning.training import CheckpointError, train
 
 torch.set_num_threads(1)
 
@@ -97,7 +97,7 @@ def test_action_chunking_executes_three_of_four_predicted_actions():
 def test_expert_scores_far_above_random_on_the_same_configurations(expert_report, tmp_path):
     rand = evaluate(
         ENV,
-        "demogen_gym.evaluation:random_policy",
+        "demogen_gym.learning.evaluation:random_policy",
         EPISODES,
         seed=0,
         max_episode_steps=STEPS,
@@ -153,7 +153,7 @@ def test_dp3_policy_sees_a_stacked_history_and_acts_in_the_action_space(checkpoi
         ("sb3:PPO:/no/such/model.zip", PolicySpecError, "no such model file"),
         ("model.zip", PolicySpecError, "write 'sb3:ALGO:model.zip'"),
         ("no_such_module_xyz:make", PolicySpecError, "cannot import module 'no_such_module_xyz'"),
-        ("demogen_gym.evaluation:no_such_factory", PolicySpecError, "has no callable 'no_such_factory'"),
+        ("demogen_gym.learning.evaluation:no_such_factory", PolicySpecError, "has no callable 'no_such_factory'"),
         ("/no/such/ckpt.pt", CheckpointError, "no such checkpoint file"),
     ],
 )
@@ -183,7 +183,7 @@ def test_evaluate_cli_reports_bad_policies(capsys):
 
 
 def test_grid_mode_runs_every_cell_of_the_uniform_grid_and_maps_success_per_cell(pick_env, tmp_path):
-    from demogen_gym.evaluation import plot_success_map
+    from demogen_gym.learning.evaluation import plot_success_map
 
     report = evaluate(
         ENV,
@@ -219,9 +219,11 @@ def test_grid_mode_runs_every_cell_of_the_uniform_grid_and_maps_success_per_cell
 
 
 def test_grid_is_the_same_for_every_policy_and_puts_every_object_on_its_own_grid(make_env, tmp_path):
-    from demogen_gym.evaluation import grid_configurations, plot_success_map
+    from demogen_gym.learning.evaluation import grid_configurations, plot_success_map
 
-    rand = evaluate(ENV, "demogen_gym.evaluation:random_policy", seed=5, max_episode_steps=5, progress=False, grid=2)
+    rand = evaluate(
+        ENV, "demogen_gym.learning.evaluation:random_policy", seed=5, max_episode_steps=5, progress=False, grid=2
+    )
     expert_cells = grid_configurations(make_env(ENV, workspace="evaluation"), 2)
     assert [r.object_poses for r in rand.results] == [
         {k: v.tolist() for k, v in poses.items()} for _, poses in expert_cells

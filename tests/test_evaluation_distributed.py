@@ -5,8 +5,8 @@ import sys
 import pytest
 
 from demogen_gym.distributed import INSTALL_RAY
-from demogen_gym.evaluation import evaluate, main
-from demogen_gym.evaluation_protocols import Disturbances, YawOffsets
+from demogen_gym.learning.evaluation import evaluate, main
+from demogen_gym.learning.evaluation_protocols import Disturbances, YawOffsets
 
 ENV = "DemoGen/PickCube-v0"
 
@@ -46,7 +46,7 @@ def test_evaluate_workers_without_ray_say_install_the_extra(capsys, monkeypatch)
 
 def test_an_episode_of_a_stochastic_policy_does_not_depend_on_the_episodes_run_before_it():
     """What makes a split among workers safe: each episode reseeds the policy with its own seed."""
-    from demogen_gym.evaluation import _EpisodeRunner, _make_kwargs, plan_episodes
+    from demogen_gym.learning.evaluation import _EpisodeRunner, _make_kwargs, plan_episodes
 
     kwargs = _make_kwargs({}, 4, ())
     runner = _EpisodeRunner(ENV, kwargs, "random", 0, None, ())

@@ -6,9 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.evaluation import EvalReport, evaluate, main, plan_episodes
-from demogen_gym.evaluation_protocols import (
+from demogen_gym.data import keys
+from demogen_gym.exceptions import ProtocolError, WorkspaceError
+from demogen_gym.experts import make_expert
+from demogen_gym.geometry.pose import quat_to_yaw
+from demogen_gym.learning.evaluation import EvalReport, evaluate, main, plan_episodes
+from demogen_gym.learning.evaluation_protocols import (
     TAG_YAW_OFFSET,
     Disturbances,
     EpisodeProtocol,
@@ -17,9 +20,6 @@ from demogen_gym.evaluation_protocols import (
     ObstacleCourse,
     YawOffsets,
 )
-from demogen_gym.exceptions import ProtocolError, WorkspaceError
-from demogen_gym.policies import make_expert
-from demogen_gym.pose import quat_to_yaw
 
 ENV = "DemoGen/PickCube-v0"
 STEPS = 80  # the expert needs ~40-65 steps

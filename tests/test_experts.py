@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.policies import EXPERTS, make_expert
+from demogen_gym.data import keys
+from demogen_gym.experts import EXPERTS, make_expert
 from tests.conftest import ENV_IDS
 
 SEEDS = range(100, 110)

@@ -11,8 +11,8 @@ import pyarrow.parquet as pq
 import pytest
 import zarr
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError
 from demogen_gym.interop.export import DP3_KEYS, LEROBOT_POINT_CLOUD, LEROBOT_STATE, export, main
 

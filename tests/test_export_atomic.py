@@ -7,7 +7,7 @@ import textwrap
 
 import pytest
 
-from demogen_gym.collect import collect
+from demogen_gym.experts.collect import collect
 from demogen_gym.interop import export as ex
 
 # Where a kill lands, per format: the n-th call of a write the export makes (part of the output written), or

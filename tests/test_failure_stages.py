@@ -10,9 +10,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import failure_stages  # noqa: E402
-from demogen_gym import evaluation  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.training import train  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
+from demogen_gym.learning import evaluation  # noqa: E402
+from demogen_gym.learning.training import train  # noqa: E402
 
 torch.set_num_threads(1)
 

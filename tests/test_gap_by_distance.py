@@ -8,7 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import gap_by_distance  # noqa: E402
-from demogen_gym import keys  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
 
 
 def test_each_part_gets_its_own_distance_to_the_synthetic_cloud():

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.cli.generate import GenerateArgs, main, make_targets, run_generation
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.distributed import INSTALL_RAY
 from demogen_gym.exceptions import MalformedDatasetError, WorkspaceError
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, generate
-from demogen_gym.generation.cli import GenerateArgs, main, make_targets, run_generation
 from demogen_gym.generation.dataset_io import source_from_dataset, sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.parsing import object_centres
 from demogen_gym.generation.pipeline import generate_batch, generate_one, parse_source, target_seed
@@ -29,8 +29,8 @@ ROOT = Path(__file__).parents[1]
 # nothing of it is committed), the way a killed process would.
 KILLED_RUN = f"""
 import os, sys
-from demogen_gym.dataset import DemoWriter
-from demogen_gym.generation.cli import main
+from demogen_gym.data.dataset import DemoWriter
+from demogen_gym.cli.generate import main
 
 k = int(sys.argv[1])
 append_many = DemoWriter.append_many
@@ -351,7 +351,7 @@ def test_workers_without_ray_say_install_the_extra_in_one_line(source, tmp_path,
 
 def test_an_identified_arm_from_a_real_calibration_run_reaches_the_generation(source, tmp_path, capsys):
     """``scripts/identify_arm.py`` on PickCube, then ``arm_model`` in the config: observations change, actions not."""
-    from demogen_gym.arm_calibration import main as identify
+    from demogen_gym.robots.arm_calibration import main as identify
 
     arm = tmp_path / "arm.json"
     assert identify(["--source", str(source), "--out", str(arm), "--n", "3", "--taps", "10"]) == 0

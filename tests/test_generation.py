@@ -42,8 +42,8 @@ from demogen_gym.generation.target_configurations import (
     random_targets,
     validate_targets,
 )
-from demogen_gym.pose import invert, matrix_to_pose, pose_to_matrix, quat_angle
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.pose import invert, matrix_to_pose, pose_to_matrix, quat_angle
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 CUBE_POSE = np.array([0.10, 0.60, 0.02, 1.0, 0.0, 0.0, 0.0])
 PLATE_POSE = np.array([-0.10, 0.60, 0.0025, 1.0, 0.0, 0.0, 0.0])

@@ -7,9 +7,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, generate
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset
 

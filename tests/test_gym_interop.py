@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from gymnasium.envs.registration import EnvSpec
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode
 from demogen_gym.envs.registry import ENVS, backend_missing
 from demogen_gym.envs.synthetic_env import register_synthetic_env
 
@@ -171,7 +171,7 @@ def test_the_synthetic_env_round_trips(tmp_path, made):
 def test_the_real_robot_env_with_a_driver_string_round_trips(tmp_path, made):
     from demogen_gym.envs.real_robot import register_real_robot_env
     from demogen_gym.envs.replay_driver import load_recording
-    from demogen_gym.sim_recording import record_sim_episode
+    from demogen_gym.experts.sim_recording import record_sim_episode
 
     register_real_robot_env()
     recording = load_recording(record_sim_episode("DemoGen/PickCube-v0", 0, tmp_path / "rec.npz"))

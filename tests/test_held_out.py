@@ -13,9 +13,7 @@ import numpy as np
 import pytest
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym.evaluation import evaluation_configurations
-from demogen_gym.exceptions import ProtocolError
-from demogen_gym.held_out import (
+from demogen_gym.data.held_out import (
     EVALUATION_SEED,
     SOURCE_RADIUS,
     HoldOut,
@@ -26,7 +24,9 @@ from demogen_gym.held_out import (
     nearest_distance,
     reset_configurations,
 )
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.exceptions import ProtocolError
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
+from demogen_gym.learning.evaluation import evaluation_configurations
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 from simtable import core  # noqa: E402
@@ -103,8 +103,8 @@ def test_a_hold_out_that_leaves_no_room_is_a_one_line_error():
 def test_the_evaluation_command_holds_out_a_dataset_and_names_a_bad_one(tmp_path, capsys):
     import json
 
-    from demogen_gym import evaluation
-    from demogen_gym.collect import collect
+    from demogen_gym.experts.collect import collect
+    from demogen_gym.learning import evaluation
 
     source = tmp_path / "src.zarr"
     collect("DemoGen/PickCube-v0", episodes=2, seed=0, out=source, progress=False)

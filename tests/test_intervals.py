@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from demogen_gym.intervals import interval, mean_replicates, task_replicates, verdict
+from demogen_gym.learning.intervals import interval, mean_replicates, task_replicates, verdict
 
 
 def test_the_interval_covers_the_true_rate_about_95_percent_of_the_time():

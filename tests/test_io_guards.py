@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym.cli_args import COMMANDS, command_main
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.cli.args import COMMANDS, command_main
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.data.safe_io import SIGINT_AT, OutputLock, lock_path
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import cli as generate_cli
-from demogen_gym.safe_io import SIGINT_AT, OutputLock, lock_path
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]
@@ -278,7 +278,7 @@ def test_a_second_writer_through_a_symlink_or_another_spelling_is_refused(io, tm
         [
             sys.executable,
             "-c",
-            "import sys,time\nfrom demogen_gym.safe_io import OutputLock\n"
+            "import sys,time\nfrom demogen_gym.data.safe_io import OutputLock\n"
             "l = OutputLock(sys.argv[1]).acquire(); print('ok', flush=True); time.sleep(60)",
             str(real),
         ],

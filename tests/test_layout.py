@@ -1,4 +1,4 @@
-"""Action and proprio layouts as data (demogen_gym.layout) and their use end to end.
+"""Action and proprio layouts as data (demogen_gym.data.layout) and their use end to end.
 
 The non-8-D case is a fake 31-D dexterous dataset made from a real collected PickCube
 episode: the gripper entry is replaced by 24 finger joints that flex with the gripper
@@ -15,20 +15,20 @@ import torch
 import zarr
 
 from benchmarks import layouts as layouts_benchmark
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoWriter, load_dataset
+from demogen_gym.data.layout import BIMANUAL, DEXTEROUS_HAND, SINGLE_ARM, Layout, Part, layout_from_attr
 from demogen_gym.envs.synthetic_env import SyntheticDemoEnv
 from demogen_gym.exceptions import GenerationError, LayoutError, MalformedDatasetError
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, generate
 from demogen_gym.generation.action_adaptation import adapt_actions
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset, workspace_from_dataset
 from demogen_gym.generation.target_configurations import random_targets
+from demogen_gym.geometry.pose import AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POSE, QUAT
 from demogen_gym.interop.export import export_lerobot
-from demogen_gym.layout import BIMANUAL, DEXTEROUS_HAND, SINGLE_ARM, Layout, Part, layout_from_attr
+from demogen_gym.learning.training import load_checkpoint, train
 from demogen_gym.policies.dp3 import DP3Policy
-from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW, GRIPPER, POSE, QUAT
-from demogen_gym.training import load_checkpoint, train
 from tests.test_dp3 import TINY as DP3_TINY
 
 torch.set_num_threads(1)
@@ -329,7 +329,7 @@ def test_the_sim_envs_declare_their_layout_and_collect_stores_it(pick_cube):
 def test_grasp_readers_follow_the_layout(generated, pick_cube, dexterous):
     from demogen_gym.generation.motion_planning import source_body_points
     from demogen_gym.generation.parsing import parse_segments
-    from demogen_gym.visualize import key_frames
+    from demogen_gym.learning.visualize import key_frames
 
     arm_src, dex_src, _, _ = generated
     segments = parse_segments(arm_src, 0.05)
@@ -343,7 +343,7 @@ def test_grasp_readers_follow_the_layout(generated, pick_cube, dexterous):
 
 
 def test_generate_command_keeps_the_layouts(dexterous, tmp_path):
-    from demogen_gym.generation.cli import main
+    from demogen_gym.cli.generate import main
 
     out = tmp_path / "generated.zarr"
     assert main(["--source", str(dexterous), "--n", "3", "--seed", "0", "--out", str(out)]) == 0

@@ -17,8 +17,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError, MissingKeyError
 from demogen_gym.generation.dataset_io import sources_from_dataset
 from demogen_gym.interop.export import (

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from demogen_gym import keys
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.exceptions import DemoGenError
 from tests.test_dataset import INFO, make_episode
 

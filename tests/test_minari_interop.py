@@ -21,8 +21,8 @@ import minari
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.envs.registry import backend_missing
 from demogen_gym.exceptions import DatasetError
 from demogen_gym.interop.export import (

@@ -7,8 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.camera import backproject
+from demogen_gym.data import keys
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.obstacles import (
     Box,
@@ -20,7 +19,8 @@ from demogen_gym.generation.obstacles import (
     visible_points,
 )
 from demogen_gym.generation.visibility import PinholeCamera
-from demogen_gym.pose import pose_to_matrix
+from demogen_gym.geometry.camera import backproject
+from demogen_gym.geometry.pose import pose_to_matrix
 
 # A wall between PickCube's start pose (0, 0.6, 0.15) and the near half of its workspace.
 WALL = {"type": "box", "low": [-0.06, 0.45, 0.0], "high": [0.06, 0.48, 0.1]}
@@ -220,7 +220,7 @@ def test_targets_near_an_obstacle_are_redrawn_and_the_others_kept():
 
 @pytest.fixture(scope="module")
 def pick_source(tmp_path_factory):
-    from demogen_gym.collect import collect
+    from demogen_gym.experts.collect import collect
 
     path = tmp_path_factory.mktemp("obstacles") / "src.zarr"
     collect("DemoGen/PickCube-v0", 1, 0, path, progress=False)
@@ -228,8 +228,8 @@ def pick_source(tmp_path_factory):
 
 
 def _generated(pick_source, tmp_path, table, n=4):
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.cli.generate import GenerateArgs, run_generation
+    from demogen_gym.data.dataset import load_dataset
 
     out = tmp_path / f"gen_{len(list(tmp_path.iterdir()))}.zarr"
     run_generation(GenerateArgs(str(pick_source), n, "random", False, 0, {"obstacles": table}), out, progress=False)
@@ -238,12 +238,12 @@ def _generated(pick_source, tmp_path, table, n=4):
 
 def test_planning_keeps_the_hand_and_the_held_cube_clear(pick_source, tmp_path):
     """Every commanded pose keeps the clearance for the EE point and the hand/cube body; the EE point alone does not."""
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.generation.dataset_io import sources_from_dataset
     from demogen_gym.generation.motion_planning import Obstacles, source_body_points
     from demogen_gym.generation.pipeline import GenerationConfig, generate, parse_source
     from demogen_gym.generation.target_configurations import random_targets
-    from demogen_gym.pose import pose_to_matrix
+    from demogen_gym.geometry.pose import pose_to_matrix
 
     source = sources_from_dataset(load_dataset(pick_source))[0]
     shapes = load_obstacles(COLUMN)
@@ -277,7 +277,7 @@ CORNER_TARGET = [[-0.11602828796278229, 0.37494503106753235, 0.02, 1.0, 0.0, 0.0
 
 def test_tracked_hand_keeps_half_the_clearance_through_another_plan(pick_source, monkeypatch):
     """The arm trails its commands and cuts a plan's corners: generation re-plans until the tracked hand keeps clear."""
-    from demogen_gym.dataset import load_dataset
+    from demogen_gym.data.dataset import load_dataset
     from demogen_gym.generation import pipeline
     from demogen_gym.generation.dataset_io import sources_from_dataset
     from demogen_gym.generation.motion_planning import Obstacles
@@ -306,7 +306,7 @@ def test_tracked_hand_keeps_half_the_clearance_through_another_plan(pick_source,
     # The per-plan check predicts the proprio alone: the very values the full synthesis gives.
     from demogen_gym.generation.action_adaptation import object_transforms
     from demogen_gym.generation.observation_synthesis import synthesize_observations, synthesize_proprio
-    from demogen_gym.pose import quat_conjugate, quat_multiply
+    from demogen_gym.geometry.pose import quat_conjugate, quat_multiply
 
     transforms = object_transforms(source.object_poses, target)
     quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
@@ -323,7 +323,7 @@ def test_tracked_hand_keeps_half_the_clearance_through_another_plan(pick_source,
 
 def test_fused_obstacle_is_in_every_frame_and_matches_the_sim(pick_source, tmp_path):
     """insert_points: N kept, the column's points in the frames, and the replay with the column agrees far better."""
-    from demogen_gym.validation import validate_dataset
+    from demogen_gym.learning.validation import validate_dataset
 
     out, ds = _generated(pick_source, tmp_path, COLUMN)
     plain_table = {**COLUMN, "insert_points": False}
@@ -346,8 +346,8 @@ def test_fused_obstacle_is_in_every_frame_and_matches_the_sim(pick_source, tmp_p
 
 def test_fused_points_hide_and_are_hidden_as_the_camera_sees():
     """A plane of scene points behind a box loses what the box hides; scene points in front hide the box."""
-    from demogen_gym.camera import CameraSpec
     from demogen_gym.generation.obstacles import fuse_obstacle_points
+    from demogen_gym.geometry.camera import CameraSpec
 
     spec = CameraSpec(position=(0.0, 0.0, 1.0), lookat=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), width=64, height=64)
     camera = PinholeCamera(spec.intrinsics, spec.extrinsics, spec.width, spec.height)

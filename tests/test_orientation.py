@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.exceptions import WorkspaceError
-from demogen_gym.pose import quat_multiply, yaw_quat
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.pose import quat_multiply, yaw_quat
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 TURNABLE = ObjectRange("a", (0.0, 0.6), (0.2, 0.2), 0.02, radius=0.05, yaw_limit=(-1.0, 1.0))
 FIXED = ObjectRange("b", (0.3, 0.6), (0.1, 0.1), 0.02, radius=0.05)
@@ -113,12 +113,12 @@ def test_generate_with_object_yaw_turns_the_targets_and_validation_replays_them(
     """generate.py's object_yaw: yawed targets, the widened range stored, replayed in the sim."""
     import zarr
 
-    from demogen_gym.collect import collect
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.cli.generate import GenerateArgs, run_generation
+    from demogen_gym.data.dataset import load_dataset
+    from demogen_gym.experts.collect import collect
     from demogen_gym.generation.dataset_io import workspace_from_dataset
-    from demogen_gym.pose import quat_to_yaw
-    from demogen_gym.validation import validate_dataset
+    from demogen_gym.geometry.pose import quat_to_yaw
+    from demogen_gym.learning.validation import validate_dataset
 
     src, out = tmp_path / "src.zarr", tmp_path / "gen.zarr"
     collect("DemoGen/PickCube-v0", 1, 0, src, progress=False)
@@ -186,9 +186,9 @@ def test_robosuite_lift_places_a_cube_turned_out_of_its_range():
 
 
 def test_pick_cube_expert_turns_the_hand_with_the_cube():
-    from demogen_gym.policies import make_expert
-    from demogen_gym.policies.pick_cube import grasp_quat
-    from demogen_gym.pose import TOP_DOWN_QUAT, quat_angle
+    from demogen_gym.experts import make_expert
+    from demogen_gym.experts.pick_cube import grasp_quat
+    from demogen_gym.geometry.pose import TOP_DOWN_QUAT, quat_angle
 
     assert grasp_quat(np.array([1.0, 0, 0, 0])) == TOP_DOWN_QUAT
     # A cube at 100 deg is the cube at 10 deg: the hand turns 10 deg, not 100.

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation.dataset_io import source_from_dataset
 from demogen_gym.generation.observation_synthesis import estimate_tracking_response
 from demogen_gym.generation.pipeline import GenerationConfig, parse_source

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from demogen_gym import keys
-from demogen_gym.camera import CameraSpec, backproject, look_at_matrix, project
-from demogen_gym.pointcloud import Bounds, crop_mask, dbscan_inlier_mask, farthest_point_sample
+from demogen_gym.data import keys
+from demogen_gym.geometry.camera import CameraSpec, backproject, look_at_matrix, project
+from demogen_gym.geometry.pointcloud import Bounds, crop_mask, dbscan_inlier_mask, farthest_point_sample
 from demogen_gym.wrappers import BackprojectDepth, CropPointCloud, FilterPointCloudOutliers, SamplePointCloud
 from tests.testing_env import DepthSceneEnv, cube_on_plate_scene
 

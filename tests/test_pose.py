@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import (
+from demogen_gym.geometry.pose import (
     canonical_quat,
     invert,
     make_action,
@@ -89,7 +89,7 @@ def test_bad_pose_shapes_raise():
 def test_quat_slerp_matches_scipy():
     from scipy.spatial.transform import Slerp
 
-    from demogen_gym.pose import quat_slerp
+    from demogen_gym.geometry.pose import quat_slerp
 
     r = Rotation.random(2, random_state=3)
     q = r.as_quat(scalar_first=True)

@@ -10,10 +10,10 @@ because their tables stand at different heights (MetaWorld z = 0, robosuite z = 
 import numpy as np
 import pytest
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.factory import make_task_env
 from demogen_gym.envs.real_robot import RealRobotEnv, RGBDFrame, RobotState
-from demogen_gym.pose import TOP_DOWN_QUAT, quat_angle, quat_multiply, quat_to_matrix, yaw_quat
+from demogen_gym.geometry.pose import TOP_DOWN_QUAT, quat_angle, quat_multiply, quat_to_matrix, yaw_quat
 
 ORI_TOL = np.deg2rad(1.0)
 # The yawed attitude every backend is asked for: fingers down, turned 0.4 rad about world z.

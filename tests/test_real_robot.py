@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
 
-from demogen_gym import keys
-from demogen_gym.collect import record_episode
-from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, load_dataset
 from demogen_gym.envs.factory import make_task_env, point_cloud_stack
 from demogen_gym.envs.object_labels import check_boxes, labels_from_boxes, labels_from_masks
 from demogen_gym.envs.real_robot import (
@@ -29,8 +28,9 @@ from demogen_gym.envs.replay_driver import ReplayDriver, load_recording
 from demogen_gym.envs.robot_driver import RGBDFrame, agent_pos_of, checked_depth, sanitise_depth
 from demogen_gym.envs.spaces import action_space, observation_space
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MissingKeyError, UnknownObjectError
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.sim_recording import record_sim_episode
+from demogen_gym.experts.collect import record_episode
+from demogen_gym.experts.sim_recording import record_sim_episode
+from demogen_gym.geometry.pointcloud import Bounds
 from tests.conftest import check_env_without_warnings
 
 ENV_ID = "DemoGen/PickCube-v0"
@@ -485,7 +485,7 @@ def test_a_fault_in_any_layer_of_the_stack_stops_the_robot_and_ends_the_episode(
 
 
 def test_sim_env_refuses_a_step_after_the_episode_terminated(make_env):
-    from demogen_gym.policies import make_expert
+    from demogen_gym.experts import make_expert
 
     env = make_env("DemoGen/PickCube-v0")
     expert = make_expert(env, "DemoGen/PickCube-v0")

@@ -11,8 +11,8 @@ import pytest
 from demogen_gym.envs.registry import ENVS, backend_missing, resolve
 from demogen_gym.envs.task import Task
 from demogen_gym.exceptions import WorkspaceError
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 
 def _run(code: str) -> subprocess.CompletedProcess[str]:

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoWriter, load_dataset
+from demogen_gym.data.safe_io import OutputLock, lock_path, refuse_self_overwrite
 from demogen_gym.exceptions import MalformedDatasetError, OutputLockedError, SelfOverwriteError
-from demogen_gym.safe_io import OutputLock, lock_path, refuse_self_overwrite
 from tests.reliability_tools import KILLED, plain_zarr_view, run_killed, same_dataset
 from tests.test_dataset import INFO, make_episode
 
@@ -124,7 +124,7 @@ def test_integer_fill_values_are_refused(tmp_path):
 
 HOLDER = """
 import sys, time
-from demogen_gym.safe_io import OutputLock
+from demogen_gym.data.safe_io import OutputLock
 lock = OutputLock(sys.argv[1]).acquire()
 print("locked", flush=True)
 time.sleep(60)

@@ -7,13 +7,13 @@ to an uninterrupted run's (the simulators are deterministic in their seeds).
 
 import numpy as np
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoWriter, load_dataset
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset
 from demogen_gym.generation.pipeline import generate_one, parse_source
-from demogen_gym.validation import validate_dataset
+from demogen_gym.learning.validation import validate_dataset
 from tests.reliability_tools import KILLED, run_killed, same_dataset
 
 ENV = "DemoGen/PickCube-v0"

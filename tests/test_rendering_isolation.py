@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs import rendering
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME
 from demogen_gym.envs.rendering import SceneRenderer

@@ -9,10 +9,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from benchmarks import rerendered_ceiling  # noqa: E402
-from demogen_gym import keys  # noqa: E402
-from demogen_gym.collect import collect  # noqa: E402
-from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
-from demogen_gym.layout import SINGLE_ARM  # noqa: E402
+from demogen_gym.data import keys  # noqa: E402
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
+from demogen_gym.data.layout import SINGLE_ARM  # noqa: E402
+from demogen_gym.experts.collect import collect  # noqa: E402
 
 ENV = "DemoGen/PickCube-v0"
 
@@ -118,7 +118,7 @@ def test_a_part_mix_keeps_the_rendered_layout_and_takes_the_other_part_from_the_
 
 
 def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_path):
-    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.cli.generate import GenerateArgs, run_generation
 
     collect(ENV, episodes=1, seed=0, out=tmp_path / "src.zarr", progress=False)
     run_generation(GenerateArgs(str(tmp_path / "src.zarr"), 2, seed=0), tmp_path / "gen.zarr", progress=False)
@@ -198,7 +198,7 @@ def test_the_synthesis_labels_are_its_segments_and_the_part_mixes_use_them(tmp_p
 
 
 def test_the_robot_is_carried_from_the_measured_ee_pose_to_the_synthetic_one():
-    from demogen_gym.pose import quat_to_matrix, yaw_quat
+    from demogen_gym.geometry.pose import quat_to_matrix, yaw_quat
 
     cloud = np.array([[[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [2.0, 2.0, 2.0]]], np.float32)
     labels = np.array([[0, 0, 1]])

@@ -15,7 +15,7 @@ from demogen_gym.generation import GenerationConfig, SourceDemo, generate_one
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.observation_synthesis import analyse_source
 from demogen_gym.generation.pipeline import parse_source
-from demogen_gym.pose import quat_angle, quat_multiply, yaw_quat
+from demogen_gym.geometry.pose import quat_angle, quat_multiply, yaw_quat
 
 LAG = 2
 OFFSET = np.array([np.cos(0.01), np.sin(0.01), 0.0, 0.0])  # 1.15 deg about the hand's x axis

@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.interop.export import export_robomimic, robomimic_split
 
 OBS_KEYS = ("agent_pos", "point_cloud")

@@ -5,15 +5,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.camera import backproject
+from demogen_gym.data import keys
 from demogen_gym.envs.factory import point_cloud_stack
-from demogen_gym.pose import TOP_DOWN_QUAT, matrix_to_quat, quat_angle, quat_conjugate, quat_multiply, yaw_quat
+from demogen_gym.geometry.camera import backproject
+from demogen_gym.geometry.pose import TOP_DOWN_QUAT, matrix_to_quat, quat_angle, quat_conjugate, quat_multiply, yaw_quat
 from tests.conftest import check_env_without_warnings
 
 pytest.importorskip("robosuite")
 pytest.importorskip("mink")
 
+from demogen_gym.envs.ik import PoseIK  # noqa: E402
 from demogen_gym.envs.robosuite_env import (  # noqa: E402
     EE_FROM_SITE_QUAT,
     INFO_IK_ERROR,
@@ -26,10 +27,9 @@ from demogen_gym.envs.robosuite_env import (  # noqa: E402
     RobosuiteTaskEnv,
     register_robosuite_envs,
 )
-from demogen_gym.ik import PoseIK  # noqa: E402
-from demogen_gym.policies.robosuite_lift import RobosuiteLiftExpert  # noqa: E402
-from demogen_gym.policies.robosuite_nut_assembly import RobosuiteNutAssemblyExpert  # noqa: E402
-from demogen_gym.policies.robosuite_stack import RobosuiteStackExpert  # noqa: E402
+from demogen_gym.experts.robosuite_lift import RobosuiteLiftExpert  # noqa: E402
+from demogen_gym.experts.robosuite_nut_assembly import RobosuiteNutAssemblyExpert  # noqa: E402
+from demogen_gym.experts.robosuite_stack import RobosuiteStackExpert  # noqa: E402
 
 # The grip site pointing down (the IK works on the site; the env's EE frame is turned from it).
 SITE_TOP_DOWN = quat_multiply(TOP_DOWN_QUAT, quat_conjugate(EE_FROM_SITE_QUAT))

@@ -13,7 +13,7 @@ import pytest
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.config_schema import validate_config
 from demogen_gym.generation.source import GenerationError, SourceDemo
-from demogen_gym.robot_model_arm import (
+from demogen_gym.robots.robot_model_arm import (
     ROBOTS,
     RobotModelArm,
     fit_robot_twin,
@@ -151,7 +151,7 @@ def test_robosuites_mounting_rule_places_the_panda_where_the_lift_env_has_it():
 
 @pytest.fixture(scope="module")
 def lift_source(tmp_path_factory):
-    from demogen_gym.collect import collect
+    from demogen_gym.experts.collect import collect
 
     path = tmp_path_factory.mktemp("robot_twin") / "lift.zarr"
     collect("DemoGen/RobosuiteLift-v0", episodes=1, seed=0, out=path, progress=False)
@@ -159,8 +159,8 @@ def lift_source(tmp_path_factory):
 
 
 def test_generation_with_the_panda_models_twin_carries_its_pose(lift_source, tmp_path):
-    from demogen_gym.dataset import load_dataset
-    from demogen_gym.generation.cli import GenerateArgs, main, setup_generation
+    from demogen_gym.cli.generate import GenerateArgs, main, setup_generation
+    from demogen_gym.data.dataset import load_dataset
 
     table = {"robot": "Panda", "base_pose": list(table_base_pose("Panda")), "max_residual": 0.001}
     setup = setup_generation(GenerateArgs(str(lift_source), 1, config={"arm_simulation": table}))

@@ -9,7 +9,7 @@ from demogen_gym.envs.real_robot import make_real_robot_env
 from demogen_gym.envs.robot_driver import RGBDFrame, RobotDriver, RobotState
 from demogen_gym.envs.sim_driver import EDGE_JUMP_M, SensorFaults, SimDriver, noisy_depth
 from demogen_gym.exceptions import ConfigError, DriverError
-from demogen_gym.policies import make_expert
+from demogen_gym.experts import make_expert
 
 
 @pytest.mark.parametrize("env_id", ["DemoGen/PickCube-v0", "DemoGen/RobosuiteLift-v0"])

@@ -661,7 +661,7 @@ def test_the_recipe_column_is_its_own_dataset_evaluated_through_the_driver(tmp_p
         seen.update(task=task, seed=seed, max_steps=max_steps, n=len(configurations))
         return fake_evaluate(task, ckpt, len(configurations), seed, hold_out=hold_out)
 
-    import demogen_gym.driver_evaluation as driver_evaluation
+    import demogen_gym.learning.driver_evaluation as driver_evaluation
 
     monkeypatch.setattr(driver_evaluation, "evaluate_through_driver", through_driver)
     monkeypatch.setattr(core, "evaluate", lambda *a, **k: pytest.fail("the recipe is not evaluated in the task env"))

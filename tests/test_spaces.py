@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH
+from demogen_gym.data import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.registry import ENVS, backend_missing, ids_of_backend, resolve
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.pose import AGENT_POS_HIGH, AGENT_POS_LOW
+from demogen_gym.geometry.camera import MAX_DEPTH
+from demogen_gym.geometry.pose import AGENT_POS_HIGH, AGENT_POS_LOW
 
 
 def test_observation_space_has_what_was_asked() -> None:

@@ -14,9 +14,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.pointcloud import Bounds, crop_mask
-from demogen_gym.policies import make_expert
+from demogen_gym.data import keys
+from demogen_gym.experts import make_expert
+from demogen_gym.geometry.pointcloud import Bounds, crop_mask
 
 
 def _row_wise_crop(points: np.ndarray, bounds: Bounds) -> np.ndarray:

@@ -17,15 +17,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS
 from demogen_gym.envs.tasks import TASKS
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation.dataset_io import sources_from_dataset
 from demogen_gym.generation.observation_synthesis import DOING, DONE, TODO
 from demogen_gym.generation.pipeline import GenerationConfig, generate_one, parse_source
-from demogen_gym.pose import GRIPPER
+from demogen_gym.geometry.pose import GRIPPER
 
 ALL_TASKS = sorted(TASKS) + sorted(ROBOSUITE_TASKS)
 TOLERANCE = 5e-4  # m: the 0.5 mm (float32 points: the real error is ~1e-7 m)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from gymnasium.error import ResetNeeded
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.envs.synthetic_env import (
     INFO_EPISODE,
     INFO_EXPERT_ACTION,
@@ -20,9 +20,9 @@ from demogen_gym.envs.synthetic_env import (
     register_synthetic_env,
 )
 from demogen_gym.exceptions import DatasetError, InvalidPoseError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import AGENT_POS_HIGH as _AGENT_HIGH
-from demogen_gym.pose import AGENT_POS_LOW as _AGENT_LOW
-from demogen_gym.pose import GRIPPER, QUAT
+from demogen_gym.geometry.pose import AGENT_POS_HIGH as _AGENT_HIGH
+from demogen_gym.geometry.pose import AGENT_POS_LOW as _AGENT_LOW
+from demogen_gym.geometry.pose import GRIPPER, QUAT
 from tests.conftest import check_env_without_warnings
 
 ABSENT_ID = "DemoGen/NotInstalledTask-v0"  # never registered: its spaces must come from the data
@@ -369,7 +369,7 @@ def test_render_draws_the_current_cloud(tmp_path):
 
 @pytest.fixture(scope="module")
 def source(tmp_path_factory):
-    from demogen_gym.collect import collect
+    from demogen_gym.experts.collect import collect
 
     out = tmp_path_factory.mktemp("synthetic_src") / "pick_cube.zarr"
     collect(TASK_ID, episodes=1, seed=0, out=out, progress=False)
@@ -399,7 +399,7 @@ def test_spaces_equal_the_task_envs_and_replay_is_exact(source, make_env):
 @needs_task
 def test_generated_dataset_replays_with_the_task_spaces_minus_labels(source, tmp_path, make_env):
     """Generated datasets copy the source's kwargs (point_labels=True) but record no per-step labels."""
-    from demogen_gym.generation.cli import GenerateArgs, run_generation
+    from demogen_gym.cli.generate import GenerateArgs, run_generation
 
     out = tmp_path / "generated.zarr"
     run_generation(GenerateArgs(str(source), n=2, seed=0), out, progress=False)

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from demogen_gym import training
-from demogen_gym.collect import collect
-from demogen_gym.dataset import load_dataset
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.experts.collect import collect
+from demogen_gym.learning import training
+from demogen_gym.learning.training import SequenceDataset, load_checkpoint, split_episodes, train
 from demogen_gym.policies.dp3 import checkpoint as dp3_checkpoint
 from demogen_gym.policies.dp3 import get_config
-from demogen_gym.training import SequenceDataset, load_checkpoint, split_episodes, train
 from tests.test_dp3 import TINY as DP3_TINY
 
 torch.set_num_threads(1)
@@ -173,7 +173,7 @@ def test_checkpoints_in_the_old_format_load_for_evaluation(source, tmp_path):
     # Evaluation loads the old file through the policy's module and acts.
     import gymnasium as gym
 
-    from demogen_gym.evaluation import load_policy
+    from demogen_gym.learning.evaluation import load_policy
 
     env = gym.make("DemoGen/PickCube-v0")
     try:

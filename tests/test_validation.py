@@ -6,14 +6,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from demogen_gym import keys
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DemoWriter, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.exceptions import DatasetError
+from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig
 from demogen_gym.generation.dataset_io import episode_from_generated, sources_from_dataset
 from demogen_gym.generation.pipeline import generate_one, parse_source
-from demogen_gym.validation import chamfer_distance, validate_dataset
+from demogen_gym.learning.validation import chamfer_distance, validate_dataset
 
 ROOT = Path(__file__).parents[1]
 
@@ -113,7 +113,7 @@ def test_cli_writes_report_and_rejects_source_datasets(generated, tmp_path):
 
 
 def test_source_vs_generated_picture(generated, tmp_path):
-    from demogen_gym.visualize import plot_generation
+    from demogen_gym.learning.visualize import plot_generation
 
     src, gen, _ = generated
     report = validate_dataset(gen, chamfer_every=0, progress=False)

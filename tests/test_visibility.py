@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from demogen_gym.camera import intrinsics_from_fovy, look_at_matrix, mujoco_to_opencv
 from demogen_gym.generation import GenerationConfig, generate_one
 from demogen_gym.generation.pipeline import parse_source
 from demogen_gym.generation.source import GenerationError, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
+from demogen_gym.geometry.camera import intrinsics_from_fovy, look_at_matrix, mujoco_to_opencv
 
 W = H = 64
 

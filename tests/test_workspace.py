@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from demogen_gym.exceptions import UnknownObjectError, WorkspaceError
-from demogen_gym.pose import yaw_quat
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.pose import yaw_quat
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 A = ObjectRange("a", (0.0, 0.6), (0.2, 0.2), 0.02, radius=0.05)
 B = ObjectRange("b", (0.05, 0.6), (0.2, 0.2), 0.02, radius=0.05)

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.wrappers import BackprojectDepth, CropPointCloud, FilterPointCloudOutliers, SamplePointCloud
 from tests.testing_env import DepthlessEnv, MovingCubeEnv
 

@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from demogen_gym import keys
-from demogen_gym.camera import CameraSpec, project
+from demogen_gym.data import keys
+from demogen_gym.geometry.camera import CameraSpec, project
 
 
 class DepthSceneEnv(gym.Env):

@@ -13,7 +13,7 @@ Three places, on purpose apart:
 * **runs** (``runs/sim_table/<mode>/<Task>/<cell>/``, not in git): checkpoint, training log
   and evaluation report. A finished training is reused if its evaluation was interrupted;
   a cell killed during training resumes it from the cell's last periodic ``ckpt.pt``
-  (:func:`demogen_gym.training.train` resumes a partial run with the same arguments), losing
+  (:func:`demogen_gym.learning.training.train` resumes a partial run with the same arguments), losing
   at most a tenth of its training.
 """
 
@@ -41,21 +41,21 @@ import gymnasium as gym
 import numpy as np
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym import keys
-from demogen_gym.arm_calibration import CALIBRATION_SEED, calibrate_arm
-from demogen_gym.collect import collect
-from demogen_gym.dataset import DemoDataset, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.robots.arm_calibration import CALIBRATION_SEED, calibrate_arm
+from demogen_gym.experts.collect import collect
+from demogen_gym.data.dataset import DemoDataset, load_dataset
 from demogen_gym.distributed import start_ray, uses_ray
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS
 from demogen_gym.envs.sim_driver import SensorFaults
 from demogen_gym.envs.tasks import TASKS, task_class
-from demogen_gym.evaluation import EVALUATION_VERSION, dataset_hold_out, evaluate
+from demogen_gym.learning.evaluation import EVALUATION_VERSION, dataset_hold_out, evaluate
 from demogen_gym.exceptions import DatasetError, DemoGenError, ProtocolError
 from demogen_gym.generation.arm_identification import save_arm_model
-from demogen_gym.generation.cli import GenerateArgs, run_generation
+from demogen_gym.cli.generate import GenerateArgs, run_generation
 from demogen_gym.generation.pipeline import GenerationConfig
 from demogen_gym.generation.target_configurations import random_targets
-from demogen_gym.held_out import (
+from demogen_gym.data.held_out import (
     EVALUATION_SEED,
     SOURCE_RADIUS,
     TARGET_RADIUS,
@@ -67,9 +67,9 @@ from demogen_gym.held_out import (
     reset_configurations,
 )
 from demogen_gym.policies.dp3 import DP3Config, get_config
-from demogen_gym.training import TRAINING_VERSION, train
-from demogen_gym.validation import validate_dataset
-from demogen_gym.workspace import Workspace
+from demogen_gym.learning.training import TRAINING_VERSION, train
+from demogen_gym.learning.validation import validate_dataset
+from demogen_gym.geometry.workspace import Workspace
 
 BENCHMARKS = Path(__file__).resolve().parents[1]
 REPO = BENCHMARKS.parent
@@ -168,7 +168,7 @@ WRONG_TWIN = {"weld_time_constant": 2.0, "joint_damping": 0.5, "body_masses": 1.
 # the source adapted to `runs` configurations of `seed`, executed open-loop, with the source's residual added
 # back within its fitted reach; the model file is made per task beside the data and handed to the generation as
 # its arm_model); and arm_simulation: the EE pose of a simulated arm executing the targets without the scene
-# (demogen_gym.arm_simulation), the source's residual added back: the evaluation simulator's own arm (the
+# (demogen_gym.robots.arm_simulation), the source's residual added back: the evaluation simulator's own arm (the
 # oracle) or the wrong twin fitted from the source.
 ARM_IDENTIFICATION = "arm_identification"
 TWIN = "twin"  # a config key of this module: the wrong twin's table, resolved per task (see generation_config)
@@ -348,7 +348,7 @@ class Plan:
         return get_config(self.config_name, **self.config_overrides)
 
     def steps(self, budget: int) -> int:
-        """Optimiser steps of a run of ``budget`` pairs (what :func:`demogen_gym.training.train` takes)."""
+        """Optimiser steps of a run of ``budget`` pairs (what :func:`demogen_gym.learning.training.train` takes)."""
         return math.ceil(budget / self.config().batch_size)
 
     def n_generated(self, task: str) -> int:
@@ -466,7 +466,7 @@ def protocol_record(plan: Plan, task: str) -> dict[str, Any]:
 
     Episodes, the configuration seed and the reset seeds, the evaluation range, the step limit,
     the hold-out sets (with how near the evaluation came to each), the digest of the evaluation
-    configurations themselves and :data:`~demogen_gym.evaluation.EVALUATION_VERSION`.
+    configurations themselves and :data:`~demogen_gym.learning.evaluation.EVALUATION_VERSION`.
     """
     key = (task, plan.episodes, plan.eval_seed, plan.max_episode_steps, plan.n_generated(task))
     if key not in _PROTOCOLS:
@@ -949,7 +949,7 @@ def record_through_driver(
 ) -> tuple[Path, int]:
     """``want`` demos of the scripted expert (the operator) recorded through RealRobotEnv(SimDriver(faults)).
 
-    Seeds are tried in order and the successful demos kept (as :func:`~demogen_gym.collect.collect`
+    Seeds are tried in order and the successful demos kept (as :func:`~demogen_gym.experts.collect.collect`
     does). The operator sees the scene (the expert reads the simulator to act, and the click on
     each object comes from what the camera shows); the dataset holds only what the env returned.
 
@@ -962,11 +962,11 @@ def record_through_driver(
     import shutil
     import tempfile
 
-    from demogen_gym.dataset import DemoWriter
-    from demogen_gym.driver_recording import record_source
+    from demogen_gym.data.dataset import DemoWriter
+    from demogen_gym.robots.driver_recording import record_source
     from demogen_gym.envs.real_robot import make_real_robot_env
     from demogen_gym.envs.sim_driver import SimDriver
-    from demogen_gym.policies import make_expert
+    from demogen_gym.experts import make_expert
 
     limit = gym.spec(task).max_episode_steps or 500
     parse = task_of(task)
@@ -1306,7 +1306,7 @@ def run_cell(
     protocol = identity["protocol"]
     holds = hold_outs(cell.task, plan.n_generated(cell.task))
     if cell.setting in DRIVER_EVALUATED:  # closed loop through RealRobotEnv(SimDriver), the same episodes
-        from demogen_gym.driver_evaluation import evaluate_through_driver
+        from demogen_gym.learning.driver_evaluation import evaluate_through_driver
 
         workspace = task_workspace(cell.task, "evaluation")
         report = evaluate_through_driver(

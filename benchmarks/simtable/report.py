@@ -6,7 +6,7 @@ Nothing here computes or reads data: every number comes from the result files un
 Only current cells count (their identity is the current one); stale ones are listed.
 
 Every success figure is a mean with a 95 % interval from resampling training seeds and
-evaluation episodes (:mod:`demogen_gym.intervals`); a goal is met only when the interval of its
+evaluation episodes (:mod:`demogen_gym.learning.intervals`); a goal is met only when the interval of its
 difference or ratio clears it. Oracle columns (:data:`~simtable.core.ORACLE`) are shown and
 marked but enter no goal.
 """
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from scipy.stats import fisher_exact
 
-from demogen_gym.intervals import interval, mean_replicates, task_replicates, verdict
+from demogen_gym.learning.intervals import interval, mean_replicates, task_replicates, verdict
 from simtable.core import (
     LABELS,
     METAWORLD_TASKS,
@@ -462,7 +462,7 @@ def table_text(
         "Protocol:",
         "",
         f"- Evaluation: {plan.episodes} configurations per policy from the evaluation's own seed stream "
-        f"(`demogen_gym.held_out`, seed {plan.eval_seed}, reset seeds {plan.eval_seed}+i), {limit}, every one "
+        f"(`demogen_gym.data.held_out`, seed {plan.eval_seed}, reset seeds {plan.eval_seed}+i), {limit}, every one "
         "held out of the training side: no configuration within 1 cm (x-y, every object) of any source "
         "(reset seeds 0-25) or calibration execution, or within 1 mm of a generated demo's target; the "
         "nearest any evaluation came: "

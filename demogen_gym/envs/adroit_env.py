@@ -44,17 +44,17 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.data import keys
+from demogen_gym.data.layout import DEXTEROUS_HAND, Layout
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import ObjectBodies, Task
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.layout import DEXTEROUS_HAND, Layout
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import POS, POSE_DIM, QUAT, canonical_quat, quat_conjugate, quat_multiply, quat_to_matrix
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.pose import POS, POSE_DIM, QUAT, canonical_quat, quat_conjugate, quat_multiply, quat_to_matrix
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = [
     "ACTION_SIZE",

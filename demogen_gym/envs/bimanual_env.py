@@ -7,7 +7,7 @@ goal spot between the arms, the **left** arm picks an item and puts it into the 
 * **Action** ``(16,)``: ``[left_ee_pose(7), left_gripper(1), right_ee_pose(7),
   right_gripper(1)]`` — per arm the absolute EE target of the single-arm backends
   (position, quaternion w, x, y, z, gripper command in [-1, 1], +1 closes). Each arm's
-  target goes through its own :class:`~demogen_gym.ik.PoseIK` (mink; the other arm's joints
+  target goes through its own :class:`~demogen_gym.envs.ik.PoseIK` (mink; the other arm's joints
   are held by the solver) to joint-position targets, which robosuite's absolute
   ``JOINT_POSITION`` controllers track, as in :mod:`demogen_gym.envs.robosuite_env`.
 * **Observation**: ``agent_pos`` ``(16,)`` in the same layout (measured EE poses, gripper
@@ -39,8 +39,8 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.data import keys
+from demogen_gym.data.layout import BIMANUAL, Layout
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.rendering import hide_arm
@@ -57,9 +57,9 @@ from demogen_gym.envs.robosuite_env import (
 )
 from demogen_gym.envs.task import range_name
 from demogen_gym.exceptions import InvalidPoseError
-from demogen_gym.layout import BIMANUAL, Layout
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import (
+from demogen_gym.geometry.camera import MAX_DEPTH, CameraSpec
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.pose import (
     POS,
     POSE_DIM,
     QUAT,
@@ -67,10 +67,10 @@ from demogen_gym.pose import (
     quat_multiply,
     quat_to_matrix,
 )
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 if TYPE_CHECKING:
-    from demogen_gym.ik import IKResult
+    from demogen_gym.envs.ik import IKResult
 
 __all__ = [
     "ARMS",
@@ -91,7 +91,7 @@ ARMS: tuple[str, ...] = BIMANUAL.arms
 ARM_ACTION_DIM = POSE_DIM + 1
 """One arm's part of the action: EE pose (7) + gripper (1)."""
 BIMANUAL_DIM = BIMANUAL.dim
-"""16: ``[left_ee_pose, left_gripper, right_ee_pose, right_gripper]`` (:data:`~demogen_gym.layout.BIMANUAL`)."""
+"""16: ``[left_ee_pose, left_gripper, right_ee_pose, right_gripper]`` (:data:`~demogen_gym.data.layout.BIMANUAL`)."""
 
 BASKET_SIZE = (0.14, 0.14, 0.07)
 """The basket's outer size (m): x, y, height."""
@@ -401,7 +401,7 @@ class BimanualBasketEnv(MujocoTaskEnv):
         self.action_space = spaces.Box(low, high, dtype=np.float32)
 
     def _finish_build(self) -> None:
-        from demogen_gym.ik import PoseIK  # here: the module must import for registration without mink
+        from demogen_gym.envs.ik import PoseIK  # here: the module must import for registration without mink
 
         if not self.show_arm:
             hide_arm(self.model, "robot1_base", "robot1_link7")

@@ -12,10 +12,10 @@ from typing import Any
 
 import gymnasium as gym
 
-from demogen_gym.camera import CameraSpec
 from demogen_gym.envs.registry import ENVS, require_backend
 from demogen_gym.envs.task import range_name
 from demogen_gym.envs.tasks import task_class
+from demogen_gym.geometry.camera import CameraSpec
 from demogen_gym.wrappers.point_cloud import (
     BackprojectDepth,
     CropPointCloud,
@@ -152,7 +152,7 @@ def make_env(
         point_labels: add ``point_labels`` ``(N,)`` from MuJoCo's segmentation.
         dbscan: remove outliers with DBSCAN before sampling.
         crop: ``(low, high)`` point-cloud crop box; the task's own by default.
-        camera: a :class:`~demogen_gym.camera.CameraSpec` or a dict of its fields (default:
+        camera: a :class:`~demogen_gym.geometry.camera.CameraSpec` or a dict of its fields (default:
             the MetaWorld camera; a robosuite task's own).
         terminate_on_success: end episodes at the first success.
         render_mode: ``"rgb_array"`` to render camera images.

@@ -4,7 +4,7 @@
 Its observation is the raw sensor data — ``agent_pos`` and the camera's depth image
 (plus colour and per-pixel labels when asked); the point-cloud wrappers in
 ``demogen_gym.wrappers`` turn that into the DemoGen observation. Its action is the
-absolute EE target pose (see :mod:`demogen_gym.pose`): the target drives MetaWorld's
+absolute EE target pose (see :mod:`demogen_gym.geometry.pose`): the target drives MetaWorld's
 mocap body, which is MetaWorld's own IK.
 """
 
@@ -16,14 +16,15 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import CameraSpec
+from demogen_gym.data import keys
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
+from demogen_gym.envs.obstacle_geoms import add_to_spec
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.rendering import cheapen_visuals
 from demogen_gym.envs.task import SawyerTask
-from demogen_gym.generation.obstacles import Shape, add_to_spec
-from demogen_gym.pose import (
+from demogen_gym.generation.obstacles import Shape
+from demogen_gym.geometry.camera import CameraSpec
+from demogen_gym.geometry.pose import (
     TOP_DOWN_QUAT,
     canonical_quat,
     quat_to_matrix,

@@ -20,15 +20,15 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
+from demogen_gym.data import keys
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.envs.rebuild import RebuildOnPickle
 from demogen_gym.envs.rendering import SceneRenderer, geom_label_table, hide_arm
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.envs.task import Task, range_name
 from demogen_gym.exceptions import InvalidPoseError, UnknownObjectError, WorkspaceError
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import (
+from demogen_gym.geometry.camera import MAX_DEPTH, CameraSpec, mujoco_to_opencv
+from demogen_gym.geometry.pose import (
     POS,
     QUAT,
     TOP_DOWN_QUAT,
@@ -93,9 +93,9 @@ class MujocoTaskEnv(RebuildOnPickle, gym.Env):
         task: the task record.
         obstacles: the obstacle shapes in the scene (empty without).
         range_name: ``"evaluation"`` or ``"generation"``, the object ranges in use.
-        workspace: the :class:`~demogen_gym.workspace.Workspace` (object ranges) resets
+        workspace: the :class:`~demogen_gym.geometry.workspace.Workspace` (object ranges) resets
             sample from and validate against.
-        camera: the :class:`~demogen_gym.camera.CameraSpec` of the depth camera.
+        camera: the :class:`~demogen_gym.geometry.camera.CameraSpec` of the depth camera.
         render_observations: when False, observations carry no image (depth at its
             maximum, i.e. no valid point) — for rollouts that only need the privileged
             state. Settable at any time.
@@ -123,7 +123,8 @@ class MujocoTaskEnv(RebuildOnPickle, gym.Env):
         obstacles: str | Sequence[Mapping[str, Any]] | None = None,
         workspace: str | None = None,
     ) -> None:
-        from demogen_gym.generation.obstacles import ContactCounter, load_obstacles
+        from demogen_gym.envs.obstacle_geoms import ContactCounter
+        from demogen_gym.generation.obstacles import load_obstacles
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")

@@ -15,9 +15,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym.camera import backproject
 from demogen_gym.exceptions import UnknownObjectError
-from demogen_gym.pointcloud import Bounds
+from demogen_gym.geometry.camera import backproject
+from demogen_gym.geometry.pointcloud import Bounds
 
 __all__ = [
     "ObjectBoxes",
@@ -37,7 +37,7 @@ ObjectBoxes = Mapping[str, Bounds | tuple[Sequence[float], Sequence[float]]]
 
 
 def as_bounds(value: Any, what: str) -> Bounds:
-    """``value`` as :class:`~demogen_gym.pointcloud.Bounds`; ``what`` names it in the error.
+    """``value`` as :class:`~demogen_gym.geometry.pointcloud.Bounds`; ``what`` names it in the error.
 
     Raises:
         ValueError: ``value`` is neither a Bounds nor a ``(low, high)`` pair of 3-vectors.

@@ -52,8 +52,8 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH
+from demogen_gym.data import keys
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.envs.factory import point_cloud_stack
 from demogen_gym.envs.object_labels import (
     ObjectBoxes,
@@ -78,9 +78,9 @@ from demogen_gym.envs.robot_driver import (
 )
 from demogen_gym.envs.spaces import action_space, observation_space, parse_action
 from demogen_gym.exceptions import DriverError, InvalidPoseError, SafetyError, UnknownObjectError
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import POS, POSE_DIM, QUAT, canonical_quat
+from demogen_gym.geometry.camera import MAX_DEPTH
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.pose import POS, POSE_DIM, QUAT, canonical_quat
 
 __all__ = [
     "REAL_ROBOT_ENV_ID",
@@ -103,7 +103,7 @@ __all__ = [
 
 REAL_ROBOT_ENV_ID = keys.REAL_ROBOT_ENV_ID
 
-# Option and info keys of this env (defined with all other keys in demogen_gym.keys).
+# Option and info keys of this env (defined with all other keys in demogen_gym.data.keys).
 OPT_MASKS = keys.OPT_MASKS
 OPT_BOXES = keys.OPT_BOXES
 OPT_PROMPTS = keys.OPT_PROMPTS
@@ -177,7 +177,7 @@ class RealRobotEnv(gym.Env):
             depth in millimetres) stops the robot as a driver fault does.
 
     Attributes:
-        safety_box: the :class:`~demogen_gym.pointcloud.Bounds` EE targets must lie in.
+        safety_box: the :class:`~demogen_gym.geometry.pointcloud.Bounds` EE targets must lie in.
 
     Raises:
         TypeError: ``driver`` lacks a method of the protocol.

@@ -41,7 +41,7 @@ class RebuildOnPickle:
     ``__new__`` records the positional and keyword arguments of the construction (so every
     subclass is covered without repeating its signature) and ``__reduce__`` returns the call
     that makes a fresh env with them; the arguments themselves must pickle (a task record,
-    a :class:`~demogen_gym.camera.CameraSpec`, a dataset path, plain values). The class
+    a :class:`~demogen_gym.geometry.camera.CameraSpec`, a dataset path, plain values). The class
     must be importable by name, as every env class in this package is.
     """
 

@@ -14,16 +14,19 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 from gymnasium.error import DependencyNotInstalled
 
-from demogen_gym import keys
+from demogen_gym.data import keys
+from demogen_gym.geometry.pointcloud import Bounds
 
 __all__ = [
     "BACKENDS",
+    "env_crop",
     "ENVS",
     "Backend",
     "EnvEntry",
@@ -54,7 +57,7 @@ class Backend:
 
 BACKENDS: dict[str, Backend] = {
     "metaworld": Backend("metaworld", ("metaworld", "mujoco"), "metaworld"),
-    # mink: the robosuite envs drive the arm with their own IK (demogen_gym.ik).
+    # mink: the robosuite envs drive the arm with their own IK (demogen_gym.envs.ik).
     "robosuite": Backend("robosuite", ("robosuite", "mink", "mujoco"), "robosuite"),
     "gymnasium_robotics": Backend("gymnasium_robotics", ("gymnasium_robotics", "mujoco"), "robotics"),
     # Two robosuite Pandas (envs.bimanual_env): its own env class, not RobosuiteTaskEnv.
@@ -97,7 +100,7 @@ def _sim(name: str, module: str, backend: str, steps: int) -> EnvEntry:
         entry_point=_MAKE_ENV,
         backend=backend,
         task=f"{task_module}:{name}",
-        expert=f"demogen_gym.policies.{module}:{name}Expert",
+        expert=f"demogen_gym.experts.{module}:{name}Expert",
         max_episode_steps=steps,
     )
 
@@ -122,7 +125,7 @@ ENVS: dict[str, EnvEntry] = {
             _MAKE_ENV,
             "gymnasium_robotics",
             "demogen_gym.envs.adroit_env:AdroitRelocate",
-            "demogen_gym.policies.adroit_relocate:AdroitRelocateExpert",
+            "demogen_gym.experts.adroit_relocate:AdroitRelocateExpert",
             250,
         ),
         # Two arms (16-D actions: left EE pose + gripper, right EE pose + gripper); make_env builds it.
@@ -131,7 +134,7 @@ ENVS: dict[str, EnvEntry] = {
             _MAKE_ENV,
             "robosuite_bimanual",
             "demogen_gym.envs.bimanual_env:BimanualBasket",
-            "demogen_gym.policies.bimanual_basket:BimanualBasketExpert",
+            "demogen_gym.experts.bimanual_basket:BimanualBasketExpert",
             250,
         ),
         # Episodes end when their recorded steps run out: no step limit.
@@ -199,3 +202,17 @@ def register_envs(env_ids: Iterable[str] | None = None) -> None:
             kwargs=entry.kwargs,
             max_episode_steps=entry.max_episode_steps,
         )
+
+
+def env_crop(env_id: str, env_kwargs: Mapping[str, Any]) -> Bounds | None:
+    """The point-cloud crop of a dataset's env (its ``crop`` kwarg or its task's), None if unknown here."""
+    crop = env_kwargs.get("crop")
+    if crop is not None:
+        return Bounds(tuple(crop[0]), tuple(crop[1]))
+    entry = ENVS.get(env_id)
+    if entry is None or entry.task is None:
+        return None
+    try:
+        return resolve(entry.task).crop
+    except ImportError:  # the task's simulator is not installed: no crop known
+        return None

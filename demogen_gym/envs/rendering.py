@@ -440,3 +440,24 @@ class SceneRenderer:
         if info is not None:
             _, release, args, _ = info
             release(*args)
+
+
+# --- colours of the pictures of clouds (the env's rgb render and demogen_gym.learning.visualize) ---
+ROBOT_COLOUR = (0.55, 0.55, 0.55)
+"""Grey: the robot's and the unlabelled points."""
+
+
+def object_colours() -> tuple[tuple[float, float, float], ...]:
+    """The tab10 colours of matplotlib, one colour per object label (label 1 takes the first)."""
+    from matplotlib import pyplot as plt  # only pictures need matplotlib
+
+    return tuple(plt.get_cmap("tab10").colors)
+
+
+def label_colours(labels: NDArray[np.integer]) -> NDArray[np.float64]:
+    """RGB per point: grey for robot/other (0), a tab10 colour per object label."""
+    colours = object_colours()
+    out = np.tile(np.asarray(ROBOT_COLOUR), (len(labels), 1))
+    for k in np.unique(labels[labels > 0]):
+        out[labels == k] = colours[(int(k) - 1) % len(colours)]
+    return out

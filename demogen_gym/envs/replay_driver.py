@@ -1,6 +1,6 @@
 """A :class:`~demogen_gym.envs.real_robot.RobotDriver` that plays a recorded episode back.
 
-:func:`demogen_gym.sim_recording.record_sim_episode` runs a sim task with its scripted
+:func:`demogen_gym.experts.sim_recording.record_sim_episode` runs a sim task with its scripted
 expert and saves what a real robot's driver would report at every step — the camera's RGB-D frame with its intrinsics
 and extrinsics, the EE pose and gripper opening — and the actions, into one ``.npz``.
 :class:`ReplayDriver` serves that file through the driver protocol, so the whole
@@ -45,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.envs.real_robot import DriverError, RGBDFrame, RobotState
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import ACTION_DIM, POSE_DIM
+from demogen_gym.geometry.pose import ACTION_DIM, POSE_DIM
 
 __all__ = ["Recording", "ReplayDriver", "load_recording", "RECORDING_FORMAT_VERSION"]
 
@@ -114,7 +114,7 @@ def _expect(arrays: dict[str, NDArray], key: str, shape: tuple[int | None, ...],
 
 
 def load_recording(path: str | os.PathLike[str]) -> Recording:
-    """Read a recording written by :func:`~demogen_gym.sim_recording.record_sim_episode`.
+    """Read a recording written by :func:`~demogen_gym.experts.sim_recording.record_sim_episode`.
 
     Raises:
         DatasetError: the file is missing or not a recording.

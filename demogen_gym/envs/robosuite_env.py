@@ -3,7 +3,7 @@
 :class:`RobosuiteTaskEnv` wraps a robosuite manipulation env (``Lift``, ``Stack``) behind
 the interface of :class:`~demogen_gym.envs.metaworld_env.MetaWorldTaskEnv`: observation
 ``agent_pos`` + metric ``depth`` (+ ``rgb``, ``segmentation``), action = absolute EE target
-pose + gripper command. The target goes through :class:`~demogen_gym.ik.PoseIK` (mink) to
+pose + gripper command. The target goes through :class:`~demogen_gym.envs.ik.PoseIK` (mink) to
 joint-position targets, which robosuite's ``JOINT_POSITION`` controller (absolute input,
 gravity-compensated PD) tracks. The depth camera is rendered by
 :class:`~demogen_gym.envs.rendering.SceneRenderer` from a camera added to robosuite's
@@ -30,16 +30,17 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import CameraSpec
+from demogen_gym.data import keys
 from demogen_gym.envs.mujoco_task_env import CAMERA_NAME, MujocoTaskEnv
+from demogen_gym.envs.obstacle_geoms import add_to_mjcf
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.registry import ENVS, ids_of_backend, register_envs
 from demogen_gym.envs.rendering import HIDDEN_GROUP, cheapen_visuals
 from demogen_gym.envs.task import Task
-from demogen_gym.generation.obstacles import Shape, add_to_mjcf
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import (
+from demogen_gym.generation.obstacles import Shape
+from demogen_gym.geometry.camera import CameraSpec
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.pose import (
     POS,
     QUAT,
     TOP_DOWN_QUAT,
@@ -47,10 +48,10 @@ from demogen_gym.pose import (
     quat_conjugate,
     quat_multiply,
 )
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 if TYPE_CHECKING:
-    from demogen_gym.ik import IKResult, PoseIK
+    from demogen_gym.envs.ik import IKResult, PoseIK
 
 __all__ = [
     "CAMERA_NAME",
@@ -484,7 +485,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
     Attributes:
         render_observations: when False, observations carry no image (depth at its
             maximum) — for rollouts that only need the privileged state.
-        ik: the :class:`~demogen_gym.ik.PoseIK` that maps grip-site targets to joint targets.
+        ik: the :class:`~demogen_gym.envs.ik.PoseIK` that maps grip-site targets to joint targets.
     """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
@@ -530,7 +531,7 @@ class RobosuiteTaskEnv(MujocoTaskEnv):
 
     def _finish_build(self) -> None:
         # Imported here: this module must import (for registration) without mink installed.
-        from demogen_gym.ik import PoseIK
+        from demogen_gym.envs.ik import PoseIK
 
         task = self.task
         self.ik = PoseIK(self.model, _EE_SITE, "site", _ARM_JOINTS, max_iterations=self._ik_iterations)

@@ -19,9 +19,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym.camera import MAX_DEPTH
 from demogen_gym.exceptions import DriverError
-from demogen_gym.pose import AGENT_POS_HIGH, POS, POSE_DIM, QUAT
+from demogen_gym.geometry.camera import MAX_DEPTH
+from demogen_gym.geometry.pose import AGENT_POS_HIGH, POS, POSE_DIM, QUAT
 
 __all__ = [
     "DRIVER_METHODS",
@@ -64,7 +64,7 @@ class RobotState:
 
     Attributes:
         ee_pose: EE pose 7-vector ``(x, y, z, qw, qx, qy, qz)`` in the world frame, metres,
-            unit quaternion scalar first (see :mod:`demogen_gym.pose`).
+            unit quaternion scalar first (see :mod:`demogen_gym.geometry.pose`).
         gripper_opening: 0 closed .. 1 fully open.
     """
 

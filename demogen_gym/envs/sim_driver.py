@@ -33,10 +33,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from demogen_gym import keys
-from demogen_gym.camera import CameraSpec
+from demogen_gym.data import keys
 from demogen_gym.envs.robot_driver import RGBDFrame, RobotState
 from demogen_gym.exceptions import ConfigError, DriverError
+from demogen_gym.geometry.camera import CameraSpec
 
 __all__ = ["CLICK_PART", "CONTROL_PERIOD_S", "SensorFaults", "SimDriver", "noisy_depth", "operator_clicks"]
 
@@ -232,7 +232,7 @@ class SimDriver:
         Raises:
             DriverError: the object shows no pixel.
         """
-        from demogen_gym.camera import backproject
+        from demogen_gym.geometry.camera import backproject
 
         self._need_reset()
         k = list(self.env.object_names).index(name) + 1

@@ -5,7 +5,7 @@ and the real robot (:class:`~demogen_gym.envs.real_robot.RealRobotEnv`) share, s
 policy, a wrapper or a recorder cannot tell them apart by their spaces:
 
 * :func:`observation_space`: ``agent_pos`` (``(8,)``, or its
-  :class:`~demogen_gym.layout.Layout`'s width) and ``depth`` ``(H, W)``, plus ``rgb`` and
+  :class:`~demogen_gym.data.layout.Layout`'s width) and ``depth`` ``(H, W)``, plus ``rgb`` and
   ``segmentation`` when asked;
 * :func:`action_space`: the absolute EE target (position inside a box, quaternion,
   gripper command; or every part of a layout);
@@ -29,10 +29,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import MAX_DEPTH
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import GRIPPER, POS, QUAT, check_action
+from demogen_gym.data import keys
+from demogen_gym.data.layout import SINGLE_ARM, Layout
+from demogen_gym.geometry.camera import MAX_DEPTH
+from demogen_gym.geometry.pose import GRIPPER, POS, QUAT, check_action
 
 __all__ = ["ActionTarget", "action_space", "observation_space", "parse_action"]
 
@@ -72,7 +72,7 @@ def action_space(
     """The absolute EE-pose action space: position in ``[low, high]``, quaternion and gripper in ``[-1, 1]``.
 
     With a ``layout``, every pose part's position is in ``[low, high]`` and its joints parts
-    take the part's bounds (:meth:`~demogen_gym.layout.Layout.action_bounds`).
+    take the part's bounds (:meth:`~demogen_gym.data.layout.Layout.action_bounds`).
     """
     lo, hi = layout.action_bounds(np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64))
     return spaces.Box(lo, hi, dtype=np.float32)

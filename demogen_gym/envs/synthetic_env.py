@@ -13,7 +13,7 @@ from the data instead (see :class:`SyntheticDemoEnv`).
 
 Example:
     >>> import gymnasium as gym
-    >>> from demogen_gym.collect import collect
+    >>> from demogen_gym.experts.collect import collect
     >>> from demogen_gym.envs.synthetic_env import register_synthetic_env
     >>> _ = collect("DemoGen/PickCube-v0", episodes=1, seed=0, out="/tmp/src.zarr", progress=False)  # doctest: +SKIP
     >>> register_synthetic_env()
@@ -41,12 +41,12 @@ from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoDataset, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoDataset, load_dataset
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.envs.registry import backend_missing, register_envs
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import check_action
+from demogen_gym.geometry.pose import check_action
 
 __all__ = [
     "SyntheticDemoEnv",
@@ -60,7 +60,7 @@ __all__ = [
 
 SYNTHETIC_ENV_ID = keys.SYNTHETIC_ENV_ID
 
-# Option and info keys of this env (defined with all other keys in demogen_gym.keys).
+# Option and info keys of this env (defined with all other keys in demogen_gym.data.keys).
 OPT_EPISODE = keys.OPT_EPISODE
 INFO_EPISODE = keys.INFO_EPISODE
 INFO_EXPERT_ACTION = keys.INFO_EXPERT_ACTION
@@ -246,7 +246,7 @@ class SyntheticDemoEnv(gym.Env):
     recorded action the reward was computed against.
 
     Observations are copies, cast to the space's dtype; float32 data (what
-    :class:`~demogen_gym.dataset.DemoWriter` writes) are therefore returned bit for bit.
+    :class:`~demogen_gym.data.dataset.DemoWriter` writes) are therefore returned bit for bit.
 
     Example:
         >>> env = SyntheticDemoEnv("data/generated/pick_cube.zarr")  # doctest: +SKIP
@@ -256,7 +256,7 @@ class SyntheticDemoEnv(gym.Env):
         0.0
 
     Args:
-        dataset: a ``.zarr`` path or a loaded :class:`~demogen_gym.dataset.DemoDataset`.
+        dataset: a ``.zarr`` path or a loaded :class:`~demogen_gym.data.dataset.DemoDataset`.
         render_mode: ``"rgb_array"`` renders a top-down image of the current point cloud.
 
     Raises:
@@ -433,7 +433,7 @@ class SyntheticDemoEnv(gym.Env):
         if cloud.shape[1] == 6:
             rgb = cloud[:, 3:]
         elif labels is not None:
-            from demogen_gym.visualize import label_colours
+            from demogen_gym.envs.rendering import label_colours
 
             rgb = label_colours(labels[row])
         else:

@@ -23,13 +23,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym.camera import CameraSpec
+from demogen_gym.data.keys import PARSE_METRICS  # re-exported: what a task's parse_distance is measured to
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.exceptions import WorkspaceError
-from demogen_gym.keys import PARSE_METRICS  # re-exported: what a task's parse_distance is measured to
-from demogen_gym.pointcloud import Bounds
-from demogen_gym.pose import TOP_DOWN_QUAT  # re-exported: it was defined here before pose.py owned it
-from demogen_gym.workspace import Workspace
+from demogen_gym.geometry.camera import CameraSpec
+from demogen_gym.geometry.pointcloud import Bounds
+from demogen_gym.geometry.pose import TOP_DOWN_QUAT  # re-exported: it was defined here before pose.py owned it
+from demogen_gym.geometry.workspace import Workspace
 
 if TYPE_CHECKING:
     import mujoco
@@ -44,7 +44,7 @@ RANGE_NAMES = ("evaluation", "generation")
 def range_name(ranges: str | None = None, workspace: str | None = None) -> str:
     """The object-range name an env keyword asks for: ``ranges``, or its former name ``workspace``.
 
-    "Workspace" is the :class:`~demogen_gym.workspace.Workspace` itself (the object ranges);
+    "Workspace" is the :class:`~demogen_gym.geometry.workspace.Workspace` itself (the object ranges);
     the keyword that picks one of a task's two is ``ranges``. ``workspace=`` still works
     (datasets recorded before the rename store it in their ``gym.make`` keywords).
 

@@ -15,7 +15,7 @@ One module per concept of the paper:
   (batched over the targets of a source where the config allows).
 
 Example:
-    >>> from demogen_gym.dataset import load_dataset  # doctest: +SKIP
+    >>> from demogen_gym.data.dataset import load_dataset  # doctest: +SKIP
     >>> from demogen_gym.generation import generate, random_targets, save_demos  # doctest: +SKIP
     >>> source = load_dataset("source.zarr")  # doctest: +SKIP
     >>> targets = random_targets(workspace_from_dataset(source, "generation"), 100, seed=0)  # doctest: +SKIP

@@ -7,7 +7,7 @@ last pose of the previous skill (or the start pose) and the first pose of the ne
 SE(3) interpolation or RRT-Connect when obstacles are given. Gripper commands are kept.
 
 Which entries are the EE pose and which are copied is the action's
-:class:`~demogen_gym.layout.Layout`: its ``ee_pose`` part is adapted, every other part
+:class:`~demogen_gym.data.layout.Layout`: its ``ee_pose`` part is adapted, every other part
 (a gripper, a hand's finger joints) is copied from the source frame each output frame
 comes from, as the gripper always was. Layouts of one arm are supported here (per-arm
 adaptation of a bimanual layout is generation's next step).
@@ -34,6 +34,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.data.layout import SINGLE_ARM, Layout, Part
 from demogen_gym.exceptions import GenerationError
 from demogen_gym.generation.motion_planning import (
     Obstacles,
@@ -42,8 +43,7 @@ from demogen_gym.generation.motion_planning import (
     plan_rrt_connect,
 )
 from demogen_gym.generation.source import Segment
-from demogen_gym.layout import SINGLE_ARM, Layout, Part
-from demogen_gym.pose import (
+from demogen_gym.geometry.pose import (
     canonical_quat,
     invert,
     matrix_to_pose,

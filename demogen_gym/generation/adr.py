@@ -62,7 +62,7 @@ from demogen_gym.generation.action_adaptation import object_transforms
 from demogen_gym.generation.motion_planning import interpolate_pose_vectors
 from demogen_gym.generation.observation_synthesis import SourceAnalysis, synthesize_observations
 from demogen_gym.generation.source import GeneratedDemo, Segment, SourceDemo
-from demogen_gym.workspace import Workspace
+from demogen_gym.geometry.workspace import Workspace
 
 __all__ = ["AdrConfig", "adr_config_from_table", "disturb_demo", "disturbance_rows", "ADR_KEYS", "DISTURBANCE_DIM"]
 

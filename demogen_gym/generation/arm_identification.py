@@ -49,8 +49,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from demogen_gym.data.safe_io import write_text_atomic
 from demogen_gym.exceptions import ConfigError
-from demogen_gym.safe_io import write_text_atomic
 
 __all__ = [
     "ArmModel",
@@ -104,7 +104,7 @@ class ArmPredictor(ABC):
     """An arm model: where the arm is, given the poses it was sent (what observation synthesis asks of one).
 
     A subclass predicts (:class:`ArmModel`, identified from calibration runs;
-    :class:`~demogen_gym.arm_simulation.SimulatedArm`, the robot's simulated twin); the
+    :class:`~demogen_gym.robots.arm_simulation.SimulatedArm`, the robot's simulated twin); the
     source-residual half is shared: synthesis adds the source's residual (observed minus
     predicted at the source frame) back, weighted by ``exp(-d² / 2ρ²)`` in the distance of
     the new target from the source's (:func:`reach_weight`; see the module docstring), with

@@ -1,7 +1,7 @@
 """Bimanual generation: each arm parsed, adapted and synthesised against its own objects.
 
 A two-arm source demo (a layout with a ``left`` and a ``right`` arm, e.g.
-:data:`~demogen_gym.layout.BIMANUAL`) is split into one single-arm **view** per arm, and the
+:data:`~demogen_gym.data.layout.BIMANUAL`) is split into one single-arm **view** per arm, and the
 single-arm core runs on each view unchanged:
 
 * **Which arm works on what.** Each object belongs to the arm whose EE comes nearest to
@@ -43,16 +43,16 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.generation.action_adaptation import object_transforms
 from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse_source, synthesize_observations
 from demogen_gym.generation.parsing import describe_segments, parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import canonical_quat, matrix_to_quat, pose_to_matrix
+from demogen_gym.geometry.pose import canonical_quat, matrix_to_quat, pose_to_matrix
 
 if TYPE_CHECKING:
-    from demogen_gym.dataset import DemoDataset
+    from demogen_gym.data.dataset import DemoDataset
 
 __all__ = [
     "ARM_NAMES",
@@ -379,7 +379,7 @@ class BimanualGenerator:
             GenerationError: a config key this path does not read (named), a dataset without
                 per-frame labels, or a source the parse cannot split.
         """
-        from demogen_gym import keys
+        from demogen_gym.data import keys
         from demogen_gym.generation.dataset_io import source_from_dataset
 
         config = dict(config or {})

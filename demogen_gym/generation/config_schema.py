@@ -64,6 +64,9 @@ def _object_yaw(v: Any) -> bool:
     return _yaw_pair(v)
 
 
+ROBOT_MODELS = ("Panda", "Sawyer", "UR5e", "IIWA", "Kinova3", "Jaco")
+"""robosuite's single-arm robot models an ``arm_simulation = {robot = ...}`` twin may name
+(:class:`~demogen_gym.robots.robot_model_arm.RobotModelArm` loads each with its default gripper)."""
 _ROBOT_TWIN_KEYS = (
     "robot",
     "base_pose",
@@ -76,12 +79,11 @@ _ROBOT_TWIN_KEYS = (
     "fit_latency",
     "max_residual",
 )
-"""The keys of an ``arm_simulation`` table with ``robot`` (:mod:`demogen_gym.robot_model_arm`)."""
+"""The keys of an ``arm_simulation`` table with ``robot`` (:mod:`demogen_gym.robots.robot_model_arm`)."""
 
 
 def _robot_twin(v: Mapping[str, Any]) -> bool:
     """Check a robot-model twin's table; a bad value is a ConfigError naming its key."""
-    from demogen_gym.robot_model_arm import ROBOTS
 
     def fail(key: str, allowed: str) -> ConfigError:
         return _fail(f"arm_simulation.{key}", v[key], allowed)
@@ -94,8 +96,8 @@ def _robot_twin(v: Mapping[str, Any]) -> bool:
     unknown = sorted(set(v) - set(_ROBOT_TWIN_KEYS))
     if unknown:
         raise ConfigError(f"unknown arm_simulation keys {unknown} with robot; allowed: {list(_ROBOT_TWIN_KEYS)}")
-    if v["robot"] not in ROBOTS:
-        raise fail("robot", f"one of {list(ROBOTS)}")
+    if v["robot"] not in ROBOT_MODELS:
+        raise fail("robot", f"one of {list(ROBOT_MODELS)}")
     base = v.get("base_pose", [0, 0, 0, 1, 0, 0, 0])
     if not (isinstance(base, list | tuple) and len(base) == 7 and all(_is_number(x) for x in base)) or not any(
         base[3:]

@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoDataset, DemoWriter, Episode, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoDataset, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError, MissingKeyError
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera
-from demogen_gym.workspace import Workspace
+from demogen_gym.geometry.workspace import Workspace
 
 __all__ = [
     "source_from_dataset",
@@ -97,7 +97,7 @@ def workspace_from_dataset(ds: DemoDataset, which: str = "generation") -> Worksp
 
 
 def episode_from_generated(demo: GeneratedDemo, first_frame_labels: np.ndarray, seed: int = -1) -> Episode:
-    """A generated demo as an :class:`~demogen_gym.dataset.Episode` for writing.
+    """A generated demo as an :class:`~demogen_gym.data.dataset.Episode` for writing.
 
     An ADR demo's disturbances go to ``meta/disturbances`` as ``(n, 10)`` rows per episode,
     ``[episode, frame, object, pose]`` with ``seed`` as the episode (generate.py's index).
@@ -123,7 +123,7 @@ def episode_from_generated(demo: GeneratedDemo, first_frame_labels: np.ndarray, 
 
 
 def generated_info(ds: DemoDataset) -> DatasetInfo:
-    """The :class:`~demogen_gym.dataset.DatasetInfo` of demos generated from ``ds``: its env, objects, camera."""
+    """The :class:`~demogen_gym.data.dataset.DatasetInfo` of demos generated from ``ds``: its env, objects, camera."""
     return DatasetInfo(
         env_id=ds.info.env_id,
         env_kwargs=dict(ds.info.env_kwargs),

@@ -28,8 +28,8 @@ from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import PlanningError
 from demogen_gym.generation.obstacles import Box, Shape
-from demogen_gym.pointcloud import Bounds, farthest_point_sample
-from demogen_gym.pose import canonical_quat, normalize_quat, pose_to_matrix, quat_slerp
+from demogen_gym.geometry.pointcloud import Bounds, farthest_point_sample
+from demogen_gym.geometry.pose import canonical_quat, normalize_quat, pose_to_matrix, quat_slerp
 
 if TYPE_CHECKING:
     from demogen_gym.generation.source import Segment, SourceDemo
@@ -179,7 +179,7 @@ def interpolate_pose_vectors(start: ArrayLike, end: ArrayLike, alphas: ArrayLike
 
 
 def _slerp_batch(q0: NDArray[np.float64], q1: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
-    """:func:`~demogen_gym.pose.quat_slerp` of ``M`` pairs ``(M, 4)`` at shared ``alphas``: ``(M, n, 4)``.
+    """:func:`~demogen_gym.geometry.pose.quat_slerp` of ``M`` pairs ``(M, 4)`` at shared ``alphas``: ``(M, n, 4)``.
 
     The same operations in the same order as the one-pair version, so every row equals its
     one-pair result bit for bit (tested).

@@ -50,7 +50,7 @@ hand to the predicted one. Against replays it is nearer on MetaWorld (PickCube 4
 not gain from the nearer EE (the table's ``demogen_arm`` column: PickCube, StackCube and
 Assembly within a few episodes of the paper's synthesis), so it is an option, not the
 default, and it costs a calibration run. A **simulated arm**
-(:class:`~demogen_gym.arm_simulation.SimulatedArm`, config ``arm_simulation = true``) takes
+(:class:`~demogen_gym.robots.arm_simulation.SimulatedArm`, config ``arm_simulation = true``) takes
 the same place with the robot's own model: the targets executed by the arm alone, the
 objects out of contact and nothing rendered, the source's residual (its contacts) added back
 whole. Both are :class:`~.arm_identification.ArmPredictor` s; this module only asks them
@@ -76,10 +76,10 @@ Which points are object k at source frame t is decided by the box around its fir
 points, carried along by the EE's source motion while it is held. Everything else is the
 robot, which moves with the EE. The number of points never changes.
 
-The source's :class:`~demogen_gym.layout.Layout` s say where the EE pose is in the actions
+The source's :class:`~demogen_gym.data.layout.Layout` s say where the EE pose is in the actions
 and in the proprio; the proprio's other parts (gripper opening, finger joints) are copied
 from the source frame, and whether the hand holds an object is
-:meth:`~demogen_gym.layout.Layout.closed` of the actions (a gripper command > 0, or a hand's
+:meth:`~demogen_gym.data.layout.Layout.closed` of the actions (a gripper command > 0, or a hand's
 fingers flexed past the middle of their range).
 
 The per-source work (point membership per frame) is done once in :func:`analyse_source`;
@@ -95,13 +95,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.data.layout import Part
 from demogen_gym.generation.action_adaptation import arm_columns
 from demogen_gym.generation.arm_identification import ArmPredictor
 from demogen_gym.generation.segment_transform import transform_segments
 from demogen_gym.generation.source import Segment, SourceDemo
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments, refill, self_hidden
-from demogen_gym.layout import Part
-from demogen_gym.pose import (
+from demogen_gym.geometry.pose import (
     canonical_quat,
     invert,
     mean_quat,

@@ -14,11 +14,11 @@ that need it:
   of which it passes and the obstacle hides the scene points behind it (the per-pixel depth
   test of :mod:`~.visibility`), then farthest point sampling brings the frame back to its
   N points, as the sim's point-cloud pipeline samples the crop of its depth image;
-* **simulation** — :func:`add_to_spec` (MuJoCo ``MjSpec``, MetaWorld) and
-  :func:`add_to_mjcf` (robosuite's MJCF tree) add the same shapes as static geoms, and
-  :class:`ContactCounter` counts the contacts between them and anything that moves;
+* **simulation** — :mod:`demogen_gym.envs.obstacle_geoms` adds the same shapes to the
+  simulators as static geoms (named with :data:`OBSTACLE_GEOM_PREFIX`) and counts their
+  contacts: the simulator side lives in the simulation layer, this module stays numpy;
 * **datasets** — :func:`obstacles_to_json` / :func:`load_obstacles` (the dataset attribute
-  :data:`~demogen_gym.keys.ATTR_OBSTACLES`, ``gym.make(id, obstacles=...)``).
+  :data:`~demogen_gym.data.keys.ATTR_OBSTACLES`, ``gym.make(id, obstacles=...)``).
 
 Shape format (JSON/TOML, or a list of dicts): each shape is a table with ``type`` and its
 fields — ``{"type": "box", "low": [x, y, z], "high": [x, y, z]}`` (axis-aligned),
@@ -48,26 +48,21 @@ from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.exceptions import ConfigError
 from demogen_gym.generation.visibility import PinholeCamera, occluded_by_other_segments
-from demogen_gym.pointcloud import Bounds, farthest_point_sample
+from demogen_gym.geometry.pointcloud import Bounds, farthest_point_sample
 
 if TYPE_CHECKING:
-    import mujoco
     import open3d as o3d
 
-    from demogen_gym.workspace import Workspace
+    from demogen_gym.geometry.workspace import Workspace
 
 __all__ = [
     "Box",
     "Cylinder",
     "Cone",
     "Shape",
-    "ContactCounter",
     "OBSTACLE_GEOM_PREFIX",
     "OBSTACLE_RGBA",
-    "add_to_mjcf",
     "clear_targets",
-    "env_crop",
-    "add_to_spec",
     "fuse_obstacle_points",
     "load_obstacles",
     "obstacles_to_json",
@@ -77,7 +72,7 @@ __all__ = [
 ]
 
 OBSTACLE_GEOM_PREFIX = "demogen_obstacle_"
-"""Name prefix of the geoms :func:`add_to_spec` / :func:`add_to_mjcf` add."""
+"""Name prefix of the obstacle geoms the simulators get (:mod:`demogen_gym.envs.obstacle_geoms`)."""
 OBSTACLE_RGBA = (0.35, 0.45, 0.75, 1.0)
 """Colour of obstacle geoms (and of fused obstacle points in RGB clouds)."""
 CONE_SEGMENTS = 32
@@ -279,7 +274,7 @@ def load_obstacles(spec: str | Path | Sequence[Any] | Mapping[str, Any] | None) 
 def overlapping_obstacle(shapes: Sequence[Shape], position: ArrayLike, radius: float) -> int | None:
     """Index of the first shape nearer than ``radius`` to an object centred at ``position``, or None.
 
-    An object's footprint is a disc of ``radius`` (:class:`~demogen_gym.workspace.ObjectRange`)
+    An object's footprint is a disc of ``radius`` (:class:`~demogen_gym.geometry.workspace.ObjectRange`)
     around its centre: it overlaps a shape whose solid comes that near the centre.
     """
     p = np.asarray(position, float)[:3]
@@ -327,113 +322,9 @@ def clear_targets(
     return out
 
 
-def env_crop(env_id: str, env_kwargs: Mapping[str, Any]) -> Bounds | None:
-    """The point-cloud crop of a dataset's env (its ``crop`` kwarg or its task's), None if unknown here."""
-    crop = env_kwargs.get("crop")
-    if crop is not None:
-        return Bounds(tuple(crop[0]), tuple(crop[1]))
-    from demogen_gym.envs.registry import ENVS, resolve
-
-    entry = ENVS.get(env_id)
-    if entry is None or entry.task is None:
-        return None
-    try:
-        return resolve(entry.task).crop
-    except ImportError:  # the task's simulator is not installed: no crop known
-        return None
-
-
 def obstacles_to_json(shapes: Sequence[Shape]) -> str:
     """The shapes as a JSON list (what datasets store and :func:`load_obstacles` reads back)."""
     return json.dumps([s.to_dict() for s in shapes])
-
-
-# --- simulation ------------------------------------------------------------------------
-def add_to_spec(spec: mujoco.MjSpec, shapes: Sequence[Shape], group: int = 0) -> list[str]:
-    """Add ``shapes`` to a MuJoCo spec as static world geoms; returns their geom names."""
-    import mujoco
-
-    names = []
-    for i, s in enumerate(shapes):
-        name = f"{OBSTACLE_GEOM_PREFIX}{i}"
-        geom = spec.worldbody.add_geom(name=name, rgba=list(OBSTACLE_RGBA), group=group, contype=1, conaffinity=1)
-        if isinstance(s, Box):
-            geom.type = mujoco.mjtGeom.mjGEOM_BOX
-            geom.pos = list((np.asarray(s.low) + s.high) / 2)
-            geom.size = list((np.asarray(s.high) - s.low) / 2)
-        elif isinstance(s, Cylinder):
-            geom.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-            geom.pos = list(s.centre)
-            geom.size = [s.radius, s.height / 2, 0.0]
-        else:
-            mesh = spec.add_mesh(name=f"{name}_mesh")
-            mesh.uservert = (s.vertices() - np.asarray(s.base)).reshape(-1).tolist()
-            geom.type = mujoco.mjtGeom.mjGEOM_MESH
-            geom.meshname = mesh.name
-            geom.pos = list(s.base)
-        names.append(name)
-    return names
-
-
-def add_to_mjcf(worldbody: Any, asset: Any, shapes: Sequence[Shape], group: int = 1) -> list[str]:
-    """Add ``shapes`` to an MJCF tree (``xml.etree`` elements, as robosuite builds its model); returns geom names."""
-    import xml.etree.ElementTree as ET
-
-    def fmt(v: ArrayLike) -> str:
-        return " ".join(f"{x:.6f}" for x in np.asarray(v, float).reshape(-1))
-
-    names = []
-    for i, s in enumerate(shapes):
-        name = f"{OBSTACLE_GEOM_PREFIX}{i}"
-        attrs = {"name": name, "rgba": fmt(OBSTACLE_RGBA), "group": str(group), "contype": "1", "conaffinity": "1"}
-        if isinstance(s, Box):
-            attrs.update(
-                type="box", pos=fmt((np.asarray(s.low) + s.high) / 2), size=fmt((np.asarray(s.high) - s.low) / 2)
-            )
-        elif isinstance(s, Cylinder):
-            attrs.update(type="cylinder", pos=fmt(s.centre), size=fmt([s.radius, s.height / 2]))
-        else:
-            asset.append(ET.Element("mesh", name=f"{name}_mesh", vertex=fmt(s.vertices() - np.asarray(s.base))))
-            attrs.update(type="mesh", mesh=f"{name}_mesh", pos=fmt(s.base))
-        worldbody.append(ET.Element("geom", **attrs))
-        names.append(name)
-    return names
-
-
-class ContactCounter:
-    """Counts contacts between obstacle geoms and anything that moves (robot, objects).
-
-    Obstacles are world-fixed, so MuJoCo never reports their contacts with the table or
-    other static geoms: every contact it reports is with a moving body — the arm, the
-    gripper, or an object (held, or pushed into the obstacle).
-
-    Args:
-        model: the compiled model holding the geoms of :func:`add_to_spec` / :func:`add_to_mjcf`.
-    """
-
-    def __init__(self, model: mujoco.MjModel) -> None:
-        import mujoco
-
-        names = (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(model.ngeom))
-        self.geom_ids = np.array([g for g, n in enumerate(names) if n.startswith(OBSTACLE_GEOM_PREFIX)], np.int64)
-        self._pairs: set[tuple[int, int]] = set()
-
-    def start_step(self) -> None:
-        """Forget the pairs seen so far (call before the step's first physics substep)."""
-        self._pairs = set()
-
-    def observe(self, data: mujoco.MjData) -> None:
-        """Record the obstacle contacts of the current physics state (call after each substep)."""
-        if data.ncon == 0 or len(self.geom_ids) == 0:
-            return
-        geoms = data.contact.geom[: data.ncon]
-        hit = np.isin(geoms, self.geom_ids).any(axis=1) & (data.contact.dist[: data.ncon] <= 0.0)
-        self._pairs.update((int(a), int(b)) for a, b in geoms[hit])
-
-    @property
-    def count(self) -> int:
-        """Distinct (obstacle geom, other geom) pairs in contact at some substep of this step."""
-        return len(self._pairs)
 
 
 # --- point clouds ----------------------------------------------------------------------

@@ -16,8 +16,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.data.keys import PARSE_METRICS
 from demogen_gym.generation.source import GenerationError, Segment, SourceDemo
-from demogen_gym.keys import PARSE_METRICS
 
 __all__ = ["object_centres", "ee_object_distances", "parse_segments", "describe_segments"]
 

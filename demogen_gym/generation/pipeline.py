@@ -24,7 +24,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.exceptions import PlanningError
 from demogen_gym.generation.action_adaptation import (
     AdaptedActions,
@@ -49,7 +49,7 @@ from demogen_gym.generation.parsing import parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.generation.visibility import VISIBILITY_MODES
-from demogen_gym.pose import pose_to_matrix, quat_conjugate, quat_multiply
+from demogen_gym.geometry.pose import pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = [
     "GenerationConfig",
@@ -101,7 +101,7 @@ class GenerationConfig:
             disturbed this way; None generates plain demos.
         arm: an arm model (:class:`~.arm_identification.ArmPredictor`): an identified arm
             (:mod:`~.arm_identification`, fitted by ``scripts/identify_arm.py``) or the
-            robot's simulated arm (:class:`~demogen_gym.arm_simulation.SimulatedArm`): the
+            robot's simulated arm (:class:`~demogen_gym.robots.arm_simulation.SimulatedArm`): the
             synthetic EE pose is its prediction from the new targets instead of the
             source-fitted response, and the robot's points follow it; None (the default)
             needs neither a calibration run nor a model of the robot.
@@ -436,7 +436,7 @@ def generate(
 
     Args:
         sources: source demos, or a source dataset (a loaded
-            :class:`~demogen_gym.dataset.DemoDataset`): its every episode.
+            :class:`~demogen_gym.data.dataset.DemoDataset`): its every episode.
         targets: the object configurations.
         config: the generation config; None: the defaults, with a dataset's stated parse
             (:func:`config_for_dataset`).

@@ -8,10 +8,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.exceptions import GenerationError
 from demogen_gym.generation.visibility import PinholeCamera
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import POSE_DIM
+from demogen_gym.geometry.pose import POSE_DIM
 
 __all__ = ["SourceDemo", "Segment", "GeneratedDemo", "GenerationError"]
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from demogen_gym.exceptions import WorkspaceError
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = [
     "object_grid",

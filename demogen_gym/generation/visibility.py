@@ -22,7 +22,7 @@ of the source itself and a zero transform gives the source back bit for bit.
 
 The number of points is kept: removed slots are refilled from the frame's visible points
 by repeating them in order, as the point-cloud pipeline repeats points when its crop holds
-fewer than the sampled count (:func:`demogen_gym.pointcloud.farthest_point_sample`).
+fewer than the sampled count (:func:`demogen_gym.geometry.pointcloud.farthest_point_sample`).
 """
 
 from __future__ import annotations

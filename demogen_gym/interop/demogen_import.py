@@ -39,12 +39,12 @@ import zarr
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from demogen_gym import keys
-from demogen_gym.camera import project
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
-from demogen_gym.pose import canonical_quat
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.camera import project
+from demogen_gym.geometry.pose import canonical_quat
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = [
     "RELEASE_INTRINSICS",

@@ -1,6 +1,6 @@
 """Exporting a dataset to other libraries' formats: LeRobot v3, Minari, robomimic, DP3.
 
-Each writer reads a dataset of this package (:func:`~demogen_gym.dataset.load_dataset`) and
+Each writer reads a dataset of this package (:func:`~demogen_gym.data.dataset.load_dataset`) and
 writes the same arrays, unchanged, in the other layout:
 
 * **LeRobot v3** (written directly with pyarrow: lerobot pins an older torch): a directory
@@ -44,10 +44,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.dataset import DemoDataset, load_dataset
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DemoDataset, load_dataset
 from demogen_gym.exceptions import DatasetError, DemoGenError
-from demogen_gym.pose import POSE_DIM
+from demogen_gym.geometry.pose import POSE_DIM
 
 __all__ = [
     "FORMATS",

@@ -27,9 +27,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
+from demogen_gym.geometry.pose import POSE_DIM
 from demogen_gym.interop.export import (
     LEROBOT_DEMOGEN_META,
     LEROBOT_ENV_STATE,
@@ -40,8 +42,6 @@ from demogen_gym.interop.export import (
     LEROBOT_STATE,
     LEROBOT_TARGET_OBJECT_POSES,
 )
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import POSE_DIM
 
 __all__ = ["read_lerobot_frames", "import_lerobot", "main"]
 

@@ -1,32 +1,28 @@
-"""Policies: scripted experts (one module per task) and, later, learned policies.
+"""Layer 3, learned policies: DP3 and the ``--policy`` loaders.
 
-:data:`EXPERTS` maps each env id to its scripted expert (``"module:Class"``, resolved on
-first use); :func:`make_expert` builds the right one for an env.
+DP3 (:mod:`.dp3`) and the loaders that turn any ``--policy`` string (a checkpoint, a
+``module:factory``, a stable-baselines3 model, ``expert``, ``random``) into an ``obs -> action``
+callable (:mod:`.loading`).
+
+The scripted experts moved to :mod:`demogen_gym.experts`; their names are still found here
+(``from demogen_gym.policies import make_expert``) with a one-time :class:`DeprecationWarning`.
 """
 
 from __future__ import annotations
 
 import importlib
+import warnings
+from typing import Any
 
-import gymnasium as gym
-
-from demogen_gym.envs.registry import ENVS
-from demogen_gym.policies.base import ScriptedExpert
-
-__all__ = ["EXPERTS", "make_expert", "ScriptedExpert"]
-
-# A view of the one table (demogen_gym.envs.registry), kept for the modules that import it.
-EXPERTS: dict[str, str] = {env_id: e.expert for env_id, e in ENVS.items() if e.expert is not None}
+_MOVED_TO_EXPERTS = ("EXPERTS", "make_expert", "ScriptedExpert")
 
 
-def make_expert(env: gym.Env, env_id: str | None = None) -> ScriptedExpert:
-    """The scripted expert for ``env`` (looked up by ``env_id`` or the env's spec id).
-
-    Raises:
-        ValueError: if no expert is registered for the id.
-    """
-    env_id = env_id or (env.spec.id if env.spec is not None else None)
-    if env_id not in EXPERTS:
-        raise ValueError(f"no scripted expert for env id {env_id!r}; known: {sorted(EXPERTS)}")
-    module, name = EXPERTS[env_id].split(":")
-    return getattr(importlib.import_module(module), name)(env)
+def __getattr__(name: str) -> Any:
+    if name in _MOVED_TO_EXPERTS:
+        warnings.warn(
+            f"demogen_gym.policies.{name} moved to demogen_gym.experts.{name}", DeprecationWarning, stacklevel=2
+        )
+        value = getattr(importlib.import_module("demogen_gym.experts"), name)
+        globals()[name] = value  # warn once
+        return value
+    raise AttributeError(f"module 'demogen_gym.policies' has no attribute {name!r}")

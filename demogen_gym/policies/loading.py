@@ -40,9 +40,9 @@ import numpy as np
 from gymnasium.wrappers import FlattenObservation, FrameStackObservation
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.exceptions import PolicySpecError
-from demogen_gym.policies import make_expert
+from demogen_gym.experts import make_expert
 
 __all__ = [
     "Policy",

@@ -27,9 +27,9 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from demogen_gym import keys
-from demogen_gym.camera import backproject
-from demogen_gym.pointcloud import Bounds, crop_mask, dbscan_inlier_mask, farthest_point_sample
+from demogen_gym.data import keys
+from demogen_gym.geometry.camera import backproject
+from demogen_gym.geometry.pointcloud import Bounds, crop_mask, dbscan_inlier_mask, farthest_point_sample
 
 __all__ = ["BackprojectDepth", "CropPointCloud", "FilterPointCloudOutliers", "SamplePointCloud"]
 

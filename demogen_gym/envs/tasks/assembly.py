@@ -18,10 +18,10 @@ import numpy as np
 from metaworld.envs.sawyer_assembly_peg_v3 import SawyerNutAssemblyEnvV3
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = ["Assembly"]
 

@@ -19,7 +19,7 @@ from metaworld.envs.sawyer_box_close_v3 import SawyerBoxCloseEnvV3
 from numpy.typing import NDArray
 
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = ["BoxLid", "BoxLidEnvV3"]
 

@@ -19,7 +19,7 @@ from metaworld.envs.sawyer_button_press_topdown_v3 import SawyerButtonPressTopdo
 
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.envs.tasks.turning import turn_fixed_body
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 BUTTON_SCALE = 0.5
 """Factor on the button's radius (x and y); its footprint area shrinks by its square, 4x."""

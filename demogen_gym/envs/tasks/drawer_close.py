@@ -15,11 +15,11 @@ import numpy as np
 from metaworld.envs.sawyer_drawer_close_v3 import SawyerDrawerCloseEnvV3
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.envs.tasks.turning import turn_fixed_body
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 HANDLE_OFFSET = np.array([0.0, -0.15, 0.0])
 """Centre of the handle's bar in the sliding drawer's body frame (MetaWorld's model)."""

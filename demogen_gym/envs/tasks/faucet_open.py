@@ -17,11 +17,11 @@ import numpy as np
 from metaworld.envs.sawyer_faucet_open_v3 import SawyerFaucetOpenEnvV3
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.envs.tasks.turning import turn_fixed_body
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 HANDLE_RADIUS = 0.017
 """Radius of the handle's capsule (m)."""

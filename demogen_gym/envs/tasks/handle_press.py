@@ -16,11 +16,11 @@ import numpy as np
 from metaworld.envs.sawyer_handle_press_v3 import SawyerHandlePressEnvV3
 from numpy.typing import NDArray
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.envs.privileged_state import PrivilegedState
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.envs.tasks.turning import turn_fixed_body
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 HANDLE_TRAVEL = 0.1
 """How far the lever slides down (m)."""

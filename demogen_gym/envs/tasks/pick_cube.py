@@ -7,7 +7,7 @@ import numpy as np
 from metaworld.envs.sawyer_pick_place_v3 import SawyerPickPlaceEnvV3
 
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 CUBE_HALF = 0.02
 LIFT_HEIGHT = 0.05

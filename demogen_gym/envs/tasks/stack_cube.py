@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from demogen_gym.envs.task import ObjectBodies, SawyerTask
 from demogen_gym.envs.tasks.pick_cube import CUBE_HALF, make_cube
-from demogen_gym.workspace import ObjectRange, Workspace
+from demogen_gym.geometry.workspace import ObjectRange, Workspace
 
 __all__ = ["StackCube", "GREEN_BODY", "GREEN_JOINT"]
 

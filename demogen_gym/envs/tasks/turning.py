@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from demogen_gym.pose import normalize_quat, quat_multiply, quat_to_matrix
+from demogen_gym.geometry.pose import normalize_quat, quat_multiply, quat_to_matrix
 
 __all__ = ["turn_fixed_body"]
 

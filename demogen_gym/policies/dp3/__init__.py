@@ -1,6 +1,6 @@
 """3D Diffusion Policy (DP3, Ze et al., 2024) in torch: config, model; DDIM from diffusers, as DP3.
 
-Training is :mod:`demogen_gym.training`, evaluation in the Gym loop :mod:`demogen_gym.evaluation`.
+Training is :mod:`demogen_gym.learning.training`, evaluation in the Gym loop :mod:`demogen_gym.learning.evaluation`.
 """
 
 from __future__ import annotations

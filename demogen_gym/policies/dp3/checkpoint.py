@@ -3,7 +3,7 @@
 A checkpoint is one ``torch.save`` file holding the config, the weights (the normaliser's
 statistics are among them), the task and free-form metadata. A checkpoint written during
 training also holds a ``training_state`` entry (raw weights, optimiser, EMA, LR scheduler,
-step, RNG states), from which :mod:`demogen_gym.training` resumes; readers that only
+step, RNG states), from which :mod:`demogen_gym.learning.training` resumes; readers that only
 evaluate ignore it, and checkpoints without it (older ones, final ones) load as before.
 
 Example:
@@ -100,7 +100,7 @@ def save_checkpoint(
         env_kwargs: ``gym.make`` keyword arguments of the training data.
         ema: the EMA of the weights, stored as the weights when given.
         include_raw: also store the raw weights when ``ema`` is given.
-        training_state: what resuming needs (see :mod:`demogen_gym.training`); tensors,
+        training_state: what resuming needs (see :mod:`demogen_gym.learning.training`); tensors,
             plain values and containers of them only (the file is read with
             ``weights_only=True``).
         **meta: plain metadata.

@@ -9,7 +9,7 @@ temporal U-Net of widths 512/1024/2048; DDIM with 100 training and 10 inference 
 follow DP3's ``dp3.yaml``. The ``cpu`` preset narrows the U-Net, the point MLP and the
 batch so that it trains on two CPU cores in minutes.
 
-The action and proprio layouts (:mod:`demogen_gym.layout`, set by training from the
+The action and proprio layouts (:mod:`demogen_gym.data.layout`, set by training from the
 dataset) say which channels are quaternions. Normalisation is per part: positions,
 grippers and joints map their data range to [-1, 1]; the *proprio* quaternions are left as
 they are (``agent_pos_quat_norm="unit"``: an input whose range is a few degrees of wobble
@@ -33,9 +33,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.exceptions import LayoutError
-from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import ACTION_DIM, AGENT_POS_DIM, QUAT
+from demogen_gym.geometry.pose import ACTION_DIM, AGENT_POS_DIM, QUAT
 
 __all__ = ["DP3Config", "CONFIGS", "get_config"]
 

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import nn
 
-from demogen_gym import keys
+from demogen_gym.data import keys
 from demogen_gym.policies.dp3.configuration_dp3 import DP3Config
 
 __all__ = [
