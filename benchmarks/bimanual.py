@@ -257,8 +257,8 @@ def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
 
 def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0, warmup: int | None = None) -> None:
     """DP3 from the one source vs from its generated demos, same budget, evaluated in the sim."""
+    from demogen_gym.cli.train import main as train_main
     from demogen_gym.learning.evaluation import evaluate
-    from demogen_gym.learning.training import main as train_main
 
     rows, results = [], {}
     for name, data in (("1 source", "source.zarr"), ("DemoGen (1 source -> generated)", "generated.zarr")):

@@ -236,9 +236,9 @@ def policy_stage(
     the same, ``evaluate.py --env DemoGen/PickCube-v0 --policy RUN/ckpt.pt --episodes E
     --seed 0 --yaw-offsets 0 45 90 135 --report ...``).
     """
+    from demogen_gym.cli.train import main as train_main
     from demogen_gym.learning.evaluation import EvalReport, evaluate
     from demogen_gym.learning.evaluation_protocols import YawOffsets
-    from demogen_gym.learning.training import main as train_main
 
     if env_id != "DemoGen/PickCube-v0":  # PickCube's files stay where its first run left them
         work = work / env_id.split("/")[1].split("-")[0]

@@ -314,9 +314,9 @@ def test_dp3_trains_on_generated_16d_demos_and_acts_in_the_env(bimanual_source, 
 
     import torch
 
+    from demogen_gym.cli.evaluate import main as evaluate_main
     from demogen_gym.cli.generate import main as generate_main
-    from demogen_gym.learning.evaluation import main as evaluate_main
-    from demogen_gym.learning.training import main as train_main
+    from demogen_gym.cli.train import main as train_main
 
     path, _, _ = bimanual_source
     generated, run = tmp_path / "generated.zarr", tmp_path / "run"

@@ -15,13 +15,16 @@ from pathlib import Path
 import pytest
 import zarr.storage._local as zarr_local
 
+from demogen_gym.cli import collect as collect_mod
+from demogen_gym.cli import evaluate as evaluation
+from demogen_gym.cli import generate as generate_cli
+from demogen_gym.cli import train as training
+from demogen_gym.cli import validate as validation
+from demogen_gym.cli import visualize
 from demogen_gym.cli.args import INTERRUPTED
 from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.data.safe_io import OutputLock
-from demogen_gym.experts import collect as collect_mod
 from demogen_gym.experts.collect import collect
-from demogen_gym.generation import cli as generate_cli
-from demogen_gym.learning import evaluation, training, validation, visualize
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from demogen_gym.cli.generate import GenerateArgs, run_generation
+from demogen_gym.cli.validate import main as validate_main
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.distributed import INSTALL_RAY
 from demogen_gym.experts.collect import collect
-from demogen_gym.learning.validation import main as validate_main
 from demogen_gym.learning.validation import validate_dataset
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from demogen_gym.cli.train import main
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import DatasetInfo, DemoWriter, load_dataset
 from demogen_gym.exceptions import DatasetError
@@ -14,7 +15,6 @@ from demogen_gym.learning.training import (
     SequenceDataset,
     load_checkpoint,
     lr_schedule,
-    main,
     save_checkpoint,
     train,
 )

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from demogen_gym.cli.evaluate import main
 from demogen_gym.data import keys
 from demogen_gym.experts.collect import collect
 from demogen_gym.learning.evaluation import (
@@ -13,7 +14,6 @@ from demogen_gym.learning.evaluation import (
     evaluate,
     evaluation_configurations,
     load_policy,
-    main,
 )
 from demogen_gym.learning.training import CheckpointError, train
 

@@ -4,8 +4,9 @@ import sys
 
 import pytest
 
+from demogen_gym.cli.evaluate import main
 from demogen_gym.distributed import INSTALL_RAY
-from demogen_gym.learning.evaluation import evaluate, main
+from demogen_gym.learning.evaluation import evaluate
 from demogen_gym.learning.evaluation_protocols import Disturbances, YawOffsets
 
 ENV = "DemoGen/PickCube-v0"

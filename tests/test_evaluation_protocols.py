@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from demogen_gym.cli.evaluate import main
 from demogen_gym.data import keys
 from demogen_gym.exceptions import ProtocolError, WorkspaceError
 from demogen_gym.experts import make_expert
 from demogen_gym.geometry.pose import quat_to_yaw
-from demogen_gym.learning.evaluation import EvalReport, evaluate, main, plan_episodes
+from demogen_gym.learning.evaluation import EvalReport, evaluate, plan_episodes
 from demogen_gym.learning.evaluation_protocols import (
     TAG_YAW_OFFSET,
     Disturbances,

@@ -351,7 +351,7 @@ def test_workers_without_ray_say_install_the_extra_in_one_line(source, tmp_path,
 
 def test_an_identified_arm_from_a_real_calibration_run_reaches_the_generation(source, tmp_path, capsys):
     """``scripts/identify_arm.py`` on PickCube, then ``arm_model`` in the config: observations change, actions not."""
-    from demogen_gym.robots.arm_calibration import main as identify
+    from demogen_gym.cli.identify_arm import main as identify
 
     arm = tmp_path / "arm.json"
     assert identify(["--source", str(source), "--out", str(arm), "--n", "3", "--taps", "10"]) == 0

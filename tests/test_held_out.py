@@ -103,8 +103,8 @@ def test_a_hold_out_that_leaves_no_room_is_a_one_line_error():
 def test_the_evaluation_command_holds_out_a_dataset_and_names_a_bad_one(tmp_path, capsys):
     import json
 
+    from demogen_gym.cli import evaluate as evaluation
     from demogen_gym.experts.collect import collect
-    from demogen_gym.learning import evaluation
 
     source = tmp_path / "src.zarr"
     collect("DemoGen/PickCube-v0", episodes=2, seed=0, out=source, progress=False)

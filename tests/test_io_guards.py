@@ -18,11 +18,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from demogen_gym.cli import generate as generate_cli
 from demogen_gym.cli.args import COMMANDS, command_main
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.data.safe_io import SIGINT_AT, OutputLock, lock_path
 from demogen_gym.experts.collect import collect
-from demogen_gym.generation import cli as generate_cli
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from demogen_gym.cli.train import main as train_main
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.experts.collect import collect
 from demogen_gym.learning import training
@@ -192,8 +193,8 @@ def test_train_cli_resumes_and_logs_the_val_loss(source, tmp_path, monkeypatch, 
     with monkeypatch.context() as m:
         stop_after(m, 6)
         with pytest.raises(Killed):
-            training.main(args)
-    assert training.main(args) == 0
+            train_main(args)
+    assert train_main(args) == 0
     assert f"trained {STEPS} steps" in capsys.readouterr().out
     log = json.loads((tmp_path / "train_log.json").read_text())
     assert log["resumed_from_step"] == 6 and [v["step"] for v in log["val_losses"]] == [3, 6, 9, 12]
