@@ -12,6 +12,7 @@ very motions it will then predict (the default, 1000, is not one the benchmarks 
 with).
 
 Usage:
+
     python scripts/identify_arm.py --source SOURCE.zarr --out arm.json [--n 10] [--seed 1000]
 """
 
