@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 export MESA_SHADER_CACHE_DIR ?= $(CURDIR)/.cache/mesa
 
-.PHONY: setup demo test test-slow lint bench clean
+.PHONY: setup demo test test-slow lint docs bench clean
 
 setup:
 	@scripts/setup.sh $(VENV)
@@ -33,8 +33,12 @@ lint: setup
 	$(VENV)/bin/ruff check demogen_gym scripts tests benchmarks
 	$(VENV)/bin/ruff format --check demogen_gym scripts tests benchmarks
 
+# The docs site (mkdocs.yml) into site/; --strict: any warning, e.g. a broken link, fails it.
+docs: setup
+	DISABLE_MKDOCS_2_WARNING=true NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 bench: setup
 	$(PY) benchmarks/run_all.py
 
 clean:
-	rm -rf data outputs .pytest_cache
+	rm -rf data outputs site .pytest_cache
