@@ -2,7 +2,7 @@
 
 Writes ``benchmarks/results/bimanual/expert.json`` and the "Bimanual expert" section of
 ``benchmarks/RESULTS.md``; ``--picture`` draws one expert episode (camera images and the
-labelled 512-point clouds the policy sees) for the README instead.
+labelled 512-point clouds the policy sees) for the docs (``docs/extensions/bimanual.md``) instead.
 
 ``--generate N`` measures bimanual generation instead (:mod:`demogen_gym.generation.bimanual`):
 one source collected with ``collect.py``'s library call, N demos generated for random targets

@@ -8,7 +8,7 @@ with the obstacle present (``validate.py``, which reads the shapes stored with t
 success rate, obstacle contacts (robot or object touching the obstacle, summed step
 contacts and episodes with any) and the Chamfer distance of the synthetic clouds to the
 re-rendered ones (the fused obstacle points against the rendered obstacle). Writes
-``benchmarks/results/obstacles/<task>.json``, the section of RESULTS.md and the README
+``benchmarks/results/obstacles/<task>.json``, the section of RESULTS.md and the docs'
 picture (``docs/images/obstacles_<task>.png``: a synthetic cloud with the fused obstacle,
 the re-planned EE path and the plain one).
 
