@@ -44,8 +44,9 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from demogen_gym.generation.action_adaptation import object_transforms
-from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse_source, synthesize_observations
-from demogen_gym.generation.parsing import describe_segments, parse_segments
+from demogen_gym.generation.observation_synthesis import SourceAnalysis, synthesize_observations
+from demogen_gym.generation.parsing import describe_segments
+from demogen_gym.generation.pipeline import GenerationConfig, ParsedSource, parse_source
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.layout import SINGLE_ARM, Layout
@@ -76,10 +77,9 @@ class ArmParse:
 
     Attributes:
         arm: ``"left"`` or ``"right"``.
-        view: the single-arm :class:`SourceDemo` (8-D); its objects are the arm's objects,
-            then its release spots (named ``<object>@release``).
-        segments: the parse of the view.
-        analysis: the single-arm synthesis analysis of the view.
+        parsed: the single-arm core's parse of the arm's view (:func:`~.pipeline.parse_source`):
+            the view is a single-arm :class:`SourceDemo` (8-D) whose objects are the arm's
+            objects, then its release spots (named ``<object>@release``).
         objects: per view object, the index of the real object, or -1 for a release spot.
         slots: ``(T, M)`` per view frame, the source-cloud slot of each view point (the
             first ``counts[t]`` are the frame's own; the rest repeat them to a fixed M).
@@ -88,13 +88,26 @@ class ArmParse:
     """
 
     arm: str
-    view: SourceDemo
-    segments: tuple[Segment, ...]
-    analysis: SourceAnalysis
+    parsed: ParsedSource
     objects: tuple[int, ...]
     slots: NDArray[np.int64]
     counts: NDArray[np.int64]
     extra: int
+
+    @property
+    def view(self) -> SourceDemo:
+        """The arm's single-arm view of the source."""
+        return self.parsed.source
+
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        """The parse of the view."""
+        return self.parsed.segments
+
+    @property
+    def analysis(self) -> SourceAnalysis:
+        """The single-arm synthesis analysis of the view."""
+        return self.parsed.analysis
 
 
 @dataclass(frozen=True)
@@ -252,10 +265,10 @@ def _arm_view(
     runs = [_run_around(agent_pos[:, :3], g, threshold)]
     if release is not None:
         runs.append(_run_around(agent_pos[:, :3], release, release_threshold))
-    segments = parse_segments(view, manual=runs)
-    analysis = analyse_source(view, segments, lag)
+    # The runs are the view's parse by hand: the single-arm core parses and analyses the view with them.
+    parsed = parse_source(view, GenerationConfig(manual_segments=tuple(runs), tracking_lag=lag))
     objects = tuple(mine) + (-1,) * len(releases)
-    return ArmParse(arm, view, tuple(segments), analysis, objects, slots, counts, len(extra_pts))
+    return ArmParse(arm, parsed, objects, slots, counts, len(extra_pts))
 
 
 def _run_around(ee: NDArray[np.float64], frame: int, radius: float) -> tuple[int, int]:
