@@ -14,7 +14,12 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from demogen_gym.exceptions import WorkspaceError
 from demogen_gym.generation import GenerationConfig, SourceDemo, generate, generate_one
-from demogen_gym.generation.action_adaptation import adapt_actions, batchable, object_transforms
+from demogen_gym.generation.action_adaptation import (
+    adapt_actions,
+    batchable,
+    follow_source_motions,
+    object_transforms,
+)
 from demogen_gym.generation.motion_planning import (
     BoxObstacle,
     Obstacles,
@@ -337,6 +342,33 @@ def test_motion_segments_join_the_neighbouring_skill_poses(src):
     np.testing.assert_allclose(A_hat[cube.start], first_end, atol=1e-9)
     alphas0 = _on_path(A_hat[m0.start : m0.end], A[0], first_end)
     np.testing.assert_allclose(alphas0, np.arange(m0.length) / m0.length, atol=1e-9)
+
+
+def test_followed_motions_keep_the_source_timeline_and_shape(src):
+    """follow_source_motions (each arm of a bimanual source): no frame re-planned, re-timed or added."""
+    source, _, _ = src
+    parsed = parse_source(source, PAPER_TIMING)
+    transforms = object_transforms(source.object_poses, target_config())
+    ad = follow_source_motions(source.actions, parsed.segments, transforms)
+    assert ad.segments == parsed.segments
+    np.testing.assert_array_equal(ad.source_frame, np.arange(source.length))
+    np.testing.assert_array_equal(ad.actions[:, 7], source.actions[:, 7])  # the gripper is the source's
+    A, A_hat = pose_to_matrix(source.actions[:, :7]), pose_to_matrix(ad.actions[:, :7])
+    change = A_hat @ invert(A)  # what moved each source frame
+    m0, cube, m1, plate = parsed.segments
+    for skill in (cube, plate):  # skills with their object, as adapt_actions moves them
+        np.testing.assert_allclose(
+            change[skill.start : skill.end], np.broadcast_to(transforms[skill.obj], (skill.length, 4, 4)), atol=1e-9
+        )
+    # Motions: the source's own, under the change between the neighbouring skills' (the identity before the first).
+    for motion, before, after in ((m0, np.eye(4), transforms[0]), (m1, transforms[0], transforms[1])):
+        alphas = np.arange(1, motion.length + 1) / (motion.length + 1)
+        np.testing.assert_allclose(
+            change[motion.start : motion.end], interpolate_poses(before, after, alphas), atol=1e-9
+        )
+    still = follow_source_motions(source.actions, parsed.segments, np.tile(np.eye(4), (2, 1, 1)))
+    # Unmoved objects give the source back, up to its quaternions' float32 rounding (they come out unit).
+    np.testing.assert_allclose(still.actions, source.actions, rtol=0, atol=1e-7)
 
 
 def test_speed_motion_length_follows_the_distance(src):

@@ -9,8 +9,8 @@ SE(3) interpolation or RRT-Connect when obstacles are given. Gripper commands ar
 Which entries are the EE pose and which are copied is the action's
 :class:`~demogen_gym.layout.Layout`: its ``ee_pose`` part is adapted, every other part
 (a gripper, a hand's finger joints) is copied from the source frame each output frame
-comes from, as the gripper always was. Layouts of one arm are supported here (per-arm
-adaptation of a bimanual layout is generation's next step).
+comes from, as the gripper always was. Layouts of one arm are supported here (a two-arm
+source is adapted arm by arm, each arm's single-arm view through this module: :mod:`~.bimanual`).
 
 Two timing rules make the re-planned motions executable by an arm that trails its targets
 (both off in :func:`adapt_actions` by default, on in :class:`~.pipeline.GenerationConfig`):
@@ -23,6 +23,11 @@ Two timing rules make the re-planned motions executable by an arm that trails it
 * settle (``settle``): each re-planned motion into a skill holds its end pose for a few
   frames, so that the arm, which trails a moving target, has arrived before the skill's
   contact starts (the expert's source waits at its waypoints; a re-planned motion does not).
+
+:func:`follow_source_motions` keeps every frame of the source instead: its motions are not
+re-planned but follow the source's own, moved by a change blended from one skill's to the
+next. The timeline stays the source's, waits included, which is what keeps two arms adapted
+one by one in step with each other (:mod:`~.bimanual`).
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from demogen_gym.generation.motion_planning import (
     Obstacles,
     interpolate_pose_vectors,
     interpolate_pose_vectors_batch,
+    interpolate_poses,
     plan_rrt_connect,
 )
 from demogen_gym.generation.source import Segment
@@ -60,6 +66,7 @@ __all__ = [
     "adapt_actions_batch",
     "batchable",
     "arm_columns",
+    "follow_source_motions",
 ]
 
 _SAME = 1e-9
@@ -264,6 +271,54 @@ def adapt_actions(
     return AdaptedActions(
         np.concatenate(out), np.concatenate(provenance).astype(np.int64), tuple(new_segments), np.concatenate(mats)
     )
+
+
+def follow_source_motions(
+    actions: NDArray[np.float64],
+    segments: Sequence[Segment],
+    transforms: NDArray[np.float64],
+    layout: Layout = SINGLE_ARM,
+) -> AdaptedActions:
+    """Adapted actions frame for frame with the source: its motions moved, not re-planned.
+
+    Skill frames move with their object's change (``T0' · T0^-1 · A``, as in
+    :func:`adapt_actions`); motion frames follow the source motion under a change interpolated
+    (:func:`~.motion_planning.interpolate_poses`) from the previous skill's (the identity before
+    the first skill) to the next one's, so each motion keeps its timing and its shape.
+
+    Args:
+        actions: ``(T, D)`` source actions of ``layout``.
+        segments: the parse of the source.
+        transforms: ``(K, 4, 4)`` per-object world-frame changes (:func:`object_transforms`).
+        layout: the actions' layout: its pose part is moved, its other parts copied.
+
+    Returns:
+        The adapted actions, each frame from the source frame of the same index, with the
+        source's segments. No matrices: synthesis takes the actions' own poses, which the
+        products ``C · A`` they come from differ from by the quaternion's rounding.
+
+    Raises:
+        GenerationError: for a layout of several arms.
+    """
+    pose, _ = arm_columns(layout, actions)
+    A = pose_to_matrix(actions[:, pose.slice])
+    per_frame = np.tile(np.eye(4), (len(actions), 1, 1))
+    previous = np.eye(4)
+    for i, seg in enumerate(segments):
+        if seg.kind == "skill":
+            per_frame[seg.start : seg.end] = transforms[seg.obj]
+            previous = transforms[seg.obj]
+            continue
+        following = next((s for s in segments[i + 1 :] if s.kind == "skill"), None)
+        nxt = previous if following is None else transforms[following.obj]
+        # Strictly between the two changes: the neighbouring skills' own frames hold the ends.
+        alphas = np.arange(1, seg.length + 1) / (seg.length + 1)
+        per_frame[seg.start : seg.end] = interpolate_poses(previous, nxt, alphas)
+    moved = per_frame @ A
+    out = np.array(actions)  # the copied parts (gripper, joints) are the source frame's
+    out[:, pose.position] = moved[:, :3, 3]
+    out[:, pose.quaternion] = canonical_quat(matrix_to_quat(moved[:, :3, :3]))
+    return AdaptedActions(out, np.arange(len(actions), dtype=np.int64), tuple(segments))
 
 
 @dataclass(frozen=True)

@@ -14,12 +14,13 @@ single-arm core runs on each view unchanged:
   configuration change is the identity): the right arm's basket goes to a goal that does
   not move, and the left arm drops the item into the basket once the basket is there, so
   the item's release follows the basket's final pose, which is that goal.
-* **Per-arm adaptation.** A view's skill frames move with their object's change
-  (``T0' · T0^-1 · A``, as the single-arm core); its motion frames follow the source motion
-  under a change blended from the preceding skill's (the identity before the first) to the
-  next one's, a geodesic in SE(3). This keeps each motion's timing and shape — the left
-  arm's wait beside the goal while the right arm is still there — so both arms stay
-  synchronised frame for frame, which re-planning each motion on its own would not give.
+* **Per-arm adaptation.** Each view is adapted by the single-arm core's
+  :func:`~.action_adaptation.follow_source_motions`: its skill frames move with their
+  object's change (``T0' · T0^-1 · A``); its motion frames follow the source motion under a
+  change blended from the preceding skill's (the identity before the first) to the next
+  one's, a geodesic in SE(3). This keeps each motion's timing and shape — the left arm's
+  wait beside the goal while the right arm is still there — so both arms stay synchronised
+  frame for frame, which re-planning each motion on its own would not give.
 * **Per-arm synthesis.** :func:`~.observation_synthesis.synthesize_observations` runs on
   each view (its robot points move with its own EE through the fitted tracking response; its
   objects go through to-do, doing and done); the two views' points are put back in their
@@ -34,23 +35,21 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
-from demogen_gym.generation.action_adaptation import object_transforms
+from demogen_gym.generation.action_adaptation import follow_source_motions, object_transforms
 from demogen_gym.generation.observation_synthesis import SourceAnalysis, synthesize_observations
 from demogen_gym.generation.parsing import describe_segments
 from demogen_gym.generation.pipeline import GenerationConfig, ParsedSource, parse_source
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.layout import SINGLE_ARM, Layout
-from demogen_gym.pose import canonical_quat, matrix_to_quat, pose_to_matrix
 
 if TYPE_CHECKING:
     from demogen_gym.dataset import DemoDataset
@@ -282,48 +281,6 @@ def _run_around(ee: NDArray[np.float64], frame: int, radius: float) -> tuple[int
     return start, end
 
 
-def _blend(t0: NDArray[np.float64], t1: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(len(alphas), 4, 4)`` changes on the SE(3) geodesic (lerp, slerp) from ``t0`` to ``t1``."""
-    out = np.tile(np.eye(4), (len(alphas), 1, 1))
-    rel = Rotation.from_matrix(t0[:3, :3].T @ t1[:3, :3]).as_rotvec()
-    out[:, :3, :3] = t0[:3, :3] @ Rotation.from_rotvec(alphas[:, None] * rel).as_matrix()
-    out[:, :3, 3] = (1 - alphas)[:, None] * t0[:3, 3] + alphas[:, None] * t1[:3, 3]
-    return out
-
-
-def adapt_arm_actions(
-    actions: NDArray[np.float64], segments: Sequence[Segment], transforms: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """One arm's 8-D actions for new object changes, frame for frame with the source.
-
-    Skill frames move with their object's change; motion frames follow the source motion
-    under a change blended from the previous skill's (the identity before the first skill)
-    to the next one's.
-
-    Args:
-        actions: ``(T, 8)`` the arm's source actions.
-        segments: the parse of its view.
-        transforms: ``(K, 4, 4)`` the change of each view object.
-    """
-    A = pose_to_matrix(actions[:, :7])
-    per_frame = np.tile(np.eye(4), (len(actions), 1, 1))
-    previous = np.eye(4)
-    for i, seg in enumerate(segments):
-        if seg.kind == "skill":
-            per_frame[seg.start : seg.end] = transforms[seg.obj]
-            previous = transforms[seg.obj]
-            continue
-        following = next((s for s in segments[i + 1 :] if s.kind == "skill"), None)
-        nxt = previous if following is None else transforms[following.obj]
-        alphas = np.arange(1, seg.length + 1) / (seg.length + 1)
-        per_frame[seg.start : seg.end] = _blend(previous, nxt, alphas)
-    moved = per_frame @ A
-    out = actions.copy()
-    out[:, :3] = moved[:, :3, 3]
-    out[:, 3:7] = canonical_quat(matrix_to_quat(moved[:, :3, :3]))
-    return out
-
-
 def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> GeneratedDemo:
     """One bimanual demo for the object configuration ``target`` ``(K, 7)``.
 
@@ -345,7 +302,7 @@ def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> Generated
         real = [j for j, k in enumerate(arm.objects) if k >= 0]
         idx = [arm.objects[j] for j in real]
         changes[real] = object_transforms(source.object_poses[idx], target[idx])
-        arm_actions = adapt_arm_actions(arm.view.actions, arm.segments, changes)
+        arm_actions = follow_source_motions(arm.view.actions, arm.segments, changes).actions
         arm_agent, arm_clouds, arm_stages = synthesize_observations(
             arm.view, arm.analysis, arm_actions, frames, changes, segments=arm.segments
         )
