@@ -371,6 +371,26 @@ def test_followed_motions_keep_the_source_timeline_and_shape(src):
     np.testing.assert_allclose(still.actions, source.actions, rtol=0, atol=1e-7)
 
 
+def test_generate_one_with_an_adaptation_rule_synthesises_its_actions(src):
+    """generate_one(adapt=...) (a bimanual arm's path): the rule's actions, the pipeline's synthesis."""
+    source, _, _ = src
+    parsed, target = parse_source(source, PAPER_TIMING), target_config()
+    demo = generate_one(parsed, target, PAPER_TIMING, adapt=follow_source_motions)
+    transforms = object_transforms(source.object_poses, target)
+    ad = follow_source_motions(source.actions, parsed.segments, transforms)
+    agent, clouds, stages = synthesize_observations(
+        source, parsed.analysis, ad.actions, ad.source_frame, transforms, segments=ad.segments
+    )
+    np.testing.assert_array_equal(demo.actions, ad.actions.astype(np.float32))
+    np.testing.assert_array_equal(demo.agent_pos, agent)
+    np.testing.assert_array_equal(demo.point_clouds, clouds)
+    np.testing.assert_array_equal(demo.stages, stages)
+    assert demo.segments == parsed.segments
+    boxes = Obstacles(boxes=(BoxObstacle((-0.05, 0.5, 0.0), (0.05, 0.7, 0.2)),), clearance=0.03)
+    with pytest.raises(GenerationError, match="obstacles"):
+        generate_one(parsed, target, replace(PAPER_TIMING, obstacles=boxes), adapt=follow_source_motions)
+
+
 def test_speed_motion_length_follows_the_distance(src):
     source, _, _ = src
     near = target_config(cube_xy=(0.10, 0.60), cube_yaw=0.0, plate_xy=(-0.06, 0.60), plate_yaw=0.0)

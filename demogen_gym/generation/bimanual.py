@@ -2,7 +2,8 @@
 
 A two-arm source demo (a layout with a ``left`` and a ``right`` arm, e.g.
 :data:`~demogen_gym.layout.BIMANUAL`) is split into one single-arm **view** per arm, and the
-single-arm core runs on each view unchanged:
+single-arm pipeline runs on each view unchanged — :func:`~.pipeline.parse_source` once per
+arm, :func:`~.pipeline.generate_one` per arm and target — and the arms' demos are merged:
 
 * **Which arm works on what.** Each object belongs to the arm whose EE comes nearest to
   its first-frame points. The robot's points of every frame are split between the arms by
@@ -15,16 +16,20 @@ single-arm core runs on each view unchanged:
   not move, and the left arm drops the item into the basket once the basket is there, so
   the item's release follows the basket's final pose, which is that goal.
 * **Per-arm adaptation.** Each view is adapted by the single-arm core's
-  :func:`~.action_adaptation.follow_source_motions`: its skill frames move with their
-  object's change (``T0' · T0^-1 · A``); its motion frames follow the source motion under a
-  change blended from the preceding skill's (the identity before the first) to the next
-  one's, a geodesic in SE(3). This keeps each motion's timing and shape — the left arm's
-  wait beside the goal while the right arm is still there — so both arms stay synchronised
-  frame for frame, which re-planning each motion on its own would not give.
-* **Per-arm synthesis.** :func:`~.observation_synthesis.synthesize_observations` runs on
-  each view (its robot points move with its own EE through the fitted tracking response; its
-  objects go through to-do, doing and done); the two views' points are put back in their
-  source slots, so a synthetic cloud has the source's N points in the source's order.
+  :func:`~.action_adaptation.follow_source_motions` (``generate_one``'s ``adapt``, in place
+  of re-planning): its skill frames move with their object's change (``T0' · T0^-1 · A``);
+  its motion frames follow the source motion under a change blended from the preceding
+  skill's (the identity before the first) to the next one's, a geodesic in SE(3). This
+  keeps each motion's timing and shape — the left arm's wait beside the goal while the
+  right arm is still there — so both arms stay synchronised frame for frame, which
+  re-planning each motion on its own would not give.
+* **Per-arm synthesis.** ``generate_one``'s synthesis runs on each view (its robot points
+  move with its own EE through the fitted tracking response; its objects go through to-do,
+  doing and done).
+* **Merging.** Each arm's actions and proprio go back to its columns, its objects' stages to
+  their objects, and the two views' points to their source slots, so a synthetic cloud has
+  the source's N points in the source's order; both arms keep the source's timeline, so
+  their frames merge one to one.
 
 Example:
     >>> parsed = parse_bimanual(source, point_labels)  # doctest: +SKIP
@@ -43,10 +48,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from demogen_gym.generation.action_adaptation import follow_source_motions, object_transforms
-from demogen_gym.generation.observation_synthesis import SourceAnalysis, synthesize_observations
+from demogen_gym.generation.action_adaptation import follow_source_motions
+from demogen_gym.generation.observation_synthesis import SourceAnalysis
 from demogen_gym.generation.parsing import describe_segments
-from demogen_gym.generation.pipeline import GenerationConfig, ParsedSource, parse_source
+from demogen_gym.generation.pipeline import GenerationConfig, ParsedSource, generate_one, parse_source
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.layout import SINGLE_ARM, Layout
@@ -68,6 +73,9 @@ ARM_NAMES = ("left", "right")
 """The arms a bimanual layout must have."""
 RELEASE_THRESHOLD = 0.05
 """How far (m) from where it let go the EE is still in the placing skill."""
+_ARM_CONFIG = GenerationConfig()
+"""What each arm's :func:`~.pipeline.generate_one` reads beside its adaptation rule: no camera-aware
+visibility (a view has no camera), no obstacles. Its planning fields do not apply (the rule re-plans nothing)."""
 
 
 @dataclass(frozen=True)
@@ -292,34 +300,33 @@ def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> Generated
     if target.shape != source.object_poses.shape:
         raise GenerationError(f"target must be {source.object_poses.shape} (one pose per object), got {target.shape}")
     t_len, n = source.point_clouds.shape[:2]
-    actions = np.zeros_like(source.actions)
-    agent_pos = np.zeros_like(source.agent_pos)
+    actions = np.zeros(source.actions.shape, np.float32)
+    agent_pos = np.zeros(source.agent_pos.shape, np.float32)
     clouds = np.zeros((t_len, n, 3), np.float32)
     stages = np.zeros((t_len, len(source.object_names)), np.int8)
-    frames = np.arange(t_len)
+    timelines = []
     for arm in parsed.arms:
-        changes = np.tile(np.eye(4), (len(arm.objects), 1, 1))
-        real = [j for j, k in enumerate(arm.objects) if k >= 0]
-        idx = [arm.objects[j] for j in real]
-        changes[real] = object_transforms(source.object_poses[idx], target[idx])
-        arm_actions = follow_source_motions(arm.view.actions, arm.segments, changes).actions
-        arm_agent, arm_clouds, arm_stages = synthesize_observations(
-            arm.view, arm.analysis, arm_actions, frames, changes, segments=arm.segments
-        )
-        actions[:, _arm_columns(source.action_layout, arm.arm)] = arm_actions
-        agent_pos[:, _arm_columns(source.agent_pos_layout, arm.arm)] = arm_agent
+        # The arm's objects go to their targets; its release spots stay where they are (world-fixed).
+        view_target = np.stack([target[k] if k >= 0 else arm.view.object_poses[j] for j, k in enumerate(arm.objects)])
+        demo = generate_one(arm.parsed, view_target, _ARM_CONFIG, adapt=follow_source_motions)
+        actions[:, _arm_columns(source.action_layout, arm.arm)] = demo.actions
+        agent_pos[:, _arm_columns(source.agent_pos_layout, arm.arm)] = demo.agent_pos
         for t in range(t_len):  # back to the source slots (the padding copies are dropped)
             c = arm.counts[t]
-            clouds[t, arm.slots[t, :c]] = arm_clouds[t, :c, :3]
-        stages[:, idx] = arm_stages[:, real]
+            clouds[t, arm.slots[t, :c]] = demo.point_clouds[t, :c, :3]
+        real = [j for j, k in enumerate(arm.objects) if k >= 0]
+        stages[:, [arm.objects[j] for j in real]] = demo.stages[:, real]
+        timelines.append(demo.source_frame)
+    # Each arm kept the source's timeline (follow_source_motions), so the two merge frame by frame.
+    assert all(np.array_equal(f, timelines[0]) for f in timelines)
     return GeneratedDemo(
-        actions=actions.astype(np.float32),
-        agent_pos=agent_pos.astype(np.float32),
+        actions=actions,
+        agent_pos=agent_pos,
         point_clouds=clouds,
         target_poses=target,
         source_index=source.index,
         stages=stages,
-        source_frame=frames,
+        source_frame=timelines[0],
     )
 
 

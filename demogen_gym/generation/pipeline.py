@@ -17,7 +17,7 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Literal
 
@@ -49,9 +49,11 @@ from demogen_gym.generation.parsing import parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.generation.visibility import VISIBILITY_MODES
+from demogen_gym.layout import Layout
 from demogen_gym.pose import pose_to_matrix, quat_conjugate, quat_multiply
 
 __all__ = [
+    "Adaptation",
     "GenerationConfig",
     "ParsedSource",
     "parse_source",
@@ -162,8 +164,30 @@ def parse_source(source: SourceDemo, config: GenerationConfig) -> ParsedSource:
     )
 
 
-def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConfig) -> GeneratedDemo:
-    """One generated demo of ``parsed`` for the ``(K, 7)`` object configuration ``target``."""
+Adaptation = Callable[[NDArray[np.float64], Sequence[Segment], NDArray[np.float64], Layout], AdaptedActions]
+"""An adaptation rule ``(actions, segments, object changes, layout) -> AdaptedActions`` in place of
+re-planning, e.g. :func:`~.action_adaptation.follow_source_motions`."""
+
+
+def generate_one(
+    parsed: ParsedSource, target: ArrayLike, config: GenerationConfig, adapt: Adaptation | None = None
+) -> GeneratedDemo:
+    """One generated demo of ``parsed`` for the ``(K, 7)`` object configuration ``target``.
+
+    Args:
+        parsed: the parsed source.
+        target: the object configuration.
+        config: the generation config.
+        adapt: how the actions follow the object changes; None re-plans the motions as ``config``
+            says (the paper's, with its timing rules). Each arm of a bimanual source passes
+            :func:`~.action_adaptation.follow_source_motions`, which keeps the source's timeline
+            so that the two arms stay in step (:mod:`~.bimanual`); ``config``'s planning fields
+            are then not read.
+
+    Raises:
+        GenerationError: for a target of the wrong shape, camera-aware visibility without the
+            source's camera, or ``adapt`` with obstacles (a rule of its own plans around none).
+    """
     source = parsed.source
     if config.visibility == "camera" and source.camera is None:
         raise GenerationError(
@@ -174,13 +198,18 @@ def generate_one(parsed: ParsedSource, target: ArrayLike, config: GenerationConf
     if target.shape != source.object_poses.shape:
         raise GenerationError(f"target must be (K={len(source.object_names)}, 7), got {target.shape}")
     obstacles = config.obstacles
+    if obstacles is not None and adapt is not None:
+        raise GenerationError("an adaptation rule of its own plans no motion around obstacles: leave obstacles unset")
     if obstacles is not None and obstacles.body is None:
         # The planner keeps the hand and the grasped objects clear, not only the EE point.
         obstacles = replace(obstacles, body=source_body_points(source, parsed.segments, parsed.analysis.lag))
     transforms = object_transforms(source.object_poses, target)
-    # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
-    transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
-    adapted = _plan(parsed, transforms, transform_quats, config, obstacles)
+    if adapt is None:
+        # q' ⊗ q^-1: the object changes' rotations without a matrix -> quaternion conversion.
+        transform_quats = quat_multiply(target[:, 3:], quat_conjugate(source.object_poses[:, 3:]))
+        adapted = _plan(parsed, transforms, transform_quats, config, obstacles)
+    else:
+        adapted = adapt(source.actions, parsed.segments, transforms, source.action_layout)
     agent, clouds, stages = synthesize_observations(
         source,
         parsed.analysis,
