@@ -306,7 +306,8 @@ def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> Generated
     stages = np.zeros((t_len, len(source.object_names)), np.int8)
     timelines = []
     for arm in parsed.arms:
-        # The arm's objects go to their targets; its release spots stay where they are (world-fixed).
+        # The arm's objects go to their targets; its release spots stay where they are (world-fixed:
+        # with their unrotated poses the change comes out the identity exactly).
         view_target = np.stack([target[k] if k >= 0 else arm.view.object_poses[j] for j, k in enumerate(arm.objects)])
         demo = generate_one(arm.parsed, view_target, _ARM_CONFIG, adapt=follow_source_motions)
         actions[:, _arm_columns(source.action_layout, arm.arm)] = demo.actions
