@@ -3,6 +3,9 @@
 A two-arm source demo (a layout with a ``left`` and a ``right`` arm, e.g.
 :data:`~demogen_gym.data.layout.BIMANUAL`) is split into one single-arm **view** per arm, and the
 single-arm core runs on each view unchanged:
+:data:`~demogen_gym.data.layout.BIMANUAL`) is split into one single-arm **view** per arm, and the
+single-arm pipeline runs on each view unchanged — :func:`~.pipeline.parse_source` once per
+arm, :func:`~.pipeline.generate_one` per arm and target — and the arms' demos are merged:
 
 * **Which arm works on what.** Each object belongs to the arm whose EE comes nearest to
   its first-frame points. The robot's points of every frame are split between the arms by
@@ -14,16 +17,21 @@ single-arm core runs on each view unchanged:
   configuration change is the identity): the right arm's basket goes to a goal that does
   not move, and the left arm drops the item into the basket once the basket is there, so
   the item's release follows the basket's final pose, which is that goal.
-* **Per-arm adaptation.** A view's skill frames move with their object's change
-  (``T0' · T0^-1 · A``, as the single-arm core); its motion frames follow the source motion
-  under a change blended from the preceding skill's (the identity before the first) to the
-  next one's, a geodesic in SE(3). This keeps each motion's timing and shape — the left
-  arm's wait beside the goal while the right arm is still there — so both arms stay
-  synchronised frame for frame, which re-planning each motion on its own would not give.
-* **Per-arm synthesis.** :func:`~.observation_synthesis.synthesize_observations` runs on
-  each view (its robot points move with its own EE through the fitted tracking response; its
-  objects go through to-do, doing and done); the two views' points are put back in their
-  source slots, so a synthetic cloud has the source's N points in the source's order.
+* **Per-arm adaptation.** Each view is adapted by the single-arm core's
+  :func:`~.action_adaptation.follow_source_motions` (``generate_one``'s ``adapt``, in place
+  of re-planning): its skill frames move with their object's change (``T0' · T0^-1 · A``);
+  its motion frames follow the source motion under a change blended from the preceding
+  skill's (the identity before the first) to the next one's, a geodesic in SE(3). This
+  keeps each motion's timing and shape — the left arm's wait beside the goal while the
+  right arm is still there — so both arms stay synchronised frame for frame, which
+  re-planning each motion on its own would not give.
+* **Per-arm synthesis.** ``generate_one``'s synthesis runs on each view (its robot points
+  move with its own EE through the fitted tracking response; its objects go through to-do,
+  doing and done).
+* **Merging.** Each arm's actions and proprio go back to its columns, its objects' stages to
+  their objects, and the two views' points to their source slots, so a synthetic cloud has
+  the source's N points in the source's order; both arms keep the source's timeline, so
+  their frames merge one to one.
 
 Example:
     >>> parsed = parse_bimanual(source, point_labels)  # doctest: +SKIP
@@ -34,22 +42,21 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from demogen_gym.data.layout import SINGLE_ARM, Layout
-from demogen_gym.generation.action_adaptation import object_transforms
-from demogen_gym.generation.observation_synthesis import SourceAnalysis, analyse_source, synthesize_observations
-from demogen_gym.generation.parsing import describe_segments, parse_segments
+from demogen_gym.generation.action_adaptation import follow_source_motions
+from demogen_gym.generation.observation_synthesis import SourceAnalysis
+from demogen_gym.generation.parsing import describe_segments
+from demogen_gym.generation.pipeline import GenerationConfig, ParsedSource, generate_one, parse_source
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
-from demogen_gym.geometry.pose import canonical_quat, matrix_to_quat, pose_to_matrix
 
 if TYPE_CHECKING:
     from demogen_gym.data.dataset import DemoDataset
@@ -68,6 +75,9 @@ ARM_NAMES = ("left", "right")
 """The arms a bimanual layout must have."""
 RELEASE_THRESHOLD = 0.05
 """How far (m) from where it let go the EE is still in the placing skill."""
+_ARM_CONFIG = GenerationConfig()
+"""What each arm's :func:`~.pipeline.generate_one` reads beside its adaptation rule: no camera-aware
+visibility (a view has no camera), no obstacles. Its planning fields do not apply (the rule re-plans nothing)."""
 
 
 @dataclass(frozen=True)
@@ -76,10 +86,9 @@ class ArmParse:
 
     Attributes:
         arm: ``"left"`` or ``"right"``.
-        view: the single-arm :class:`SourceDemo` (8-D); its objects are the arm's objects,
-            then its release spots (named ``<object>@release``).
-        segments: the parse of the view.
-        analysis: the single-arm synthesis analysis of the view.
+        parsed: the single-arm core's parse of the arm's view (:func:`~.pipeline.parse_source`):
+            the view is a single-arm :class:`SourceDemo` (8-D) whose objects are the arm's
+            objects, then its release spots (named ``<object>@release``).
         objects: per view object, the index of the real object, or -1 for a release spot.
         slots: ``(T, M)`` per view frame, the source-cloud slot of each view point (the
             first ``counts[t]`` are the frame's own; the rest repeat them to a fixed M).
@@ -88,13 +97,26 @@ class ArmParse:
     """
 
     arm: str
-    view: SourceDemo
-    segments: tuple[Segment, ...]
-    analysis: SourceAnalysis
+    parsed: ParsedSource
     objects: tuple[int, ...]
     slots: NDArray[np.int64]
     counts: NDArray[np.int64]
     extra: int
+
+    @property
+    def view(self) -> SourceDemo:
+        """The arm's single-arm view of the source."""
+        return self.parsed.source
+
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        """The parse of the view."""
+        return self.parsed.segments
+
+    @property
+    def analysis(self) -> SourceAnalysis:
+        """The single-arm synthesis analysis of the view."""
+        return self.parsed.analysis
 
 
 @dataclass(frozen=True)
@@ -252,10 +274,10 @@ def _arm_view(
     runs = [_run_around(agent_pos[:, :3], g, threshold)]
     if release is not None:
         runs.append(_run_around(agent_pos[:, :3], release, release_threshold))
-    segments = parse_segments(view, manual=runs)
-    analysis = analyse_source(view, segments, lag)
+    # The runs are the view's parse by hand: the single-arm core parses and analyses the view with them.
+    parsed = parse_source(view, GenerationConfig(manual_segments=tuple(runs), tracking_lag=lag))
     objects = tuple(mine) + (-1,) * len(releases)
-    return ArmParse(arm, view, tuple(segments), analysis, objects, slots, counts, len(extra_pts))
+    return ArmParse(arm, parsed, objects, slots, counts, len(extra_pts))
 
 
 def _run_around(ee: NDArray[np.float64], frame: int, radius: float) -> tuple[int, int]:
@@ -269,48 +291,6 @@ def _run_around(ee: NDArray[np.float64], frame: int, radius: float) -> tuple[int
     return start, end
 
 
-def _blend(t0: NDArray[np.float64], t1: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(len(alphas), 4, 4)`` changes on the SE(3) geodesic (lerp, slerp) from ``t0`` to ``t1``."""
-    out = np.tile(np.eye(4), (len(alphas), 1, 1))
-    rel = Rotation.from_matrix(t0[:3, :3].T @ t1[:3, :3]).as_rotvec()
-    out[:, :3, :3] = t0[:3, :3] @ Rotation.from_rotvec(alphas[:, None] * rel).as_matrix()
-    out[:, :3, 3] = (1 - alphas)[:, None] * t0[:3, 3] + alphas[:, None] * t1[:3, 3]
-    return out
-
-
-def adapt_arm_actions(
-    actions: NDArray[np.float64], segments: Sequence[Segment], transforms: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """One arm's 8-D actions for new object changes, frame for frame with the source.
-
-    Skill frames move with their object's change; motion frames follow the source motion
-    under a change blended from the previous skill's (the identity before the first skill)
-    to the next one's.
-
-    Args:
-        actions: ``(T, 8)`` the arm's source actions.
-        segments: the parse of its view.
-        transforms: ``(K, 4, 4)`` the change of each view object.
-    """
-    A = pose_to_matrix(actions[:, :7])
-    per_frame = np.tile(np.eye(4), (len(actions), 1, 1))
-    previous = np.eye(4)
-    for i, seg in enumerate(segments):
-        if seg.kind == "skill":
-            per_frame[seg.start : seg.end] = transforms[seg.obj]
-            previous = transforms[seg.obj]
-            continue
-        following = next((s for s in segments[i + 1 :] if s.kind == "skill"), None)
-        nxt = previous if following is None else transforms[following.obj]
-        alphas = np.arange(1, seg.length + 1) / (seg.length + 1)
-        per_frame[seg.start : seg.end] = _blend(previous, nxt, alphas)
-    moved = per_frame @ A
-    out = actions.copy()
-    out[:, :3] = moved[:, :3, 3]
-    out[:, 3:7] = canonical_quat(matrix_to_quat(moved[:, :3, :3]))
-    return out
-
-
 def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> GeneratedDemo:
     """One bimanual demo for the object configuration ``target`` ``(K, 7)``.
 
@@ -322,34 +302,34 @@ def generate_bimanual_one(parsed: BimanualParse, target: ArrayLike) -> Generated
     if target.shape != source.object_poses.shape:
         raise GenerationError(f"target must be {source.object_poses.shape} (one pose per object), got {target.shape}")
     t_len, n = source.point_clouds.shape[:2]
-    actions = np.zeros_like(source.actions)
-    agent_pos = np.zeros_like(source.agent_pos)
+    actions = np.zeros(source.actions.shape, np.float32)
+    agent_pos = np.zeros(source.agent_pos.shape, np.float32)
     clouds = np.zeros((t_len, n, 3), np.float32)
     stages = np.zeros((t_len, len(source.object_names)), np.int8)
-    frames = np.arange(t_len)
+    timelines = []
     for arm in parsed.arms:
-        changes = np.tile(np.eye(4), (len(arm.objects), 1, 1))
-        real = [j for j, k in enumerate(arm.objects) if k >= 0]
-        idx = [arm.objects[j] for j in real]
-        changes[real] = object_transforms(source.object_poses[idx], target[idx])
-        arm_actions = adapt_arm_actions(arm.view.actions, arm.segments, changes)
-        arm_agent, arm_clouds, arm_stages = synthesize_observations(
-            arm.view, arm.analysis, arm_actions, frames, changes, segments=arm.segments
-        )
-        actions[:, _arm_columns(source.action_layout, arm.arm)] = arm_actions
-        agent_pos[:, _arm_columns(source.agent_pos_layout, arm.arm)] = arm_agent
+        # The arm's objects go to their targets; its release spots stay where they are (world-fixed:
+        # with their unrotated poses the change comes out the identity exactly).
+        view_target = np.stack([target[k] if k >= 0 else arm.view.object_poses[j] for j, k in enumerate(arm.objects)])
+        demo = generate_one(arm.parsed, view_target, _ARM_CONFIG, adapt=follow_source_motions)
+        actions[:, _arm_columns(source.action_layout, arm.arm)] = demo.actions
+        agent_pos[:, _arm_columns(source.agent_pos_layout, arm.arm)] = demo.agent_pos
         for t in range(t_len):  # back to the source slots (the padding copies are dropped)
             c = arm.counts[t]
-            clouds[t, arm.slots[t, :c]] = arm_clouds[t, :c, :3]
-        stages[:, idx] = arm_stages[:, real]
+            clouds[t, arm.slots[t, :c]] = demo.point_clouds[t, :c, :3]
+        real = [j for j, k in enumerate(arm.objects) if k >= 0]
+        stages[:, [arm.objects[j] for j in real]] = demo.stages[:, real]
+        timelines.append(demo.source_frame)
+    # Each arm kept the source's timeline (follow_source_motions), so the two merge frame by frame.
+    assert all(np.array_equal(f, timelines[0]) for f in timelines)
     return GeneratedDemo(
-        actions=actions.astype(np.float32),
-        agent_pos=agent_pos.astype(np.float32),
+        actions=actions,
+        agent_pos=agent_pos,
         point_clouds=clouds,
         target_poses=target,
         source_index=source.index,
         stages=stages,
-        source_frame=frames,
+        source_frame=timelines[0],
     )
 
 
