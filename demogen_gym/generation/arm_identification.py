@@ -44,13 +44,16 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from demogen_gym.data.safe_io import write_text_atomic
 from demogen_gym.exceptions import ConfigError
+
+if TYPE_CHECKING:
+    from scipy.spatial.transform import Rotation
 
 __all__ = [
     "ArmModel",
@@ -72,8 +75,14 @@ DEFAULT_RIDGE = 1e-3
 _FORMAT = "demogen-arm-model-v1"
 
 
+def _rotation_type() -> type[Rotation]:
+    from scipy.spatial.transform import Rotation  # on first use: scipy.spatial is most of the start-up
+
+    return Rotation
+
+
 def _rotations(quats_wxyz: NDArray[np.float64]) -> Rotation:
-    return Rotation.from_quat(np.asarray(quats_wxyz, float)[..., [1, 2, 3, 0]])
+    return _rotation_type().from_quat(np.asarray(quats_wxyz, float)[..., [1, 2, 3, 0]])
 
 
 def _wxyz(r: Rotation) -> NDArray[np.float64]:
@@ -148,7 +157,7 @@ class ArmPredictor(ABC):
         """Predicted positions and orientations plus ``residual`` ``(T, 6)`` weighted by the reaches at ``distance``."""
         w_p = reach_weight(distance, self.reach_position)[:, None]
         w_r = reach_weight(distance, self.reach_rotation)[:, None]
-        turned = Rotation.from_rotvec(w_r * residual[:, 3:]) * _rotations(quats)
+        turned = _rotation_type().from_rotvec(w_r * residual[:, 3:]) * _rotations(quats)
         return positions + w_p * residual[:, :3], _wxyz(turned)
 
 
@@ -194,7 +203,7 @@ class ArmModel(ArmPredictor):
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Observed EE positions ``(T, 3)`` and orientations ``(T, 4)`` (w, x, y, z) of one target sequence."""
         y = self._design(np.asarray(positions, float), np.asarray(quats, float), grip) @ self.weights
-        turned = Rotation.from_rotvec(y[:, 3:]) * _rotations(quats)
+        turned = _rotation_type().from_rotvec(y[:, 3:]) * _rotations(quats)
         return y[:, :3], _wxyz(turned)
 
 

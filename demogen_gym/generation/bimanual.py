@@ -48,7 +48,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from demogen_gym.data.layout import SINGLE_ARM, Layout
 from demogen_gym.generation.action_adaptation import follow_source_motions
@@ -185,6 +184,8 @@ def parse_bimanual(
     # Each object to the arm whose EE comes nearest to its first-frame points.
     nearest = np.zeros((len(arms), k_len))
     for k in range(k_len):
+        from scipy.spatial import cKDTree  # on first use (start-up)
+
         tree = cKDTree(pts[0][source.first_frame_labels == k + 1])
         nearest[:, k] = [tree.query(ee[i])[0].min() for i in range(len(arms))]
     owner = np.argmin(nearest, axis=0)

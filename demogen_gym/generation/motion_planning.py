@@ -23,8 +23,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import PlanningError
 from demogen_gym.generation.obstacles import Box, Shape
@@ -32,6 +30,8 @@ from demogen_gym.geometry.pointcloud import Bounds, farthest_point_sample
 from demogen_gym.geometry.pose import canonical_quat, normalize_quat, pose_to_matrix, quat_slerp
 
 if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
     from demogen_gym.generation.source import Segment, SourceDemo
 
 __all__ = [
@@ -83,6 +83,8 @@ class Obstacles:
     @cached_property
     def _tree(self) -> cKDTree | None:
         # Built once: the planner asks for distances thousands of times per plan.
+        from scipy.spatial import cKDTree  # on first use (start-up)
+
         return cKDTree(self.points) if self.points is not None and len(self.points) else None
 
     def distance(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -246,6 +248,8 @@ def slerp_matrices(
     with one rotation-vector conversion: scipy's Slerp costs ~0.3 ms to build, which is the
     whole per-trajectory budget of the generator.
     """
+    from scipy.spatial.transform import Rotation  # on first use (start-up)
+
     rel = Rotation.from_matrix(R0.T @ R1).as_rotvec()
     return R0 @ Rotation.from_rotvec(alphas[:, None] * rel).as_matrix()
 

@@ -35,26 +35,34 @@ def transform_segments_numpy(
     return clouds
 
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a core dependency; keep working without it
-    numba = None
+def _body(points, frames, group, T, out):  # pragma: no cover - compiled by numba
+    n_pts, dim = points.shape[1], points.shape[2]
+    for t in range(frames.shape[0]):
+        s = frames[t]
+        for p in range(n_pts):
+            g = group[s, p]
+            x, y, z = points[s, p, 0], points[s, p, 1], points[s, p, 2]
+            out[t, p, 0] = T[t, g, 0, 0] * x + T[t, g, 0, 1] * y + T[t, g, 0, 2] * z + T[t, g, 0, 3]
+            out[t, p, 1] = T[t, g, 1, 0] * x + T[t, g, 1, 1] * y + T[t, g, 1, 2] * z + T[t, g, 1, 3]
+            out[t, p, 2] = T[t, g, 2, 0] * x + T[t, g, 2, 1] * y + T[t, g, 2, 2] * z + T[t, g, 2, 3]
+            for c in range(3, dim):
+                out[t, p, c] = points[s, p, c]
 
-if numba is not None:
 
-    @numba.njit(cache=True, nogil=True)
-    def _kernel(points, frames, group, T, out):  # pragma: no cover - compiled
-        n_pts, dim = points.shape[1], points.shape[2]
-        for t in range(frames.shape[0]):
-            s = frames[t]
-            for p in range(n_pts):
-                g = group[s, p]
-                x, y, z = points[s, p, 0], points[s, p, 1], points[s, p, 2]
-                out[t, p, 0] = T[t, g, 0, 0] * x + T[t, g, 0, 1] * y + T[t, g, 0, 2] * z + T[t, g, 0, 3]
-                out[t, p, 1] = T[t, g, 1, 0] * x + T[t, g, 1, 1] * y + T[t, g, 1, 2] * z + T[t, g, 1, 3]
-                out[t, p, 2] = T[t, g, 2, 0] * x + T[t, g, 2, 1] * y + T[t, g, 2, 2] * z + T[t, g, 2, 3]
-                for c in range(3, dim):
-                    out[t, p, c] = points[s, p, c]
+_KERNEL: list = []
+"""The compiled kernel, made on the first call (``[None]`` without numba): importing numba is a
+third of the package's start-up, and a process that never synthesises a cloud need not pay it."""
+
+
+def _kernel():  # noqa: ANN202 - a numba dispatcher, or None
+    if not _KERNEL:
+        try:
+            import numba
+        except ImportError:  # pragma: no cover - numba is a core dependency; keep working without it
+            _KERNEL.append(None)
+        else:
+            _KERNEL.append(numba.njit(cache=True, nogil=True)(_body))
+    return _KERNEL[0]
 
 
 def transform_segments(
@@ -71,9 +79,10 @@ def transform_segments(
     Returns:
         ``(F, N, D)`` float32 clouds.
     """
-    if numba is None:
+    kernel = _kernel()
+    if kernel is None:
         return transform_segments_numpy(points, frames, group, transforms)
     T = np.ascontiguousarray(np.asarray(transforms, np.float32)[:, :, :3, :])
     out = np.empty((len(frames), points.shape[1], points.shape[2]), np.float32)
-    _kernel(np.ascontiguousarray(points, np.float32), np.asarray(frames, np.int64), group, T, out)
+    kernel(np.ascontiguousarray(points, np.float32), np.asarray(frames, np.int64), group, T, out)
     return out

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from demogen_gym.exceptions import InvalidPoseError
 
@@ -112,6 +111,8 @@ def mean_quat(q: ArrayLike) -> NDArray[np.float64]:
 
     Sign-invariant: ``q`` and ``-q`` count as the same rotation.
     """
+    from scipy.spatial.transform import Rotation  # on first use: it is most of the package's start-up
+
     mean = Rotation.from_quat(_as_quats(q).reshape(-1, 4), scalar_first=True).mean()
     return canonical_quat(mean.as_quat(scalar_first=True))
 
@@ -155,6 +156,8 @@ def quat_slerp(q0: ArrayLike, q1: ArrayLike, alphas: ArrayLike) -> NDArray[np.fl
 def matrix_to_quat(m: ArrayLike) -> NDArray[np.float64]:
     """Canonical quaternion(s) w,x,y,z of rotation matrix/matrices ``(..., 3, 3)``."""
     m = np.asarray(m, dtype=np.float64)
+    from scipy.spatial.transform import Rotation  # on first use (start-up)
+
     q = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat(scalar_first=True)
     return canonical_quat(q.reshape(m.shape[:-2] + (4,)))
 
