@@ -38,8 +38,15 @@ from demogen_gym.generation.dataset_io import (
 )
 from demogen_gym.generation.motion_planning import Obstacles
 from demogen_gym.generation.obstacles import clear_targets, load_obstacles, shapes_from_table
-from demogen_gym.generation.parsing import describe_segments
-from demogen_gym.generation.pipeline import BATCH_TARGETS, GenerationConfig, ParsedSource, generate_batch, parse_source
+from demogen_gym.generation.pipeline import (
+    BATCH_TARGETS,
+    DemoGenerator,
+    GenerationConfig,
+    ParsedSource,
+    SingleArmGenerator,
+    generate_batch,
+    parse_source,
+)
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, SourceDemo
 from demogen_gym.generation.target_configurations import (
     grid_targets,
@@ -297,7 +304,8 @@ class GenerationSetup:
         workspace: the generation range the targets are drawn from (widened by ``object_yaw``).
         config: the generation config the run's arguments make.
         parsed: each source parsed and analysed (empty for a bimanual source).
-        bimanual: the two-arm generator of a bimanual source, else None.
+        generator: the layout's generator (the single-arm core, or the two-arm one that runs each
+            arm through it): what the run draws its demos from.
     """
 
     dataset: DemoDataset
@@ -305,7 +313,7 @@ class GenerationSetup:
     workspace: Workspace
     config: GenerationConfig
     parsed: list[ParsedSource]
-    bimanual: Any | None
+    generator: DemoGenerator
 
 
 def setup_generation(args: GenerateArgs) -> GenerationSetup:
@@ -352,13 +360,12 @@ def setup_generation(args: GenerateArgs) -> GenerationSetup:
         cfg = replace(cfg, adr=adr_config_from_table(config["adr"], workspace))
     if cfg.obstacles is not None:  # fused obstacle points are cropped as the env crops its clouds
         cfg = replace(cfg, obstacles=replace(cfg.obstacles, crop=env_crop(ds.info.env_id, ds.info.env_kwargs)))
-    bimanual = None
-    if len(ds.info.action_layout.arms) > 1:  # two arms: each adapted to its own objects (generation.bimanual)
+    if len(ds.info.action_layout.arms) > 1:  # two arms: each arm through the core (generation.bimanual)
         from demogen_gym.generation.bimanual import BimanualGenerator
 
-        bimanual = BimanualGenerator.from_dataset(ds, args.config)
-    parsed = [] if bimanual is not None else [parse_source(s, cfg) for s in sources]
-    return GenerationSetup(ds, sources, workspace, cfg, parsed, bimanual)
+        return GenerationSetup(ds, sources, workspace, cfg, [], BimanualGenerator.from_dataset(ds, args.config))
+    parsed = [parse_source(s, cfg) for s in sources]
+    return GenerationSetup(ds, sources, workspace, cfg, parsed, SingleArmGenerator(tuple(parsed), cfg))
 
 
 def _simulated_arm(setting: Any, ds: DemoDataset, source: SourceDemo) -> Any:
@@ -438,22 +445,13 @@ def run_generation(
     if uses_ray(workers, ray_address):
         start_ray(workers, ray_address)  # before any work: a missing extra is said at once
     setup = setup_generation(args)
-    ds, sources, workspace, cfg, parsed, bimanual = (
-        setup.dataset,
-        setup.sources,
-        setup.workspace,
-        setup.config,
-        setup.parsed,
-        setup.bimanual,
-    )
-    if bimanual is not None:
-        if uses_ray(workers, ray_address):
-            raise GenerationError("bimanual generation runs in one process: use --workers 1")
-        print(bimanual.describe())
+    ds, sources, workspace = setup.dataset, setup.sources, setup.workspace
+    cfg, generator = setup.config, setup.generator
+    on_ray = uses_ray(workers, ray_address)
+    if on_ray and not isinstance(generator, SingleArmGenerator):
+        raise GenerationError("bimanual generation runs in one process: use --workers 1")
     try:
-        for p in parsed:
-            print(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, ds.info.object_names)}")
-            print(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
+        print(generator.describe())
         targets = make_targets(args, workspace)
 
         out = Path(out)
@@ -487,18 +485,17 @@ def run_generation(
             labels = {s.index: s.first_frame_labels for s in sources}
             bar = tqdm(total=len(targets), initial=done, desc="generate", unit="demo", disable=not progress)
             with BufferedCommits(writer, every=commit_every, seconds=commit_seconds) as commits:
-                if bimanual is not None:
-                    _write_demos(bimanual.demos(targets, start=done), done, labels, commits, bar)
-                elif uses_ray(workers, ray_address):
+                if on_ray:  # the single-arm core's batches on Ray actors
                     chunks = [
                         (lo, min(lo + BATCH_TARGETS, len(targets))) for lo in range(done, len(targets), BATCH_TARGETS)
                     ]
-                    with actor_pool(_GenerationWorker, workers, ray_address, (parsed, targets, cfg)) as pool:
+                    init = (list(generator.parsed), targets, cfg)
+                    with actor_pool(_GenerationWorker, workers, ray_address, init) as pool:
                         # ActorPool.map yields in submission order: episode i is written i-th.
                         results = pool.map(lambda actor, c: actor.run.remote(*c), chunks)
                         _write_demos((d for chunk in results for d in chunk), done, labels, commits, bar)
                 else:
-                    _write_demos(generate_batch(parsed, targets, cfg, start=done), done, labels, commits, bar)
+                    _write_demos(generator.demos(targets, start=done), done, labels, commits, bar)
             bar.close()
             written = writer.num_episodes - done
         return written

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +46,7 @@ from demogen_gym.generation.observation_synthesis import (
     synthesize_proprio,
 )
 from demogen_gym.generation.obstacles import fuse_obstacle_points, visible_points
-from demogen_gym.generation.parsing import parse_segments
+from demogen_gym.generation.parsing import describe_segments, parse_segments
 from demogen_gym.generation.source import GeneratedDemo, GenerationError, Segment, SourceDemo
 from demogen_gym.generation.target_configurations import nearest_source
 from demogen_gym.generation.visibility import VISIBILITY_MODES
@@ -54,6 +54,8 @@ from demogen_gym.geometry.pose import pose_to_matrix, quat_conjugate, quat_multi
 
 __all__ = [
     "Adaptation",
+    "DemoGenerator",
+    "SingleArmGenerator",
     "GenerationConfig",
     "ParsedSource",
     "parse_source",
@@ -439,6 +441,48 @@ def _disturbed(parsed: ParsedSource, demo: GeneratedDemo, config: GenerationConf
         lead=parsed.analysis.lag if config.skill_lead is None else config.skill_lead,
         camera=source.camera if config.visibility == "camera" else None,
     )
+
+
+class DemoGenerator(Protocol):
+    """What a generation run needs of a layout's generator: ``generate.py`` drives every layout through it.
+
+    :class:`SingleArmGenerator` is the single-arm core; the two-arm one
+    (:class:`~.bimanual.BimanualGenerator`) runs each arm through the same core.
+    """
+
+    def describe(self) -> str:
+        """The parse of each source, as the run prints it before generating."""
+        ...
+
+    def demos(self, targets: ArrayLike, start: int = 0) -> Iterator[GeneratedDemo]:
+        """The demos of ``targets[start:]``, in order."""
+        ...
+
+
+@dataclass(frozen=True)
+class SingleArmGenerator:
+    """The single-arm core as a :class:`DemoGenerator`: parsed sources and the config, :func:`generate_batch` per call.
+
+    Attributes:
+        parsed: each source parsed and analysed (:func:`parse_source`).
+        config: the generation config.
+    """
+
+    parsed: tuple[ParsedSource, ...]
+    config: GenerationConfig
+
+    def describe(self) -> str:
+        """Each source's segments and tracking lag."""
+        lines = []
+        for p in self.parsed:
+            names = p.source.object_names
+            lines.append(f"parse of source episode {p.source.index}:\n{describe_segments(p.segments, names)}")
+            lines.append(f"tracking lag of source episode {p.source.index}: {p.analysis.lag} steps")
+        return "\n".join(lines)
+
+    def demos(self, targets: ArrayLike, start: int = 0) -> Iterator[GeneratedDemo]:
+        """The demos of ``targets[start:]`` (:func:`generate_batch`)."""
+        return generate_batch(self.parsed, targets, self.config, start=start)
 
 
 def config_for_dataset(ds: Any, **fields: Any) -> GenerationConfig:
