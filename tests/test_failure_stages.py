@@ -1,4 +1,4 @@
-"""benchmarks/failure_stages.py: a table cell's evaluation rerun with the stages protocol, checked against the cell."""
+"""The failure-stages study: a table cell's evaluation rerun with the stages protocol, checked against the cell."""
 
 import json
 import shutil
@@ -9,10 +9,10 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from benchmarks import failure_stages  # noqa: E402
 from demogen_gym import evaluation  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.training import train  # noqa: E402
+from studies.failure_stages import failure_stages  # noqa: E402
 
 torch.set_num_threads(1)
 

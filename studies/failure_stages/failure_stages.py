@@ -11,11 +11,11 @@ successes must be the same (the evaluation is deterministic; a difference is rep
 hidden, since an env change between the cell's commit and this one can flip an episode).
 
 Usage:
-    python benchmarks/failure_stages.py --cells benchmarks/results/sim_table/quick/<task>/<cell>.json ...
-    python benchmarks/failure_stages.py --report-only
+    python studies/failure_stages/failure_stages.py --cells benchmarks/results/sim_table/quick/<task>/<cell>.json ...
+    python studies/failure_stages/failure_stages.py --report-only
 
-Writes ``benchmarks/results/failure_stages/<task>/<cell>.json`` (a rerun skips the cells done)
-and the RESULTS.md section from those files.
+Writes ``studies/failure_stages/results/<task>/<cell>.json`` (a rerun skips the cells done) and
+the section of this study's README.md from those files.
 """
 
 from __future__ import annotations
@@ -26,15 +26,19 @@ import sys
 from pathlib import Path
 from typing import Any
 
-if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+if not __package__:  # run as a file (python studies/X/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the table's own package, `simtable`
 from benchmarks._results import commit, write_section  # noqa: E402
 
 SECTION = "Where the policies fail"
-OUT = Path(__file__).resolve().parent / "results" / "failure_stages"
-RUNS = Path(__file__).resolve().parents[1] / "runs" / "sim_table"
-COMMAND = "python benchmarks/failure_stages.py --cells CELL.json ...; python benchmarks/failure_stages.py --report-only"
+OUT = HERE / "results"
+README = HERE / "README.md"
+RUNS = ROOT / "runs" / "sim_table"
+SCRIPT = "python studies/failure_stages/failure_stages.py"
+COMMAND = f"{SCRIPT} --cells CELL.json ...; {SCRIPT} --report-only"
 
 
 class CellError(ValueError):
@@ -113,7 +117,7 @@ def _offset(v: list[float] | None) -> str:
 
 
 def section(results: list[dict[str, Any]]) -> str:
-    """The RESULTS section body from the rerun files."""
+    """The README section body from the rerun files."""
     from simtable.core import LABELS
 
     lines = [
@@ -170,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cells", type=Path, nargs="*", default=[], help="sim_table cell files to rerun")
     parser.add_argument("--runs-dir", type=Path, default=RUNS, help="the table's runs folder (checkpoints)")
     parser.add_argument("--out", type=Path, default=OUT, help="rerun files (committed)")
-    parser.add_argument("--results", type=Path, default=None, help="RESULTS.md to write (the benchmarks' own)")
+    parser.add_argument("--results", type=Path, default=README, help="the README whose section is written")
     parser.add_argument("--report-only", action="store_true", help="write the section from the rerun files")
     args = parser.parse_args(argv)
     if not args.cells and not args.report_only:
@@ -185,8 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{r['cell']}: {sum(r['per_episode'])}/{len(r['per_episode'])}, stages {json.dumps(r['stages'])}")
     results = load(args.out)
     if results:
-        kwargs = {} if args.results is None else {"path": args.results}
-        write_section(SECTION, COMMAND, section(results), **kwargs)
+        write_section(SECTION, COMMAND, section(results), args.results)
     print(f"{len(results)} reruns -> section {SECTION!r}")
     return 0
 

@@ -1,0 +1,1 @@
+"""Study: where the headline table's policies fail (see README.md)."""
