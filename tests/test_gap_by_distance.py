@@ -1,4 +1,4 @@
-"""benchmarks/gap_by_distance.py: the real cloud's parts against the synthetic one."""
+"""studies/gap_by_distance/gap_by_distance.py: the real cloud's parts against the synthetic one."""
 
 import sys
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from benchmarks import gap_by_distance  # noqa: E402
 from demogen_gym import keys  # noqa: E402
+from studies.gap_by_distance import gap_by_distance  # noqa: E402
 
 
 def test_each_part_gets_its_own_distance_to_the_synthetic_cloud():

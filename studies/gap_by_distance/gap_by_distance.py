@@ -11,10 +11,10 @@ source's; the table gives median and p90 per bin, and, with ``--eval-report``, t
 policy's evaluation episodes in the same bins (episodes binned by their object's distance).
 
 Usage:
-    python benchmarks/gap_by_distance.py --dataset GENERATED.zarr --source SOURCE.zarr \\
+    python studies/gap_by_distance/gap_by_distance.py --dataset GENERATED.zarr --source SOURCE.zarr \\
         [--per-bin 12] [--bins 0 0.1 0.2 0.35] [--eval-report CELL.json ...]
 
-Writes ``benchmarks/results/gap_by_distance/<task>.json`` and the RESULTS.md section.
+Writes ``studies/gap_by_distance/results/<task>.json`` and the section of this study's README.md.
 """
 
 from __future__ import annotations
@@ -28,14 +28,16 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+HERE = Path(__file__).resolve().parent
+if not __package__:  # run as a file (python studies/X/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(HERE.parents[1]))
 from benchmarks._results import commit, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
 
 SECTION = "Synthetic-observation gap against distance from the source"
-OUT = Path(__file__).resolve().parent / "results" / "gap_by_distance"
+OUT = HERE / "results"
+README = HERE / "README.md"
 
 
 def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
@@ -209,7 +211,7 @@ def write_report(results: list[dict[str, Any]], command: str) -> None:
         "object's distance the same way."
     )
     blocks = ["\n".join(_block(r)) for r in sorted(results, key=lambda r: (r["env_id"], r.get("tag", "")))]
-    write_section(SECTION, command, "\n\n".join([body, *blocks]))
+    write_section(SECTION, command, "\n\n".join([body, *blocks]), README)
 
 
 def main() -> None:
@@ -225,7 +227,7 @@ def main() -> None:
         "--tag", default="", help="a name for a variant's data (its own result file, beside the task's plain one)"
     )
     a = parser.parse_args()
-    command = "python benchmarks/gap_by_distance.py --dataset DATA --source SOURCE --per-bin N"
+    command = "python studies/gap_by_distance/gap_by_distance.py --dataset DATA --source SOURCE --per-bin N"
     command += f" --bins {' '.join(f'{b:g}' for b in a.bins)} --eval-report CELLS"
     if a.report_only:
         write_report(_results(), command)
