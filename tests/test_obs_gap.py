@@ -5,8 +5,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
-import obs_gap  # noqa: E402
+sys.path.insert(0, str(Path(__file__).parents[1]))
+from studies.obs_gap import obs_gap  # noqa: E402
 
 
 def test_each_input_swaps_only_what_it_names():

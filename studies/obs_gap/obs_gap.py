@@ -17,14 +17,14 @@ It prints the error of the first executed action's position against the demo's a
 orientation (degrees). A policy whose error jumps between two columns while the gap is
 small is reading that input too closely. The mean signed errors say whether an input shifts
 the actions one way (a bias, which a closed loop accumulates). The section "Policy input gap:
-<task>" of RESULTS.md gets the tables.
+<task>" of this study's README.md gets the tables.
 
-Usage (the RESULTS run: the quick table's StackCube DemoGen cell, seed 0, against the same
+Usage (the README's StackCube run: the quick table's StackCube DemoGen cell, seed 0, against the same
 training with the quaternion min-max normalised):
     python scripts/train.py --dataset runs/sim_table/StackCube/data/generated_ok.zarr --config cpu \\
         --seed 0 --obs-action-pairs 30000 --set lr=0.001 --set lr_warmup_steps=50 \\
         --set agent_pos_quat_norm=range --out runs/obs_gap/range
-    python benchmarks/obs_gap.py --dataset runs/sim_table/StackCube/data/generated_ok.zarr \\
+    python studies/obs_gap/obs_gap.py --dataset runs/sim_table/StackCube/data/generated_ok.zarr \\
         --ckpt range=runs/obs_gap/range/ckpt.pt --ckpt unit=runs/sim_table/StackCube/demogen/seed0/ckpt.pt
 """
 
@@ -40,8 +40,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+README = Path(__file__).resolve().with_name("README.md")
+if not __package__:  # run as a file (python studies/X/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(README.parents[2]))
 import demogen_gym  # noqa: E402,F401  (registers the ids)
 from benchmarks._results import write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
@@ -54,7 +55,7 @@ SECTION = "Policy input gap"
 
 
 def section_name(env_id: str) -> str:
-    """One RESULTS section per task: ``Policy input gap: PickCube``."""
+    """One README section per task: ``Policy input gap: PickCube``."""
     return f"{SECTION}: {env_id.split('/')[-1].split('-')[0]}"
 
 
@@ -183,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demos", type=int, default=5, help="demos replayed, spread over the dataset")
     parser.add_argument("--every", type=int, default=3, help="query the policies every this many frames")
     parser.add_argument("--frames", type=int, default=60, help="frames per demo")
-    parser.add_argument("--no-write", action="store_true", help="print only; leave RESULTS.md alone")
+    parser.add_argument("--no-write", action="store_true", help="print only; leave README.md alone")
     args = parser.parse_args(argv)
     ckpts = {}
     for spec in args.ckpt:
@@ -200,12 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     body += f"\n\nRun time {time.perf_counter() - t0:.0f} s."
     print(body)
     if not args.no_write:
-        command = "python benchmarks/obs_gap.py " + " ".join(
+        command = "python studies/obs_gap/obs_gap.py " + " ".join(
             [f"--dataset {args.dataset}"]
             + [f"--ckpt {k}={v}" for k, v in ckpts.items()]
             + [f"--demos {args.demos} --every {args.every} --frames {args.frames}"]
         )
-        write_section(section_name(result["env_id"]), command, body)
+        write_section(section_name(result["env_id"]), command, body, README)
     return 0
 
 
