@@ -1,4 +1,4 @@
-"""benchmarks/rerendered_ceiling.py: replaying a demo re-renders the observations the simulator gave it."""
+"""The re-rendering ceiling study: replaying a demo re-renders the observations the simulator gave it."""
 
 import dataclasses
 import sys
@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from benchmarks import rerendered_ceiling  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import DatasetInfo, DemoWriter, load_dataset  # noqa: E402
 from demogen_gym.layout import SINGLE_ARM  # noqa: E402
+from studies.rerendered_ceiling import rerendered_ceiling  # noqa: E402
 
 ENV = "DemoGen/PickCube-v0"
 

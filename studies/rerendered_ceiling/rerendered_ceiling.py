@@ -30,15 +30,15 @@ synthetic cloud with its robot points carried from the synthetic EE pose to the 
 what a synthesis that predicted the arm's pose exactly would give.
 
 Usage:
-    python benchmarks/rerendered_ceiling.py --env PickCube [--seed 0] \\
+    python studies/rerendered_ceiling/rerendered_ceiling.py --env PickCube [--seed 0] \\
         [--observation rendered|cloud|proprio|position|orientation|robot|objects|robot_shape|robot_pose]
-    python benchmarks/rerendered_ceiling.py --env PickCube --robot-gap
-    python benchmarks/rerendered_ceiling.py --report-only
+    python studies/rerendered_ceiling/rerendered_ceiling.py --env PickCube --robot-gap
+    python studies/rerendered_ceiling/rerendered_ceiling.py --report-only
 
 Needs the table's data and DemoGen cell (``sim_table.py --quick --min-epochs 1``). Writes the
 re-rendered dataset under ``data/rerendered/``, the cell file under
-``benchmarks/results/rerendered_ceiling/`` (a rerun skips a finished cell) and the RESULTS.md
-section from those files.
+``studies/rerendered_ceiling/results/`` (a rerun skips a finished cell) and the section of this
+study's README.md from those files.
 """
 
 from __future__ import annotations
@@ -55,9 +55,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # sim_table and its package, `simtable`
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+if not __package__:  # run as a file (python studies/X/X.py): the root makes `benchmarks` importable
+    sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))  # sim_table and its package, `simtable`
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
@@ -69,14 +71,14 @@ from demogen_gym.pointcloud import farthest_point_sample  # noqa: E402
 from demogen_gym.pose import invert, pose_to_matrix  # noqa: E402
 
 SECTION = "Re-rendering ceiling of the synthesis"
-ROOT = Path(__file__).resolve().parents[1]
-OUT = Path(__file__).resolve().parent / "results" / "rerendered_ceiling"
+OUT = HERE / "results"
+README = HERE / "README.md"
 DATA = ROOT / "data" / "rerendered"
 RUNS = ROOT / "runs" / "rerendered"
 COMMAND = (
-    "python benchmarks/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
-    "python benchmarks/rerendered_ceiling.py --env TASK --robot-gap; "
-    "python benchmarks/rerendered_ceiling.py --report-only"
+    "python studies/rerendered_ceiling/rerendered_ceiling.py --env TASK --seed K [--observation MODE]; "
+    "python studies/rerendered_ceiling/rerendered_ceiling.py --env TASK --robot-gap; "
+    "python studies/rerendered_ceiling/rerendered_ceiling.py --report-only"
 )
 OBSERVATIONS = (
     "rendered",
@@ -454,7 +456,7 @@ def run(task: str, seed: int, observation: str = "rendered") -> dict[str, Any]:
 
 
 def section(records: list[dict[str, Any]], gaps: Sequence[dict[str, Any]] = ()) -> str:
-    """The RESULTS section body from the cell files (one row per task and seed) and the robot-gap files."""
+    """The README section body from the cell files (one row per task and seed) and the robot-gap files."""
     lines = [
         "The table's DemoGen demos of a task (same actions), once with their synthetic observations (the table's "
         "1-epoch DemoGen cell) and once with the observations the simulator renders along them (every demo "
@@ -564,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     records = [json.loads(p.read_text()) for p in sorted(OUT.glob("*/seed*.json"))]
     gaps = [json.loads(p.read_text()) for p in sorted(OUT.glob("*/robot_gap.json"))]
     if records:
-        write_section(SECTION, COMMAND, section(records, gaps))
+        write_section(SECTION, COMMAND, section(records, gaps), README)
     print(f"{len(records)} cell(s) -> section {SECTION!r}")
     return 0
 

@@ -1,0 +1,1 @@
+"""Study: the re-rendering ceiling of the synthesis (see README.md)."""
