@@ -6,10 +6,9 @@ then is. This measures what that costs the policy: the same demos (the table's D
 targets, so the same actions, which all succeed open-loop) synthesised with a twin whose
 parameters are scaled (``--scales NAME=FACTOR``, :data:`demogen_gym.arm_simulation.TWIN_PARAMETERS`),
 trained and evaluated exactly as the 1-epoch table's cell of that task and seed (config,
-budget, evaluation episodes). Writes ``benchmarks/results/sim_table_probes/twin/<task>/
-<scales>_seed<k>.json``.
+budget, evaluation episodes). Writes ``studies/twin_probe/results/<task>/<scales>_seed<k>.json``.
 
-Usage: python benchmarks/twin_probe.py --env PickCube --scales body_masses=1.25 --seed 0 [--generate-only]
+Usage: python studies/twin_probe/twin_probe.py --env PickCube --scales body_masses=1.25 --seed 0 [--generate-only]
 """
 
 from __future__ import annotations
@@ -18,14 +17,17 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
+HERE = Path(__file__).resolve().parent
+# The table's entry point and its own package, `simtable`, as the table imports them; the root for `demogen_gym`
+# when run as a file.
+sys.path[:0] = [str(HERE.parents[1] / "benchmarks"), str(HERE.parents[1])]
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
 from demogen_gym.dataset import load_dataset  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "twin"
+OUT = HERE / "results"
 
 
 def parse_scales(items: list[str]) -> dict[str, float]:

@@ -3,10 +3,9 @@
 The table's ``demogen_arm`` data add the source's residual back within a fitted reach; this
 makes the same demos with the model alone (``identify_arm.py --no-source-residual``) and
 trains / evaluates them exactly as the 1-epoch table's cell of that task and seed (config,
-budget, evaluation episodes). Writes ``benchmarks/results/sim_table_probes/arm_model_alone/
-<task>/demogen_arm_seed<k>.json``.
+budget, evaluation episodes). Writes ``studies/arm_alone_probe/results/<task>/demogen_arm_seed<k>.json``.
 
-Usage: python benchmarks/arm_alone_probe.py --env Assembly --seed 0
+Usage: python studies/arm_alone_probe/arm_alone_probe.py --env Assembly --seed 0
 """
 
 from __future__ import annotations
@@ -15,7 +14,10 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the table's own package, `simtable`
+HERE = Path(__file__).resolve().parent
+# The table's entry point and its own package, `simtable`, as the table imports them; the root for `demogen_gym`
+# when run as a file.
+sys.path[:0] = [str(HERE.parents[1] / "benchmarks"), str(HERE.parents[1])]
 import sim_table  # noqa: E402
 from simtable import core  # noqa: E402
 
@@ -23,7 +25,7 @@ from demogen_gym.arm_calibration import calibrate_arm  # noqa: E402
 from demogen_gym.generation.arm_identification import save_arm_model  # noqa: E402
 from demogen_gym.generation.cli import GenerateArgs, run_generation  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "results" / "sim_table_probes" / "arm_model_alone"
+OUT = HERE / "results"
 
 
 def main() -> None:

@@ -1,0 +1,1 @@
+"""Study: the identified arm without the source residual, as a table cell (see README.md)."""
