@@ -2,7 +2,7 @@ r"""Disturbance resistance (ADR) figures: validity of disturbed demos, and DP3 u
 
 Two stages, each running the project's own commands (collect, generate, validate, train,
 evaluate) in a work folder and writing a small JSON under ``benchmarks/results/adr/`` and a
-section of ``benchmarks/RESULTS.md``:
+section of its page ``benchmarks/results/adr.md`` (and its entry in ``benchmarks/RESULTS.md``):
 
 * ``validity``: per task, one source demo (expert, reset seed 0), ``--n`` ADR demos from it
   (the ``[adr]`` table below), replayed open-loop in the sim with every stored disturbance
@@ -155,7 +155,14 @@ def validity(tasks: list[str], n: int, work: Path) -> dict[str, Any]:
         )
     command = f"python benchmarks/adr.py validity --tasks {' '.join(tasks)} --n {n}"
     if WRITE:
-        write_section("Disturbance resistance (ADR): validity of disturbed demos", command, "\n".join(lines))
+        key = ", ".join(f"{t} {r['successes']}/{r['demos']}" for t, r in rows.items())
+        write_section(
+            "Disturbance resistance (ADR): validity of disturbed demos",
+            command,
+            "\n".join(lines),
+            page="adr",
+            summary=f"disturbed demos that succeed open-loop: {key} (goal ≥ 95 %)",
+        )
     return result
 
 
@@ -270,7 +277,13 @@ def policy(
     ]
     command = f"python benchmarks/adr.py policy --task {task} --n {n} --budget {budget} --episodes {episodes}"
     if WRITE:
-        write_section(f"Disturbance resistance (ADR): DP3 on {task}", command, "\n".join(lines))
+        key = "; ".join(
+            f"{LABELS[s]} {100 * sr[s]['disturb_2']:.0f} % / {100 * sr[s]['disturb_0']:.0f} %" for s in settings
+        )
+        key = f"success with / without `--disturb 2`: {key} ({episodes} episodes, one seed)"
+        write_section(
+            f"Disturbance resistance (ADR): DP3 on {task}", command, "\n".join(lines), page="adr", summary=key
+        )
     return result
 
 
@@ -359,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--out", default=str(ROOT / "docs" / "images" / "adr_pick_cube.png"))
     for s in (v, p, g):
         s.add_argument("--work", default=f"outputs/adr/{s.prog.split()[-1]}", help="work folder (not committed)")
-        s.add_argument("--no-write", action="store_true", help="write no JSON and no RESULTS.md section (a smoke run)")
+        s.add_argument("--no-write", action="store_true", help="write no JSON and no section (a smoke run)")
     a = parser.parse_args(argv)
     global WRITE
     WRITE = not a.no_write

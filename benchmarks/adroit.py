@@ -23,7 +23,7 @@ Usage: python benchmarks/adroit.py [--seeds 50]
        python benchmarks/adroit.py --policy 30000 --workdir DIR
 
 Writes ``benchmarks/results/adroit/expert.json`` (or ``pipeline.json``) and the "Adroit
-relocate expert" (or "Adroit relocate pipeline") section of ``benchmarks/RESULTS.md``.
+relocate expert" (or "Adroit relocate pipeline") section of its page ``benchmarks/results/adroit.md``.
 """
 
 from __future__ import annotations
@@ -158,7 +158,11 @@ def pipeline(n: int, workdir: Path, png: Path | None) -> None:
         ]
     )
     command = f"python benchmarks/adroit.py --pipeline {n}" + (f" --png {png}" if png is not None else "")
-    write_section("Adroit relocate pipeline", command, body)
+    summary = (
+        f"{r['successes']}/{r['episodes']} generated demos succeed open-loop; Chamfer "
+        f"{1000 * chamfer['synthetic']:.1f} mm, {chamfer['synthetic_over_one_step']:.2f}x the one-step floor"
+    )
+    write_section("Adroit relocate pipeline", command, body, page="adroit", summary=summary)
     print(body)
 
 
@@ -208,7 +212,10 @@ def policy(pairs: int, workdir: Path, episodes: int = 20, only: str | None = Non
         ]
     )
     command = f"python benchmarks/adroit.py --policy {pairs} --workdir DIR" + (f" --only {only}" if only else "")
-    write_section(section, command, body)
+    summary = "; ".join(
+        f"{name} {round(f['success_rate'] * episodes)}/{episodes}" for name, f in figures["settings"].items()
+    )
+    write_section(section, command, body, page="adroit", summary=f"{summary} ({pairs} pairs, one seed)")
     print(body)
 
 
@@ -261,7 +268,14 @@ def main() -> None:
             *rows,
         ]
     )
-    write_section("Adroit relocate expert", f"python benchmarks/adroit.py --seeds {args.seeds}", body)
+    summary = ", ".join(f"{r['workspace']} range {r['successes']}/{r['episodes']}" for r in results)
+    write_section(
+        "Adroit relocate expert",
+        f"python benchmarks/adroit.py --seeds {args.seeds}",
+        body,
+        page="adroit",
+        summary=f"{summary} (goal ≥ 90 % on the evaluation range)",
+    )
 
 
 if __name__ == "__main__":

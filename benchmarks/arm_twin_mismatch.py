@@ -33,7 +33,7 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
-from benchmarks._results import write_section  # noqa: E402
+from benchmarks._results import spread, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.arm_simulation import SimulatedArm, executed_poses, fit_twin  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
@@ -109,9 +109,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.n <= 0:
         parser.error(f"--n must be positive, got {args.n}")
-    rows = []
+    rows, means = [], {}
     for env_id in args.env:
         for name, e, t in measure(env_id, args.n):
+            means.setdefault(env_id, {})[name] = 1e3 * e.mean()
             rows.append(
                 f"| {env_id} | {name} | {1e3 * e.mean():.1f} | {1e3 * np.median(e):.1f} | "
                 f"{1e3 * np.percentile(e, 90):.1f} | {np.degrees(t.mean()):.2f} / "
@@ -133,7 +134,17 @@ def main() -> None:
         ]
     )
     command = "python benchmarks/arm_twin_mismatch.py --env " + " ".join(args.env) + f" --n {args.n}"
-    write_section(SECTION, command, body)
+    parts = []
+    for env_id, m in means.items():
+        off = [v for k, v in m.items() if k.startswith("twin:") and "fitted" not in k]
+        fitted = [v for k, v in m.items() if "fitted to the source" in k]
+        parts.append(
+            f"{env_id.split('/')[1].split('-')[0]}: mismatched twins {spread(off, '{:.1f}')} mm, fitted to the source "
+            f"{spread(fitted, '{:.1f}')} mm (exact twin {m['exact twin']:.1f}, default synthesis "
+            f"{m['default synthesis (tracking response)']:.1f})"
+        )
+    summary = "mean EE error of the synthesis: " + "; ".join(parts)
+    write_section(SECTION, command, body, page="arm_twin_mismatch", summary=summary)
 
 
 if __name__ == "__main__":

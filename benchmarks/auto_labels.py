@@ -12,8 +12,8 @@ with a clean depth image and with the driver's sensor faults on (``--noisy``:
 clicks stand for the user's (:func:`demogen_gym.envs.sim_driver.operator_clicks`): on each visible
 part of the object, its true pixel nearest the part's centroid.
 
-Writes ``benchmarks/results/auto_labels/<task>.json`` and the RESULTS section "Automatic
-first-frame labels" (goal: IoU >= 0.95 per object).
+Writes ``benchmarks/results/auto_labels/<task>.json`` and the section "Automatic first-frame
+labels" of its page ``benchmarks/results/auto_labels.md`` (goal: IoU >= 0.95 per object).
 
 Usage: python benchmarks/auto_labels.py [--env PickCube ...] [--seeds 10] [--report-only]
 """
@@ -84,7 +84,7 @@ def measure(task: str, seeds: int) -> dict[str, Any]:
 
 
 def section(records: list[dict[str, Any]]) -> str:
-    """The RESULTS body: per task and object, the minimum and mean IoU, clean and noisy."""
+    """The section body: per task and object, the minimum and mean IoU, clean and noisy."""
     lines = [
         "Per object, the IoU of the automatic first-frame labels (one click on each visible part of an object "
         "(`demogen_gym.envs.sim_driver.operator_clicks`: a connected part with at least "
@@ -121,6 +121,19 @@ def section(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def summary(records: list[dict[str, Any]]) -> str:
+    """The index entry's figures: the objects meeting the goal, the worst IoU with clean and noisy depth."""
+    worst = {
+        kind: [min(row[name] for row in r["rows"] if row["depth"] == kind) for r in records for name in r["objects"]]
+        for kind in ("clean", "noisy")
+    }
+    met = sum(v >= GOAL for v in worst["clean"])
+    return (
+        f"{met} of {len(worst['clean'])} objects meet IoU ≥ {GOAL} on every seed (clean depth, worst "
+        f"{min(worst['clean']):.3f}); with noisy depth the worst object's IoU is {min(worst['noisy']):.3f}"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -146,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     records = [json.loads(p.read_text()) for p in sorted(args.out.glob("*.json"))]
     order = {t: i for i, t in enumerate(ALL_TASKS)}
     records.sort(key=lambda r: order.get(r["task"], len(order)))
-    write_section(SECTION, "python benchmarks/auto_labels.py --seeds 10", section(records), args.results)
+    command = "python benchmarks/auto_labels.py --seeds 10"
+    write_section(SECTION, command, section(records), args.results, page="auto_labels", summary=summary(records))
     print(f"{len(records)} tasks -> {args.results}")
     return 0
 

@@ -1,7 +1,7 @@
 """DemoGen/BimanualBasket-v0: scripted-expert success over seeded episodes, on both workspaces.
 
-Writes ``benchmarks/results/bimanual/expert.json`` and the "Bimanual expert" section of
-``benchmarks/RESULTS.md``; ``--picture`` draws one expert episode (camera images and the
+Writes ``benchmarks/results/bimanual/expert.json`` and the "Bimanual expert" section of its
+page ``benchmarks/results/bimanual.md``; ``--picture`` draws one expert episode (camera images and the
 labelled 512-point clouds the policy sees) for the README instead.
 
 ``--generate N`` measures bimanual generation instead (:mod:`demogen_gym.generation.bimanual`):
@@ -197,7 +197,14 @@ def generation(n: int, workdir: Path, seed: int = 0) -> None:
         "",
         "Figures in `benchmarks/results/bimanual/generation.json`.",
     ]
-    write_section("Bimanual generation", f"python benchmarks/bimanual.py --generate {n} --workdir DIR", "\n".join(body))
+    chamfer = (report.get("chamfer_m") or {}).get("all") or {}
+    key = f"{report['successes']}/{n} generated demos succeed open-loop" + (
+        f"; Chamfer {1000 * chamfer['synthetic']:.1f} mm, {chamfer['synthetic_over_one_step']:.2f}x the one-step floor"
+        if chamfer.get("synthetic") is not None and chamfer.get("synthetic_over_one_step") is not None
+        else ""
+    )
+    command = f"python benchmarks/bimanual.py --generate {n} --workdir DIR"
+    write_section("Bimanual generation", command, "\n".join(body), page="bimanual", summary=key)
 
 
 def generated_picture(workdir: Path, out: Path, shown: int = 12) -> None:
@@ -299,7 +306,8 @@ def policies(workdir: Path, pairs: int, episodes: int, seed: int = 0, warmup: in
     ]
     command = f"python benchmarks/bimanual.py --policies --workdir DIR --pairs {pairs} --episodes {episodes}"
     command += "" if warmup is None else f" --warmup {warmup}"
-    write_section("Bimanual policies", command, "\n".join(body))
+    key = "; ".join(f"{name} {100 * r['success_rate']:.0f} % of {episodes}" for name, r in results.items())
+    write_section("Bimanual policies", command, "\n".join(body), page="bimanual", summary=f"{key} (one seed)")
 
 
 def main() -> None:
@@ -338,7 +346,7 @@ def main() -> None:
 
 
 def write_expert_section(results: dict, seeds: int) -> None:
-    """The "Bimanual expert" section of RESULTS.md from the per-workspace results."""
+    """The "Bimanual expert" section of its page from the per-workspace results."""
     rows = [
         f"| {w} | {r['successes']}/{r['episodes']} ({100 * r['success_rate']:.0f} %) | "
         f"{r['median_steps']} / {r['max_steps']} | {r['failed_seeds'] or '-'} | {r['seconds']} |"
@@ -353,7 +361,8 @@ def write_expert_section(results: dict, seeds: int) -> None:
         *rows,
     ]
     command = f"python benchmarks/bimanual.py --seeds {seeds} --workspace {' '.join(results)}"
-    write_section("Bimanual expert", command, "\n".join(body))
+    key = ", ".join(f"{w} {r['successes']}/{r['episodes']}" for w, r in results.items())
+    write_section("Bimanual expert", command, "\n".join(body), page="bimanual", summary=f"{key} (goal ≥ 95 %)")
 
 
 if __name__ == "__main__":

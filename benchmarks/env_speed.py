@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=1, help="runs per figure; the median is reported")
     parser.add_argument("--env", nargs="*", default=sorted(TASKS))
-    parser.add_argument("--section", default="Env speed", help="RESULTS.md section to (re)write")
+    parser.add_argument("--section", default="Env speed", help="section of its page to (re)write")
     args = parser.parse_args()
     robosuite = any(env_id not in TASKS for env_id in args.env)
     rows = []
@@ -154,7 +154,10 @@ def main() -> None:
     command += "" if args.steps == 300 else f" --steps {args.steps}"
     command += "" if args.repeats == 1 else f" --repeats {args.repeats}"
     command += "" if args.section == "Env speed" else f" --section '{args.section}'"
-    write_section(args.section, command, "\n".join(body))
+    summary = (
+        f"min / median {min(rates):.0f} / {np.median(rates):.0f} steps/s (xyz) over {len(rates)} tasks (goal ≥ 100)"
+    )
+    write_section(args.section, command, "\n".join(body), page="env_speed", summary=summary)
     print("\n".join(body))
 
 

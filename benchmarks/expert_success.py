@@ -16,7 +16,7 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
-from benchmarks._results import write_section  # noqa: E402
+from benchmarks._results import spread, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.envs.tasks import TASKS  # noqa: E402
 from demogen_gym.policies import make_expert  # noqa: E402
@@ -51,15 +51,16 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, default=50)
     parser.add_argument("--env", nargs="*", default=sorted(TASKS))
-    parser.add_argument("--section", default="Expert success", help="RESULTS.md section to (re)write")
+    parser.add_argument("--section", default="Expert success", help="section of its page to (re)write")
     args = parser.parse_args()
     seeds = range(args.seeds)
-    rows = []
+    rows, wins = [], []
     for env_id in args.env:
         t0 = time.perf_counter()
         ev, ev_len, ev_fail = success_rate(env_id, "evaluation", seeds)
         ge, _, ge_fail = success_rate(env_id, "generation", seeds)
         n = len(seeds)
+        wins.append((ev, ge))
         rows.append(
             f"| {env_id} | {ev}/{n} ({100 * ev / n:.0f} %) | {ge}/{n} ({100 * ge / n:.0f} %) | "
             f"{int(np.median(ev_len)) if ev_len else '-'} / {max(ev_len) if ev_len else '-'} | "
@@ -77,7 +78,11 @@ def main() -> None:
     command = "python benchmarks/expert_success.py" + (
         "" if args.env == sorted(TASKS) else " --env " + " ".join(args.env)
     )
-    write_section(args.section, command, "\n".join(body))
+    summary = (
+        f"evaluation range {spread(e for e, _ in wins)}/{len(seeds)} seeds per task, generation range "
+        f"{spread(g for _, g in wins)}/{len(seeds)}, over {len(wins)} tasks (goal ≥ 95 % on the evaluation range)"
+    )
+    write_section(args.section, command, "\n".join(body), page="expert_success", summary=summary)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ clouds are from the 8-D demos' (0 expected: the layout only says where the pose 
 the fingers come from, and the generation time of each.
 
 Run: ``.venv/bin/python -m benchmarks.layouts --n 100 --workdir /tmp/layouts``; writes
-``benchmarks/results/layouts/layouts.json`` and the "Layouts" section of RESULTS.md.
+``benchmarks/results/layouts/layouts.json`` and the "Layouts" section of ``benchmarks/results/layouts.md``.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from benchmarks._results import write_section
+from benchmarks._results import RESULTS, write_section
 from demogen_gym import keys
 from demogen_gym.collect import collect
 from demogen_gym.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
@@ -148,16 +148,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=100, help="demos per layout")
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/layouts"), help="where the datasets go")
-    parser.add_argument("--results", type=Path, default=None, help="RESULTS.md to write (default: the checkout's)")
+    parser.add_argument("--results", type=Path, default=RESULTS, help="the index to write (the checkout's)")
     args = parser.parse_args(argv)
     r = measure(args.n, args.workdir)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(r, indent=2) + "\n")
     command = f".venv/bin/python -m benchmarks.layouts --n {args.n} --workdir DIR"
-    if args.results is None:
-        write_section("Layouts", command, body(r))
-    else:
-        write_section("Layouts", command, body(r), path=args.results)
+    ms = r["ms_per_demo"]
+    key = (
+        f"31-D against 8-D demos: max |hand pose - EE pose| {r['max_abs_diff_hand_pose_vs_ee_pose']:g}, proprio "
+        f"{r['max_abs_diff_proprio_pose']:g}, clouds {r['max_abs_diff_point_clouds']:g}; "
+        f"{ms['dexterous_hand_31d']} against {ms['single_arm_8d']} ms per demo"
+    )
+    write_section("Layouts", command, body(r), args.results, page="layouts", summary=key)
     print(json.dumps(r, indent=2))
     return 0
 

@@ -7,7 +7,7 @@ scene with and without the obstacle) (``scripts/train.py``, preset ``cpu``, the 
 pair budget and seed) and evaluates both policies on the same evaluation configurations
 (``scripts/evaluate.py --episodes E --seed 0``) with the obstacle in the simulation
 (``--obstacles``: success, and contacts of the robot or an object with it) and without it.
-Writes ``benchmarks/results/obstacles/<task>_policies.json`` and a section of RESULTS.md.
+Writes ``benchmarks/results/obstacles/<task>_policies.json`` and a section of obstacles.py's page.
 
 Usage: python benchmarks/obstacle_policies.py --data-dir /tmp/demogen_obstacles/PickCube [--pairs 30000]
     [--episodes 20] [--env DemoGen/PickCube-v0] [--arms obstacle plain mixed]
@@ -162,11 +162,11 @@ def main() -> None:
 
 
 def write_report(result: dict[str, Any]) -> None:
-    """The RESULTS section, from the JSON ``main`` writes."""
+    """The section (on obstacles.py's page), from the JSON ``main`` writes."""
     episodes = result["episodes"]
     demos = result.get("demos", {"obstacle": 100, "plain": 100})  # before the key: the 100-demo run
     n_demos = {arm: sum(demos[d] for d in ARM_DATA[arm]) for arm in ARMS}
-    rows = []
+    rows, parts = [], []
     for arm in ARMS:
         if f"{arm}_with_obstacle" not in result:
             continue
@@ -174,6 +174,7 @@ def write_report(result: dict[str, Any]) -> None:
         w, wo = result[f"{arm}_with_obstacle"], result[f"{arm}_without_obstacle"]
         o = w["obstacles"] or {}
         ph = result.get(f"{arm}_phantom")
+        parts.append(f"{ARM_LABELS[arm]} {100 * w['success_rate']:.0f} % / {100 * wo['success_rate']:.0f} %")
         rows.append(
             f"| {label} | {100 * w['success_rate']:.0f} % | {o.get('avoided')}/{episodes} | "
             f"{100 * (o.get('success_without_contact') or 0):.0f} % | {100 * wo['success_rate']:.0f} % | "
@@ -193,7 +194,8 @@ def write_report(result: dict[str, Any]) -> None:
     )
     command = "python benchmarks/obstacle_policies.py --data-dir DIR"
     command += f" --env {result['env_id']} --pairs {result['pairs']}"
-    write_section(SECTION, f"{command} --episodes {episodes}", body)
+    key = "success with the obstacle present / absent: " + "; ".join(parts) + " (one seed)"
+    write_section(SECTION, f"{command} --episodes {episodes}", body, page="obstacles", summary=key)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ with the obstacle present (``validate.py``, which reads the shapes stored with t
 success rate, obstacle contacts (robot or object touching the obstacle, summed step
 contacts and episodes with any) and the Chamfer distance of the synthetic clouds to the
 re-rendered ones (the fused obstacle points against the rendered obstacle). Writes
-``benchmarks/results/obstacles/<task>.json``, the section of RESULTS.md and the README
+``benchmarks/results/obstacles/<task>.json``, the section of its page (``results/obstacles.md``) and the README
 picture (``docs/images/obstacles_<task>.png``: a synthetic cloud with the fused obstacle,
 the re-planned EE path and the plain one).
 
@@ -171,11 +171,17 @@ def main() -> None:
 
 def write_report(results_dir: Path) -> None:
     """The section, from every task's result file."""
-    rows, commands = [], []
+    rows, commands, parts = [], [], []
     # The per-task files only: <Task>.json, not <Task>_policies.json.
     for path in sorted(p for p in results_dir.glob("*.json") if "_" not in p.stem):
         r = json.loads(path.read_text())
         commands.append(f"python benchmarks/obstacles.py --env {r['env_id']} --n {r['n']}")
+        o, p = r["obstacle_augmented"], r["plain_demogen"]
+        parts.append(
+            f"{r['env_id'].split('/')[1].split('-')[0]}: obstacle-augmented {100 * o['success_rate']:.1f} % open-loop, "
+            f"{o['obstacle_contacts']} contacts; plain DemoGen {100 * p['success_rate']:.1f} %, "
+            f"{p['obstacle_contacts']} contacts"
+        )
         for arm, label in (("obstacle_augmented", "obstacle-augmented"), ("plain_demogen", "plain DemoGen")):
             s = r[arm]
             rows.append(
@@ -193,7 +199,7 @@ def write_report(results_dir: Path) -> None:
         "| task | data | demos | open-loop success | contacts | episodes with contacts | Chamfer (mm) | "
         "re-planned demos |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows)
     )
-    write_section(SECTION, "; ".join(commands), body)
+    write_section(SECTION, "; ".join(commands), body, page="obstacles", summary="; ".join(parts))
 
 
 if __name__ == "__main__":

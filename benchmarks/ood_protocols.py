@@ -22,7 +22,7 @@ from pathlib import Path
 
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks._results import machine, write_section  # noqa: E402
+from benchmarks._results import machine, spread, write_section  # noqa: E402
 from demogen_gym.evaluation import evaluate  # noqa: E402
 from demogen_gym.evaluation_protocols import Disturbances, YawOffsets  # noqa: E402
 
@@ -79,7 +79,14 @@ def main() -> int:
         + "\n".join(lines)
         + f"\n\n(`{out / 'experts.json'}`)"
     )
-    write_section(SECTION, f"python benchmarks/ood_protocols.py --episodes {args.episodes}", body)
+    key = "; ".join(
+        f"{r['env_id'].split('/')[1].split('-')[0]} {100 * r['plain']:.0f} % as planned, "
+        f"{spread(100 * v for v in r['yaw_offsets'].values())} % per yaw offset, "
+        f"{100 * r['disturbed']:.0f} % with 2 disturbances"
+        for r in rows
+    )
+    command = f"python benchmarks/ood_protocols.py --episodes {args.episodes}"
+    write_section(SECTION, command, body, page="ood_protocols", summary=f"the scripted expert: {key}")
     print(json.dumps(result, indent=1))
     return 0
 

@@ -8,7 +8,7 @@ objects can turn (BoxLid) has no row. PickCube gets a second row at +-45 degrees
 repeats every 90 degrees, so that range holds every distinct cube, and it is the range the
 DP3 comparison trains on.
 
-Writes ``benchmarks/results/orientation/validity.json`` and the RESULTS.md section.
+Writes ``benchmarks/results/orientation/validity.json`` and the section of ``benchmarks/results/orientation.md``.
 
 Usage: python benchmarks/orientation.py [--n 50] [--env ID ...] [--work DIR]
 """
@@ -25,7 +25,7 @@ import numpy as np
 import zarr
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _results import write_section  # noqa: E402
+from _results import spread, write_section  # noqa: E402
 from simtable.core import QUICK_SET  # noqa: E402  (the quick table's overrides of the cpu preset)
 
 import demogen_gym  # noqa: E402,F401
@@ -288,13 +288,13 @@ def policy_stage(
 
 
 def write_policy_section(out: dict | None, command: str) -> None:
-    """The JSON of :func:`policy_stage` (``out``; None: none new) and the RESULTS.md section from every task's."""
+    """The JSON of :func:`policy_stage` (``out``; None: none new) and the section of its page from every task's."""
     if out is not None:
         path = _policy_out(out["env_id"])
         path.parent.mkdir(parents=True, exist_ok=True)
         out["command"] = command
         path.write_text(json.dumps(out, indent=1))
-    parts = []
+    parts, entries = [], []
     for path in sorted(POLICY_OUT.parent.glob(f"{POLICY_OUT.stem}*.json")):
         r_out = json.loads(path.read_text())
         offs = [str(float(o)) for o in r_out["offsets"]]
@@ -306,6 +306,10 @@ def write_policy_section(out: dict | None, command: str) -> None:
             rates = [r["success_by_yaw_offset"].get(o) for o in offs]
             cells = " | ".join("n/a" if v is None else f"{100 * v:.0f} %" for v in rates)
             lines.append(f"| {label} | {r['kept_demos']} | {cells} |")
+            done = [100 * v for v in rates if v is not None]
+            if done:
+                task = r_out["env_id"].split("/")[1].split("-")[0]
+                entries.append(f"{task} {label.removeprefix('DemoGen, ')} {spread(done)} %")
         parts.append(
             "\n".join(lines) + f"\n\n{r_out['n']} generated demos per set, {r_out['pairs']} obs-action pairs, "
             f"{r_out['episodes']} evaluation configurations per offset."
@@ -320,6 +324,8 @@ def write_policy_section(out: dict | None, command: str) -> None:
         "Orientation: DP3 with and without yaw augmentation",
         "python benchmarks/orientation.py --policy [--policy-env ID --policy-yaw LO HI] (each task: its command below)",
         body,
+        page="orientation",
+        summary="success over the evaluated yaw offsets: " + "; ".join(entries) + " (one seed)",
     )
 
 
@@ -375,7 +381,7 @@ def unrotated_replay(env_id: str, n: int, offsets: list[float], work: Path) -> d
 
 
 def write_replay_section(rows: list[dict], command: str) -> None:
-    """The JSON (rows of other tasks kept) and the RESULTS.md section of :func:`unrotated_replay`."""
+    """The JSON (rows of other tasks kept) and the section of its page of :func:`unrotated_replay`."""
     old = json.loads(REPLAY_OUT.read_text()) if REPLAY_OUT.exists() else {"rows": []}
     new = {r["env_id"] for r in rows}
     rows = [r for r in old["rows"] if r["env_id"] not in new] + rows
@@ -392,7 +398,14 @@ def write_replay_section(rows: list[dict], command: str) -> None:
         "cannot add a skill the policy lacks; where they fail (HandlePress beyond +-15 deg: the handle leaves the "
         "unturned press), it can.\n\n" + "\n".join(lines)
     )
-    write_section("Orientation: does the task need a turned skill", command, body)
+    key = "; ".join(
+        f"{r['env_id'].split('/')[1].split('-')[0]} "
+        + ", ".join(f"{float(k):+g}: {v}" for k, v in r["successes_by_offset"].items())
+        + f" of {r['demos']}"
+        for r in rows
+    )
+    key = f"unrotated demos that succeed with the object turned by each offset (deg): {key}"
+    write_section("Orientation: does the task need a turned skill", command, body, page="orientation", summary=key)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -400,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=50, help="generated demos per task")
     parser.add_argument("--env", nargs="+", default=None, help="task ids (default: every MetaWorld task)")
     parser.add_argument("--work", default="outputs/orientation", help="folder for the source and generated zarrs")
-    parser.add_argument("--no-write", action="store_true", help="print only (no JSON, no RESULTS.md)")
+    parser.add_argument("--no-write", action="store_true", help="print only (no JSON, no page)")
     parser.add_argument(
         "--object-yaw",
         nargs=2,
@@ -521,7 +534,20 @@ def main(argv: list[str] | None = None) -> int:
         f"No row (no object can turn): {', '.join(e.split('/')[1] for e in fixed) or 'none'}.\n\n" + "\n".join(lines)
     )
     command = "python benchmarks/orientation.py --n 50 [--env ID ...] [--object-yaw LO HI] [--settle-steps K]"
-    write_section("Orientation: validity of yawed demos", command, body)
+    below = [r for r in rows if r["success_rate"] < GOAL]
+    key = f"{len(rows) - len(below)} of {len(rows)} task / yaw-range rows succeed open-loop ≥ {100 * GOAL:.0f} %" + (
+        "; below: "
+        + ", ".join(
+            f"{r['env_id'].split('/')[1].split('-')[0]} "
+            + "/".join(f"{v[0]:g}..{v[1]:g}" for v in r["object_yaw_deg"].values())
+            + "".join(f" {k} = {v}" for k, v in r.get("config", {}).items())
+            + f" {100 * r['success_rate']:.0f} %"
+            for r in below
+        )
+        if below
+        else ""
+    )
+    write_section("Orientation: validity of yawed demos", command, body, page="orientation", summary=key)
     return 0
 
 

@@ -88,7 +88,12 @@ def main() -> int:
         f"{result['ratio_loop_2_over_1']:.2f}x, on {result['cores']} cores shared with other jobs "
         f"(`{out / 'pick_cube_expert.json'}`)."
     )
-    write_section(SECTION, f"python benchmarks/parallel_evaluation.py --episodes {args.episodes}", body)
+    key = (
+        f"2 workers / 1: wall {result['ratio_wall_2_over_1']:.2f}x, episode loop {result['ratio_loop_2_over_1']:.2f}x "
+        f"({args.episodes} expert episodes, {result['cores']} cores; reports identical)"
+    )
+    command = f"python benchmarks/parallel_evaluation.py --episodes {args.episodes}"
+    write_section(SECTION, command, body, page="parallel_evaluation", summary=key)
     print(json.dumps(result, indent=1))
     return 0
 

@@ -97,7 +97,11 @@ def main() -> int:
         f"{rows}\n\n2 workers / 1: **{ratio:.2f}x** wall on {result['cores']} cores (goal <= 0.75x) "
         f"(`{OUT.relative_to(ROOT)}`)."
     )
-    write_section(SECTION, f"python benchmarks/parallel_validation.py --n {args.n}", body)
+    key = (
+        f"2 workers / 1: {ratio:.2f}x wall on {args.n} demos, {result['cores']} cores (goal ≤ 0.75x; reports identical)"
+    )
+    command = f"python benchmarks/parallel_validation.py --n {args.n}"
+    write_section(SECTION, command, body, page="parallel_validation", summary=key)
     print(json.dumps(result, indent=1))
     return 0
 

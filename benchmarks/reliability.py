@@ -1,4 +1,4 @@
-"""Reliability figures for RESULTS.md: kills survived, concurrent writers, bad inputs, damaged loads.
+"""Reliability figures: kills survived, concurrent writers, bad inputs, damaged loads.
 
 * kills: a forked writer dies (``os._exit``: what SIGKILL leaves) right after, or half-way
   through, its k-th zarr file write, for every k (``--every`` thins it); the same run is
@@ -92,7 +92,7 @@ def main() -> int:
     parser.add_argument("--every", type=int, default=1, help="kill at every this-many-th file write")
     parser.add_argument("--trials", type=int, default=20, help="concurrent-writer trials")
     parser.add_argument("--loads", type=int, default=200)
-    parser.add_argument("--no-write", action="store_true", help="print, do not update RESULTS.md")
+    parser.add_argument("--no-write", action="store_true", help="print, do not update its page")
     a = parser.parse_args()
     if a.every <= 0 or a.trials <= 0 or a.loads <= 0:
         parser.error("--every, --trials and --loads must be positive")
@@ -152,7 +152,12 @@ def main() -> int:
     )
     print(body)
     if not a.no_write:
-        write_section("Reliability", command, body)
+        key = (
+            f"kills survived {after[0]}/{after[1]} right after and {mid[0]}/{mid[1]} half-way through a file write; "
+            f"{conc[0]}/{conc[1]} concurrent-writer trials give the uninterrupted dataset; {loads[0]}/{loads[1]} "
+            f"damaged loads end in the loader's own error; bad CLI inputs: {summary}"
+        )
+        write_section("Reliability", command, body, page="reliability", summary=key)
     return 0
 
 

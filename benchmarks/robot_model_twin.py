@@ -28,8 +28,8 @@ fits its gains and latency to the source. Measured here:
 Residuals are EE position distances (mm) between the twin's pose and the source's observed one,
 over every frame: mean, p90, max; and the orientation's mean angle (degrees).
 
-Writes ``benchmarks/results/robot_model_twin/<source>.json`` and the RESULTS section
-"Robot-model twin".
+Writes ``benchmarks/results/robot_model_twin/<source>.json`` and the section "Robot-model twin"
+of its page ``benchmarks/results/robot_model_twin.md``.
 
 Usage: python benchmarks/robot_model_twin.py [--only robosuite|real] [--report-only]
 """
@@ -50,7 +50,7 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks._results import RESULTS, write_section  # noqa: E402
+from benchmarks._results import RESULTS, spread, write_section  # noqa: E402
 from demogen_gym.robot_model_arm import (  # noqa: E402
     ROBOTS,
     RobotModelArm,
@@ -230,7 +230,7 @@ def _row(name: str, r: dict[str, float]) -> str:
 
 
 def section(records: list[dict[str, Any]]) -> str:
-    """The RESULTS section."""
+    """The section of its page."""
     lines = [
         "A real arm's twin built from an installed robot model (robosuite's, `demogen_gym.robot_model_arm`), "
         "no task env: the arm and its default gripper in a bare world, IK + gravity-compensated joint PD "
@@ -347,6 +347,24 @@ def section(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def summary(records: list[dict[str, Any]]) -> str:
+    """The index entry's figures: the robosuite sources' fitted residuals, the real sources' best fits."""
+    parts = []
+    robo = [r for r in records if not r["source"].startswith("real")]
+    if robo:
+        parts.append(
+            f"robosuite sources: the fitted Panda model {spread((r['robot']['mean_mm'] for r in robo), '{:.2f}')} mm "
+            f"mean EE residual (before the fit {spread((r['robot_start']['mean_mm'] for r in robo), '{:.1f}')} mm), "
+            f"the task-env twin {spread((r['env']['mean_mm'] for r in robo), '{:.2f}')} mm"
+        )
+    for r in (r for r in records if r["source"].startswith("real")):
+        fitted = {a: row["residual"]["mean_mm"] for a, row in r["arms"].items() if row["reaches"]}
+        if fitted:
+            best = min(fitted, key=fitted.get)
+            parts.append(f"{r['source']}: best fit {best} {fitted[best]:.2f} mm of {len(fitted)} reaching models")
+    return "; ".join(parts)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line (see the module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -382,7 +400,14 @@ def main(argv: list[str] | None = None) -> int:
                 r["facts"] = _real_facts()
     order = {name: i for i, name in enumerate([*ROBOSUITE, "real flower", "real mug"])}
     records.sort(key=lambda r: order.get(r["source"], len(order)))
-    write_section(SECTION, "python benchmarks/robot_model_twin.py", section(records), args.results)
+    write_section(
+        SECTION,
+        "python benchmarks/robot_model_twin.py",
+        section(records),
+        args.results,
+        page="robot_model_twin",
+        summary=summary(records),
+    )
     print(f"{len(records)} sources -> {args.results}")
     return 0
 

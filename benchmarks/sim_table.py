@@ -32,7 +32,8 @@ Results accumulate: each finished cell writes one small JSON file (atomically) u
 (content hashes), all to be committed; a rerun skips every cell whose file carries the current
 identity (protocol, data content, training config and budget, code versions), so the table fills
 over several runs and machines, and ``--report-only`` writes the section "Simulated results
-(DP3)" of ``benchmarks/RESULTS.md`` from those files alone. Data are regenerated
+(DP3)" of its page ``benchmarks/results/sim_table.md``, and the headline table and goals first in the
+index ``benchmarks/RESULTS.md``, from those files alone. Data are regenerated
 deterministically from seeds under ``data/sim_table/``; checkpoints go to ``runs/sim_table/``
 (neither is in git).
 
@@ -60,7 +61,7 @@ Usage:
     python benchmarks/sim_table.py --quick --budget-study --jobs 2 --background
     python benchmarks/sim_table.py --quick --shard K/N               # machine K of N (commit the cell files)
     python benchmarks/sim_table.py --quick --workers 8 [--ray-address A]  # one Ray task per cell
-    python benchmarks/sim_table.py --quick --report-only             # RESULTS section + plot from the cell files
+    python benchmarks/sim_table.py --quick --report-only             # page, index entry + plot from the cell files
     python benchmarks/sim_table.py --jobs 1 --background             # the paper protocol, on a GPU
 """
 
@@ -75,7 +76,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _results import RESULTS, write_section  # noqa: E402
+from _results import RESULTS, page_path, write_section  # noqa: E402
 from simtable.core import (  # noqa: E402
     ALL_TASKS,
     DATA_DIR,
@@ -109,13 +110,15 @@ from simtable.core import (  # noqa: E402
     short,
     stale_cells,
 )
-from simtable.report import section_text, study_plot  # noqa: E402
+from simtable.report import section_text, study_plot, table_text  # noqa: E402
 
 from demogen_gym.distributed import add_worker_args, uses_ray  # noqa: E402
 from demogen_gym.exceptions import DemoGenError  # noqa: E402
 from demogen_gym.policies.dp3 import CONFIGS  # noqa: E402
 
 SECTION = "Simulated results (DP3)"
+PAGE = "sim_table"
+"""Its page, ``benchmarks/results/sim_table.md``; the index shows the headline table first."""
 PAPER_BUDGET = 2_000_000
 # The paper-config study: the same doubling, around the paper protocol's 2M floor.
 PAPER_STUDY_BUDGETS = (500_000, 1_000_000, 2_000_000, 4_000_000)
@@ -372,9 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--results-dir", default=str(RESULTS_DIR), help="cell files (committed)")
     parser.add_argument("--data-dir", default=str(DATA_DIR), help="datasets (not committed)")
     parser.add_argument("--runs-dir", default=str(RUNS_DIR), help="checkpoints and logs (not committed)")
-    parser.add_argument("--results", default=str(RESULTS), help="RESULTS.md to update")
+    parser.add_argument("--results", default=str(RESULTS), help="the index to update (the page: results/ beside it)")
     parser.add_argument(
-        "--plot", default=None, help="budget-study PNG (default benchmarks/sim_table_budget_<mode>.png)"
+        "--plot", default=None, help="budget-study PNG (default benchmarks/results/sim_table_budget_<mode>.png)"
     )
     parser.add_argument(
         "--keep-checkpoints",
@@ -387,7 +390,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def section_name(plan: Plan) -> str:
-    """The RESULTS section of ``plan``'s table: one per budget protocol, so that each keeps its own.
+    """The section of ``plan``'s table: one per budget protocol, so that each keeps its own.
 
     The mode's own protocol (quick: a 1-epoch floor; paper: its 2,000-epoch floor) writes
     :data:`SECTION`; a table with another epoch floor (``--quick --min-epochs 2``), or of
@@ -404,18 +407,27 @@ def section_name(plan: Plan) -> str:
 
 
 def report(args: argparse.Namespace, options: Options, tokens: Sequence[str]) -> str:
-    """Write the RESULTS section (table, and budget study if it has cells) and the plot; returns a summary line."""
+    """Write the section (table, and budget study if it has cells) on its page, its index entry and the plot.
+
+    The index entry is the headline: the table and the goals' verdicts. Returns a summary line.
+    """
     table, study = plan_from_args(args, study=False), plan_from_args(args, study=True)
     records, study_records = load_cells(table, options.results), load_cells(study, options.results)
     name = section_name(table)
     if name != SECTION:  # the budget study lives in the mode's own section only
         study_records = {}
-    plot_path = Path(args.plot) if args.plot else Path(__file__).with_name(f"sim_table_budget_{table.mode}.png")
-    plot = study_plot(study, study_records, plot_path)
-    body = section_text(
-        table, records, commands(tokens), study, study_records, plot, stale_cells(table, options.results)
+    # Beside the page, which links to it by its name.
+    plot_path = (
+        Path(args.plot)
+        if args.plot
+        else page_path(PAGE, Path(args.results)).with_name(f"sim_table_budget_{table.mode}.png")
     )
-    write_section(name, reproduce_command(tokens), body, Path(args.results))
+    plot = study_plot(study, study_records, plot_path)
+    stale = stale_cells(table, options.results)
+    body = section_text(table, records, commands(tokens), study, study_records, plot, stale)
+    # The index shows the headline's table first; a table beside it (the noisy driver's) only its goals.
+    entry = table_text(table, records, stale=stale, view="headline" if name == SECTION else "goals")
+    write_section(name, reproduce_command(tokens), body, Path(args.results), page=PAGE, summary=entry)
     return (
         f"table {len(records)}/{len(table.cells())} cells, budget study {len(study_records)}/{len(study.cells())} "
         f"cells from {options.results} -> {args.results}" + (f", {plot}" if plot else "")

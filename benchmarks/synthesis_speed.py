@@ -34,7 +34,7 @@ import numpy as np
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
-from benchmarks._results import write_section  # noqa: E402
+from benchmarks._results import spread, write_section  # noqa: E402
 from demogen_gym import keys  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.dataset import load_dataset  # noqa: E402
@@ -196,12 +196,13 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
 
 
 def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
-    """The RESULTS section "Generation end to end" (issue 34)."""
+    """The section "Generation end to end" (issue 34) of its page."""
     load = os.getloadavg()
-    rows = []
+    rows, runs = [], []
     for points in (512, 1024):
         for timing in TIMINGS:
             r = end_to_end(points, n, repeats, tmp, timing)
+            runs.append(r)
             per = lambda t, r=r: f"{1e6 * t / r['pairs']:.1f} / {1e3 * t / n:.2f}"  # noqa: E731
             rows.append(
                 f"| {points} | {timing} | {r['T']:.0f} | {1e3 * r['parse']:.1f} | {per(r['first'])} | {per(r['warm'])} "
@@ -232,7 +233,20 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
-    write_section("Generation end to end", "python benchmarks/synthesis_speed.py --end-to-end", "\n".join(body))
+    # Against issue 34's goals: parse <= 20 ms, first generate() <= 1.5x a warm one, the write <= 3x the synthesis.
+    summary = (
+        f"parse {spread((1e3 * r['parse'] for r in runs), '{:.1f}')} ms per source, first / warm generate() "
+        f"{spread((r['first'] / r['warm'] for r in runs), '{:.1f}')}x, synthesis + write "
+        f"{spread(r['write'] / r['synth'] for r in runs)}x the synthesis, imports "
+        f"{spread((r['imports'] for r in runs), '{:.1f}')} s ({n} targets, 512 and 1024 points)"
+    )
+    write_section(
+        "Generation end to end",
+        "python benchmarks/synthesis_speed.py --end-to-end",
+        "\n".join(body),
+        page="synthesis_speed",
+        summary=summary,
+    )
 
 
 def main() -> None:
@@ -253,6 +267,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for points in (512, 1024):
             r = measure(points, args.n, args.rollouts, args.repeats, Path(tmp))
+            last = r  # the summary's figures are those at 1024 points, where issue #13's goals are set
             rows.append(
                 f"| {points} | {1e6 * r['one']:.1f} | {1e6 * r['batch']:.1f} | {r['one'] / r['batch']:.1f}x | "
                 f"{1e3 * r['batch'] * r['T']:.2f} | {1e6 * r['copy']:.2f} | {r['batch'] / r['copy']:.1f}x | "
@@ -276,7 +291,18 @@ def main() -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
-    write_section("Synthesis speed", "python benchmarks/synthesis_speed.py", "\n".join(body))
+    summary = (
+        f"1024 points: {1e6 * last['batch']:.1f} µs per pair batched (goal ≤ 5), {last['batch'] / last['copy']:.1f}x "
+        f"the copy floor (goal ≤ 3x), the rollout {last['sim'] / last['batch']:.0f}x dearer (goal ≥ 1000x); CLI "
+        f"marginal {1e6 * last['cli']:.1f} µs per pair (goal ≤ 25)"
+    )
+    write_section(
+        "Synthesis speed",
+        "python benchmarks/synthesis_speed.py",
+        "\n".join(body),
+        page="synthesis_speed",
+        summary=summary,
+    )
 
 
 if __name__ == "__main__":

@@ -148,9 +148,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.n <= 0:
         parser.error(f"--n must be positive, got {args.n}")
-    rows = []
+    rows, means = [], {}
     for env_id in args.env:
         errors, fits, turns = measure(env_id, args.n)
+        means[env_id] = {name: 1e3 * e.mean() for name, e in errors.items()}
         for name, e in errors.items():
             fit = f"{1e3 * fits[name]:.1f}" if name in fits else "—"
             turn = (
@@ -188,7 +189,14 @@ def main() -> None:
         ]
     )
     command = "python benchmarks/tracking_models.py --env " + " ".join(args.env) + f" --n {args.n}"
-    write_section(SECTION, command, body)
+    summary = "mean synthetic-EE error, the paper's lag 0 / the tracking response (default) / the simulated arm: " + (
+        "; ".join(
+            f"{env_id.split('/')[1].split('-')[0]} {m['paper (lag 0)']:.1f} / {m['tracking response']:.1f} / "
+            f"{m[SIMULATED]:.1f} mm"
+            for env_id, m in means.items()
+        )
+    )
+    write_section(SECTION, command, body, page="tracking_models", summary=summary)
 
 
 if __name__ == "__main__":

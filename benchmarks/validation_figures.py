@@ -10,7 +10,7 @@ one render, where the crop holds more points than are sampled).
 
 Each task's figures go to a small JSON file under ``benchmarks/results/validation/`` as
 soon as it finishes, so a long run (the robosuite tasks take tens of minutes) survives
-being stopped and the RESULTS.md sections are written from the files (``--report-only``).
+being stopped and the sections of its page are written from the files (``--report-only``).
 
 Usage:
     python benchmarks/validation_figures.py [--env ID ...] [--chamfer-every 2] [--skip-done]
@@ -31,7 +31,7 @@ from typing import Any
 if not __package__:  # run as a file (python benchmarks/X.py): the root makes `benchmarks` importable
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import demogen_gym  # noqa: E402,F401
-from benchmarks._results import commit, write_section  # noqa: E402
+from benchmarks._results import commit, spread, write_section  # noqa: E402
 from demogen_gym.collect import collect  # noqa: E402
 from demogen_gym.envs.robosuite_env import ROBOSUITE_TASKS  # noqa: E402
 from demogen_gym.envs.tasks import TASKS, task_class  # noqa: E402
@@ -102,6 +102,31 @@ def _change(plain: float | None, camera: float | None) -> str:
     return f"{100 * (camera - plain) / plain:+.2f} %"
 
 
+def goals(results: list[dict[str, Any]]) -> tuple[float, int, int]:
+    """Camera-aware's mean Chamfer change, and the tasks meeting the success and the one-step-floor goals."""
+    plain = [r["chamfer_m"]["all"]["synthetic"] for r in results]
+    camera = [r["chamfer_m"]["all"]["camera"] for r in results]
+    mean_change = sum((c - p) / p for p, c in zip(plain, camera, strict=True)) / max(len(results), 1)
+    met_success = sum(r["success_rate"] >= GOAL_SUCCESS for r in results)
+    met_floor = sum((r["chamfer_m"]["all"]["camera_over_one_step"] or 99) <= GOAL_ONE_STEP for r in results)
+    return mean_change, met_success, met_floor
+
+
+def summary(results: list[dict[str, Any]]) -> str:
+    """The index entry's figures: success, Chamfer against the one-step floor, camera-aware's change."""
+    mean_change, met_success, met_floor = goals(results)
+    a = [r["chamfer_m"]["all"] for r in results]
+    n = len(results)
+    return (
+        f"open-loop success {spread((100 * r['success_rate'] for r in results), '{:.1f}')} % over {n} tasks "
+        f"(goal ≥ {100 * GOAL_SUCCESS:.0f} %: met on {met_success}/{n}); Chamfer plain "
+        f"{spread((1e3 * x['synthetic'] for x in a), '{:.1f}')} mm, "
+        f"{spread((x['synthetic_over_one_step'] for x in a), '{:.2f}')}x the one-step floor (camera-aware ≤ "
+        f"{GOAL_ONE_STEP}x: met on {met_floor}/{n}); camera-aware {100 * mean_change:+.1f} % Chamfer on average "
+        f"(goal ≤ -{100 * GOAL_REDUCTION:.0f} %)"
+    )
+
+
 def table(results: list[dict[str, Any]]) -> str:
     """The section body from the task files."""
     rows, stage_rows = [], []
@@ -124,11 +149,7 @@ def table(results: list[dict[str, Any]]) -> str:
                 f"{_mm(v['camera'])} | {_mm(v['one_step_floor'])} | {_x(v['synthetic_over_one_step'])} | "
                 f"{_mm(v['sampling_floor'])} |"
             )
-    plain = [r["chamfer_m"]["all"]["synthetic"] for r in results]
-    camera = [r["chamfer_m"]["all"]["camera"] for r in results]
-    mean_change = sum((c - p) / p for p, c in zip(plain, camera, strict=True)) / max(len(results), 1)
-    met_success = sum(r["success_rate"] >= GOAL_SUCCESS for r in results)
-    met_floor = sum((r["chamfer_m"]["all"]["camera_over_one_step"] or 99) <= GOAL_ONE_STEP for r in results)
+    mean_change, met_success, met_floor = goals(results)
     every = results[0]["chamfer_every"] if results else "?"
     return "\n".join(
         [
@@ -163,14 +184,14 @@ def table(results: list[dict[str, Any]]) -> str:
 
 
 def report(env_ids: list[str]) -> None:
-    """(Re)write the RESULTS.md sections from the task files."""
+    """(Re)write the sections of its page (and their index entries) from the task files."""
     for backend, section in SECTIONS.items():
         ids = [e for e in env_ids if _backend(e) == backend and _result_path(e).exists()]
         if not ids:
             continue
         results = [json.loads(_result_path(e).read_text()) for e in ids]
         command = "python benchmarks/validation_figures.py --env " + " ".join(ids)
-        write_section(section, command, table(results))
+        write_section(section, command, table(results), page="validation_figures", summary=summary(results))
 
 
 def main() -> None:
@@ -179,7 +200,7 @@ def main() -> None:
     parser.add_argument("--chamfer-every", type=int, default=2)
     parser.add_argument("--scale", type=float, default=1.0, help="fraction of the 100/200 demos (for quick runs)")
     parser.add_argument("--skip-done", action="store_true", help="keep tasks whose result file exists")
-    parser.add_argument("--report-only", action="store_true", help="only rewrite RESULTS.md from the result files")
+    parser.add_argument("--report-only", action="store_true", help="only rewrite the page from the result files")
     args = parser.parse_args()
     if args.scale <= 0 or args.chamfer_every < 0:
         parser.error("--scale must be positive and --chamfer-every non-negative")

@@ -463,15 +463,20 @@ def test_the_report_lists_stale_cells_and_shows_only_current_ones(tmp_path, monk
     core.write_json(core.cell_path(results, plan, cells[1]), stale)
     assert list(core.load_cells(plan, results)) == [cells[0]]
     assert core.stale_cells(plan, results) == [(cells[1], "protocol: episodes differ")]
-    out = tmp_path / "RESULTS.md"
+    out = tmp_path / "index" / "RESULTS.md"
     argv = [*QUICK, "--env", "PickCube", "--report-only", "--results-dir", str(results), "--results", str(out)]
     assert sim_table.main([*argv, "--plot", str(tmp_path / "p.png")]) == 0
-    text = out.read_text()
+    # The whole section on its page, beside the index.
+    text = (out.parent / "results" / "sim_table.md").read_text()
     assert f"## {sim_table.SECTION}\n" in text and "1/24 current cells" in text
     assert (
         "Stale cells (files of another identity; not in the table, to be rerun): 1 (protocol: episodes differ)" in text
     )
     assert "| PickCube | 20 [" in text and "] (1/3 seeds) | … |" in text
+    # The index: the headline table and its goals, a link to the section, not the protocol.
+    index = out.read_text()
+    assert "| PickCube | 20 [" in index and "Goals (MetaWorld mean" in index
+    assert "(results/sim_table.md#simulated-results-dp3)" in index and "Stale cells" not in index
 
 
 def test_dry_run_prints_the_plan_and_trains_nothing(tmp_path, monkeypatch, capsys):

@@ -1,4 +1,4 @@
-"""The RESULTS.md section of the simulated DP3 table and the budget-study plot, from the cell files alone.
+"""The section of the simulated DP3 table (its page, the index's headline) and the budget-study plot, from the cells.
 
 Nothing here computes or reads data: every number comes from the result files under
 ``benchmarks/results/sim_table/`` and the data manifests beside them (see
@@ -347,7 +347,11 @@ DIFFERENT = (
 
 
 def table_text(
-    plan: Plan, records: Records, commands: Sequence[str] = (), stale: Sequence[tuple[Cell, str]] = ()
+    plan: Plan,
+    records: Records,
+    commands: Sequence[str] = (),
+    stale: Sequence[tuple[Cell, str]] = (),
+    view: str = "section",
 ) -> str:
     """The table of ``plan`` (one budget): success with intervals, goals with verdicts, paired comparisons, data, times.
 
@@ -356,6 +360,8 @@ def table_text(
         records: current cells (others show ``…``).
         commands: the command lines that make the cells and the section, listed under the table.
         stale: cells whose file is of another identity (listed, not shown).
+        view: ``"section"``, the whole section (its page); ``"headline"``, what the index shows first: the
+            table and the goals' verdicts; ``"goals"``, the verdicts only (a table beside the headline).
     """
     budget = plan.budgets[0]
     cfg = plan.config()
@@ -434,11 +440,21 @@ def table_text(
     limit = f"{plan.max_episode_steps} steps" if plan.max_episode_steps else "the task's own limit"
     protocol = next((r["identity"]["protocol"] for r in mine.values()), None)
     nearest = _nearest(mine)
-    lines = [
+    lead = (
         f"Mode `{plan.mode}`: {done}/{total} current cells ({MISSING}: not yet). Each cell: **mean success (%) over "
         f"{n_seeds} training seeds x {plan.episodes} evaluation episodes, with its 95 % interval** from resampling "
         "seeds and episodes; a column marked **[oracle]** reads the evaluation simulator itself (the exact twin of "
-        "its arm, which no user with a real robot has) and enters no goal. Columns: the one source; DemoGen as "
+        "its arm, which no user with a real robot has) and enters no goal."
+    )
+    if view != "section":
+        table = [head, rule, *rows, ""] if view == "headline" else []
+        lead += (
+            f" The {'columns' if table else 'table'}, the protocol, the paired comparisons per task, the data and "
+            "the times: the whole section."
+        )
+        return "\n".join([lead, "", *table, *goals_text(plan, mats, reps)]).rstrip()
+    lines = [
+        lead + " Columns: the one source; DemoGen as "
         "published (the paper's synthesis and timing, every generated demo trained on); DemoGen with this "
         "project's defaults (settle frames before each skill, the skill lead-in, the fitted tracking lag, demos "
         "kept only if they succeed on replay); DemoGen with a fitted twin (the arm simulated with a model started "
