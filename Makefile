@@ -30,8 +30,8 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow --timeout 3600
 
 lint: setup
-	$(VENV)/bin/ruff check demogen_gym scripts tests benchmarks
-	$(VENV)/bin/ruff format --check demogen_gym scripts tests benchmarks
+	$(VENV)/bin/ruff check demogen_gym scripts tests benchmarks studies
+	$(VENV)/bin/ruff format --check demogen_gym scripts tests benchmarks studies
 
 bench: setup
 	$(PY) benchmarks/run_all.py

@@ -1,4 +1,4 @@
-"""benchmarks/ is a package: each script runs as a file and as a module, with one _results."""
+"""benchmarks/ is a package: each script runs as a file and as a module, with one _results; so do the studies."""
 
 from __future__ import annotations
 
@@ -43,3 +43,30 @@ def test_sim_table_dry_run_as_a_module() -> None:
     proc = _run("-m", "benchmarks.sim_table", "--dry-run", "--quick")
     assert proc.returncode == 0, proc.stderr
     assert "cells:" in proc.stdout
+
+
+def test_run_all_reruns_every_benchmark_script() -> None:
+    # benchmarks/ keeps only the measurements that are rerun; a one-off study belongs in studies/.
+    from benchmarks import run_all
+
+    scripts = {p.stem for p in (ROOT / "benchmarks").glob("*.py")} - {"__init__", "_results", "run_all"}
+    assert {s.script for s in run_all.STEPS} == scripts
+    proc = _run("benchmarks/run_all.py", "--list", "--policies", "--sim-table")
+    assert proc.returncode == 0, proc.stderr
+    assert "benchmarks/sim_table.py --quick --report-only" in proc.stdout
+
+
+STUDIES = sorted(p.relative_to(ROOT) for p in (ROOT / "studies").glob("*/*.py") if p.name != "__init__.py")
+
+
+@pytest.mark.parametrize("script", STUDIES, ids=lambda p: p.stem)
+def test_a_study_runs_from_its_folder(script: Path) -> None:
+    proc = _run(str(script), "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout
+
+
+def test_a_study_runs_as_a_module() -> None:
+    proc = _run("-m", "studies.gap_by_distance.gap_by_distance", "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout
