@@ -4,7 +4,7 @@ The benchmark results (``benchmarks/RESULTS.md``) and the validity notes are wri
 benchmark scripts next to their data, and the docs pages link to them by their place in the
 repository (``../benchmarks/RESULTS.md``), which is right when the pages are read on a code
 host. MkDocs only knows files under ``docs/``, so this hook adds each file of
-:data:`REPO_PAGES` to the site under ``repo/`` (read in place: nothing is copied into the
+:data:`REPO_GLOBS` to the site under ``repo/`` (read in place: nothing is copied into the
 repository) and points such links at it. Any other link that leaves ``docs/`` is left alone,
 so the strict build still reports it.
 """
@@ -18,8 +18,18 @@ from typing import Any
 
 from mkdocs.structure.files import File, Files
 
-REPO_PAGES = ("benchmarks/RESULTS.md", "benchmarks/validity_notes.md")
-"""Repository files (paths from the root) that docs pages may link to."""
+REPO_GLOBS = (
+    "benchmarks/RESULTS.md",
+    "benchmarks/validity_notes.md",
+    "benchmarks/results/*.md",
+    "studies/README.md",
+    "studies/*/README.md",
+)
+"""Repository files (globs from the root) rendered into the site: the benchmarks' index and pages, the studies."""
+
+
+def _repo_pages(root: Path) -> tuple[str, ...]:
+    return tuple(sorted({p.relative_to(root).as_posix() for pattern in REPO_GLOBS for p in root.glob(pattern)}))
 SITE_DIR = "repo"
 """Where in the site they are rendered."""
 
@@ -32,15 +42,15 @@ def _root(config: Any) -> Path:
 
 
 def on_files(files: Files, config: Any) -> Files:
-    """Add every file of :data:`REPO_PAGES` as a page under :data:`SITE_DIR`."""
-    for rel in REPO_PAGES:
+    """Add every file of :data:`REPO_GLOBS` as a page under :data:`SITE_DIR`."""
+    for rel in _repo_pages(_root(config)):
         path = _root(config) / rel
         files.append(File.generated(config, f"{SITE_DIR}/{rel}", abs_src_path=str(path)))
     return files
 
 
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Files) -> str:
-    """Point links from a docs page to a file of :data:`REPO_PAGES` at its page in the site."""
+    """Point links from a docs page to a file of :data:`REPO_GLOBS` at its page in the site."""
     docs = Path(config["docs_dir"]).resolve().relative_to(_root(config).resolve()).as_posix()
     if page.file.src_uri.startswith(f"{SITE_DIR}/"):
         return markdown  # a repository page itself: its links are relative to its own folder
@@ -48,7 +58,7 @@ def on_page_markdown(markdown: str, page: Any, config: Any, files: Files) -> str
 
     def repoint(m: re.Match[str]) -> str:
         target = posixpath.normpath(posixpath.join(docs, here, m["path"]))
-        if target not in REPO_PAGES:
+        if target not in _repo_pages(_root(config)):
             return m[0]
         new = posixpath.relpath(f"{SITE_DIR}/{target}", here or ".")
         return f"]({new}{m['anchor'] or ''})"
