@@ -30,6 +30,8 @@ REPO_GLOBS = (
 
 def _repo_pages(root: Path) -> tuple[str, ...]:
     return tuple(sorted({p.relative_to(root).as_posix() for pattern in REPO_GLOBS for p in root.glob(pattern)}))
+
+
 SITE_DIR = "repo"
 """Where in the site they are rendered."""
 

@@ -245,7 +245,7 @@ def synthesis_labels(
         ValueError: a regenerated demo is not the stored one (another source, config or code).
     """
     from demogen_gym.cli.generate import GenerateArgs, setup_generation
-    from demogen_gym.generation.pipeline import generate_one, target_seed
+    from demogen_gym.generation.pipeline import SingleArmGenerator, generate_one, target_seed
 
     ds = load_dataset(generated)
     run_args = ds.attrs.get(keys.ATTR_GENERATION)
@@ -254,7 +254,7 @@ def synthesis_labels(
     # The identity may hold more than the arguments (an arm model's file digest): take the arguments.
     fields = {f.name for f in dataclasses.fields(GenerateArgs)}
     setup = setup_generation(GenerateArgs(**{k: v for k, v in run_args.items() if k in fields}))
-    if setup.bimanual is not None or setup.config.visibility != "none":
+    if not isinstance(setup.generator, SingleArmGenerator) or setup.config.visibility != "none":
         raise ValueError(f"{generated}: part labels need the plain one-arm synthesis (every point kept)")
     parsed = {p.source.index: p for p in setup.parsed}
     target_key = keys.META_TARGET_OBJECT_POSES.split("/", 1)[1]
