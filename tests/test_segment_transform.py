@@ -38,3 +38,24 @@ def test_identity_transforms_give_the_source_bit_for_bit():
     points, frames, group, _ = case(6, seed=1)
     identity = np.tile(np.eye(4), (30, 3, 1, 1))
     np.testing.assert_array_equal(transform_segments(points, frames, group, identity), points[frames])
+
+
+def test_the_kernel_is_cached_outside_the_package(tmp_path):
+    """A fresh process compiles into (then loads from) the user's cache, not the installed package."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from demogen_gym.generation.segment_transform import numba_cache_dir, transform_segments\n"
+        "transform_segments(np.zeros((1, 4, 3), np.float32), np.zeros(2, np.int64), np.zeros((1, 4), np.int8),"
+        " np.tile(np.eye(4), (2, 1, 1, 1)))\n"
+        "print(numba_cache_dir())\n"
+    )
+    env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path)}
+    env.pop("NUMBA_CACHE_DIR", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.strip() == str(tmp_path / "demogen_gym" / "numba")
+    cached = list((tmp_path / "demogen_gym" / "numba").rglob("*.nbi"))
+    assert cached, "no numba index file in the user cache"

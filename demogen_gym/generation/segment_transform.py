@@ -12,10 +12,13 @@ fallback, and the two agree to float32 rounding (tested, ≤ 1e-6 m).
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["transform_segments", "transform_segments_numpy"]
+__all__ = ["numba_cache_dir", "transform_segments", "transform_segments_numpy"]
 
 
 def transform_segments_numpy(
@@ -54,8 +57,20 @@ _KERNEL: list = []
 third of the package's start-up, and a process that never synthesises a cloud need not pay it."""
 
 
+def numba_cache_dir() -> Path:
+    """Where the compiled kernel is cached: ``$NUMBA_CACHE_DIR``, else the user's cache folder.
+
+    numba's default is a ``__pycache__`` beside this file, inside the installed package, which a
+    read-only install cannot keep (every process would compile again).
+    """
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(os.environ.get("NUMBA_CACHE_DIR") or Path(base) / "demogen_gym" / "numba")
+
+
 def _kernel():  # noqa: ANN202 - a numba dispatcher, or None
     if not _KERNEL:
+        # numba reads its cache folder once, at import; a folder the user set wins.
+        os.environ.setdefault("NUMBA_CACHE_DIR", str(numba_cache_dir()))
         try:
             import numba
         except ImportError:  # pragma: no cover - numba is a core dependency; keep working without it
