@@ -114,7 +114,21 @@ CASES = [
         "generate",
         "--source {src} --out {tmp}/a.zarr --config cfg:s.toml:settle_steps = -1",
         1,
-        "settle_steps must be a non-negative integer, got -1",
+        "settle_steps must be an integer in [0, 1000], got -1",
+    ),
+    (
+        "gen-settle-huge",  # was a 119 GiB allocation's MemoryError traceback
+        "generate",
+        "--source {src} --out {tmp}/a.zarr --config cfg:s.toml:settle_steps = 1000000000",
+        1,
+        "settle_steps must be an integer in [0, 1000], got 1000000000",
+    ),
+    (
+        "gen-threshold-count",  # was numpy's broadcast ValueError traceback
+        "generate",
+        "--source {src} --out {tmp}/a.zarr --config cfg:t.toml:parse_threshold = [0.05, 0.06]",
+        1,
+        "parse_threshold: 2 values [0.05, 0.06] for 1 object(s) ['cube']: give one distance (m) or one per object",
     ),
     (
         "gen-lead",

@@ -33,6 +33,15 @@ def _non_negative_int(v: Any) -> bool:
     return _is_int(v) and v >= 0
 
 
+MAX_SETTLE_STEPS = 1000
+"""The most frames a demo may hold before a skill: more than any task's episode (250 steps at most),
+so a larger value can only make demos no env replays (and, at 10^9, arrays no memory holds)."""
+
+
+def _settle_steps(v: Any) -> bool:
+    return _non_negative_int(v) and v <= MAX_SETTLE_STEPS
+
+
 def _point(v: Any) -> bool:
     return isinstance(v, list | tuple) and len(v) == 3 and all(_is_number(x) for x in v)
 
@@ -159,7 +168,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
         "(a table of positive factors), latency and fit_latency (control periods, 0-20), max_residual (m); "
         f"or one with robot (a robot model's twin) and {list(_ROBOT_TWIN_KEYS[1:])}",
     ),
-    "settle_steps": (_non_negative_int, "a non-negative integer"),
+    "settle_steps": (_settle_steps, f"an integer in [0, {MAX_SETTLE_STEPS}]"),
     "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
     "object_yaw": (
         _object_yaw,

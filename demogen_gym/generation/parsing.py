@@ -96,6 +96,11 @@ def parse_segments(
             if s2 < e1:
                 raise GenerationError(f"manual skill ranges overlap: {n1!r} ends at {e1} after {n2!r} starts at {s2}")
     else:
+        if np.ndim(threshold) == 1 and len(threshold) != k_len:
+            raise GenerationError(
+                f"parse_threshold: {len(threshold)} values {list(threshold)} for {k_len} object(s) "
+                f"{list(source.object_names)}: give one distance (m) or one per object"
+            )
         thr = np.broadcast_to(np.asarray(threshold, float), (k_len,))
         if np.any(thr <= 0):
             raise GenerationError(f"parse thresholds must be positive, got {thr.tolist()}")
