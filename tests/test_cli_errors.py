@@ -25,6 +25,7 @@ from demogen_gym.cli.args import INTERRUPTED
 from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.data.safe_io import OutputLock
 from demogen_gym.experts.collect import collect
+from demogen_gym.generation.pipeline import SingleArmGenerator
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]
@@ -292,20 +293,20 @@ def test_disk_full_mid_run_is_one_line_after_the_bar_and_the_rerun_resumes(paths
 
 def test_ctrl_c_says_rerun_and_exits_130_and_the_rerun_resumes(paths, capsys, monkeypatch):
     out = paths["tmp"] / "int.zarr"
-    real = generate_cli.generate_batch
+    real = SingleArmGenerator.demos  # what generate.py draws the demos of a one-arm source from
 
-    def interrupted(*a, **k):  # Ctrl-C while the second demo is being generated
-        for n, demo in enumerate(real(*a, **k)):
+    def interrupted(self, *a, **k):  # Ctrl-C while the second demo is being generated
+        for n, demo in enumerate(real(self, *a, **k)):
             if n == 1:
                 raise KeyboardInterrupt
             yield demo
 
-    monkeypatch.setattr(generate_cli, "generate_batch", interrupted)
+    monkeypatch.setattr(SingleArmGenerator, "demos", interrupted)
     argv = ["--source", str(paths["src"]), "--n", "3", "--out", str(out)]
     assert generate_cli.main(argv) == 130
     assert capsys.readouterr().err.splitlines()[-1] == INTERRUPTED
     assert load_dataset(out).num_episodes == 1
-    monkeypatch.setattr(generate_cli, "generate_batch", real)
+    monkeypatch.setattr(SingleArmGenerator, "demos", real)
     assert generate_cli.main(argv) == 0
     assert "3 episodes (2 written now)" in capsys.readouterr().out
 

@@ -23,6 +23,7 @@ from demogen_gym.cli.args import COMMANDS, command_main
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.data.safe_io import SIGINT_AT, OutputLock, lock_path
 from demogen_gym.experts.collect import collect
+from demogen_gym.generation.pipeline import SingleArmGenerator
 from tests.reliability_tools import same_dataset
 
 ROOT = Path(__file__).parents[1]
@@ -335,18 +336,18 @@ def test_a_dataset_written_before_input_digests_resumes_to_the_same_data(io, tmp
     out, ref = tmp_path / "old.zarr", tmp_path / "ref.zarr"
     argv = ["--source", str(io["src"]), "--n", "3", "--commit-every", "1"]
     assert command_main("generate", [*argv, "--out", str(ref)]) == 0
-    real = generate_cli.generate_batch
+    real = SingleArmGenerator.demos  # what generate.py draws the demos of a one-arm source from
 
-    def interrupted(*a, **k):  # stopped after the first demo
-        for n, demo in enumerate(real(*a, **k)):
+    def interrupted(self, *a, **k):  # stopped after the first demo
+        for n, demo in enumerate(real(self, *a, **k)):
             if n == 1:
                 raise KeyboardInterrupt
             yield demo
 
-    monkeypatch.setattr(generate_cli, "generate_batch", interrupted)
+    monkeypatch.setattr(SingleArmGenerator, "demos", interrupted)
     assert command_main("generate", [*argv, "--out", str(out)]) == 130
     assert capsys.readouterr().err.splitlines()[-1] == COMMANDS["generate"].interrupted
-    monkeypatch.setattr(generate_cli, "generate_batch", real)
+    monkeypatch.setattr(SingleArmGenerator, "demos", real)
     attrs_file = out / ".zattrs"
     attrs = json.loads(attrs_file.read_text())
     del attrs[generate_cli.ATTR_INPUT_DIGESTS]  # what a dataset written before this change holds
