@@ -5,15 +5,14 @@
   spaces equal the dataset's; the object poses are in the step infos; author, code permalink
   and requirements are set; ids that would leave ``MINARI_DATASETS_PATH`` are refused.
 * Minari's own ``DataCollector`` around a DemoGen env: ``create_dataset``, ``load_dataset``
-  and ``recover_environment`` round trip. ``EpisodeBuffer.add_step_data`` imports
-  ``jax.tree_util`` (Minari's ``create`` extra); where jax is not installed the test puts in
-  its place a ``tree_map`` with jax's semantics for the dicts and arrays a step holds.
+  and ``recover_environment`` round trip, through jax 0.10.2's own ``jax.tree_util`` (which
+  ``EpisodeBuffer.add_step_data`` imports; jax[cpu] is Minari's ``create`` extra and is in
+  this package's ``export`` extra). Our export builds its ``EpisodeBuffer`` objects whole and
+  never imports jax (tested).
 """
 
-import importlib.util
 import subprocess
 import sys
-import types
 import warnings
 
 import gymnasium as gym
@@ -183,6 +182,18 @@ def test_ids_that_leave_the_datasets_root_are_refused(source, minari_root, tmp_p
     assert not (tmp_path / "escape").exists() and not list(minari_root.rglob("x-v0"))
 
 
+def test_export_does_not_import_jax(source, minari_root):
+    # jax is only for Minari's DataCollector: the export writes whole EpisodeBuffers (a fresh
+    # process, since this one may already hold jax from the DataCollector test).
+    code = (
+        "import sys; from demogen_gym.interop.export import main; "
+        f"assert main(['--dataset', {str(source.path)!r}, '--format', 'minari', '--out', 'demogen/nojax-v0']) == 0; "
+        "assert 'jax' not in sys.modules, 'the Minari export imported jax'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert minari.load_dataset("demogen/nojax-v0").total_episodes == source.num_episodes
+
+
 class _Infos(minari.StepDataCallback):
     """Records the object poses and success of each step (the env's reset info has no ``ee_target``)."""
 
@@ -192,31 +203,7 @@ class _Infos(minari.StepDataCallback):
         return data
 
 
-def _tree_map(f, tree, *rest):
-    """jax.tree_util.tree_map for dicts, tuples and leaves (``rest`` has ``tree`` as a prefix)."""
-    if isinstance(tree, dict):
-        for r in rest:
-            if set(r) != set(tree):
-                raise ValueError(f"pytree structure error: keys {sorted(tree)} and {sorted(r)}")
-        return {k: _tree_map(f, tree[k], *(r[k] for r in rest)) for k in tree}
-    if isinstance(tree, tuple | list):
-        return type(tree)(_tree_map(f, t, *(r[i] for r in rest)) for i, t in enumerate(tree))
-    return f(tree, *rest)
-
-
-@pytest.fixture
-def tree_util(monkeypatch):
-    """Minari's DataCollector needs ``jax.tree_util``: jax's own where installed, else :func:`_tree_map`."""
-    if importlib.util.find_spec("jax") is not None:
-        return "jax"
-    jax = types.ModuleType("jax")
-    jax.tree_util = types.SimpleNamespace(tree_map=_tree_map)
-    monkeypatch.setitem(sys.modules, "jax", jax)
-    monkeypatch.setitem(sys.modules, "jax.tree_util", jax.tree_util)
-    return "stand-in"
-
-
-def test_data_collector_round_trip(minari_root, tree_util):
+def test_data_collector_round_trip(minari_root):
     env = minari.DataCollector(gym.make(ENV_ID, **KWARGS), record_infos=True, step_data_callback=_Infos)
     try:
         obs, _ = env.reset(seed=4)
@@ -233,6 +220,7 @@ def test_data_collector_round_trip(minari_root, tree_util):
         )
     finally:
         env.close()
+    assert "jax.tree_util" in sys.modules  # add_step_data went through jax's own tree_map
     loaded = minari.load_dataset("demogen/pick_cube/collector-v0")
     assert loaded.total_episodes == 1 and loaded.total_steps == STEPS
     assert _metadata(loaded, 0)["seed"] == 4
