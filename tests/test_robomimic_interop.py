@@ -1,30 +1,44 @@
-"""robomimic export: the layout robomimic 0.3.0's readers take, reproduced from its source.
+"""robomimic export, read and trained on by robomimic 0.3.0 itself.
 
-robomimic 0.3.0 installs beside torch 2.13.0+cpu (its torchvision import needs a stub: the
-PyPI torchvision 0.28 wheel does not load beside the CPU torch); by hand, in a throwaway
-venv, ``get_env_metadata_from_dataset``, ``get_shape_metadata_from_dataset``,
-``SequenceDataset(load_next_obs=True, filter_by_attribute="train" / "valid")`` and
-``robomimic/scripts/train.py`` with BC's default config (rollouts off, ``validate=True``
-on ``mask/train`` / ``mask/valid``, one epoch) ran on an export and finished successfully.
-CI does not install robomimic; the reads below are robomimic's (file and line named).
+robomimic 0.3.0 with torchvision 0.28.0 and tensorboardX 2.6.5, installed ``--no-deps`` by
+scripts/setup.sh into ``VENV/robomimic-site`` (requirements/robomimic.txt), runs beside this
+venv's torch 2.13.0+cpu and numpy in subprocesses (tests/robomimic_child.py, which says why
+torchvision needs two op schemas declared and why it is kept off other processes' paths):
+
+* ``robomimic.utils.file_utils.get_env_metadata_from_dataset`` and
+  ``get_shape_metadata_from_dataset``;
+* ``robomimic.utils.dataset.SequenceDataset`` with its defaults (``load_next_obs=True``) on
+  ``mask/train`` and ``mask/valid``: every item is the source's step (``next_obs`` the next
+  step's observation, the last step's its own);
+* ``robomimic/scripts/train.py`` with ``config_factory("bc")`` (tiny: one epoch of 5 steps,
+  CPU, validation on, rollouts off), and its checkpoint through ``policy_from_checkpoint``.
+
+Without ``VENV/robomimic-site`` (a venv not made by scripts/setup.sh) the robomimic tests skip.
 """
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 
 from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.interop.export import export_robomimic, robomimic_split
 
-OBS_KEYS = ("agent_pos", "point_cloud")
-DATASET_KEYS = ("actions", "rewards", "dones")  # SequenceDataset's dataset_keys in robomimic's BC config
+SITE = Path(sys.prefix) / "robomimic-site"
+CHILD = Path(__file__).with_name("robomimic_child.py")
+LENGTHS = (6, 4, 5, 3, 7, 5, 4, 6, 5, 4, 3)
+needs_robomimic = pytest.mark.skipif(
+    not (SITE / "robomimic").is_dir(), reason=f"robomimic 0.3.0 is not installed in {SITE} (scripts/setup.sh)"
+)
 
 
 @pytest.fixture(scope="module")
-def hdf5(tmp_path_factory):
-    root = tmp_path_factory.mktemp("robomimic")
+def source(tmp_path_factory):
+    root = tmp_path_factory.mktemp("robomimic_src")
     rng = np.random.default_rng(3)
     info = DatasetInfo(
         env_id="DemoGen/PickCube-v0",
@@ -34,54 +48,82 @@ def hdf5(tmp_path_factory):
         camera_extrinsics=np.eye(4),
         camera_resolution=(8, 8),
     )
-    writer = DemoWriter.create(root / "src.zarr", info)
-    for t in (6, 4, 5, 3, 7, 5, 4, 6, 5, 4, 3):
-        writer.append(
-            Episode(
-                point_cloud=rng.normal(size=(t, 10, 3)).astype(np.float32),
-                agent_pos=rng.normal(size=(t, 8)).astype(np.float32),
-                action=rng.normal(size=(t, 8)).astype(np.float32),
-                initial_object_poses=np.array([[0.0, 0.6, 0.02, 1, 0, 0, 0]]),
-                first_frame_labels=np.zeros(10, np.int32),
+    with DemoWriter.create(root / "src.zarr", info) as writer:
+        for t in LENGTHS:
+            writer.append(
+                Episode(
+                    point_cloud=rng.normal(size=(t, 10, 3)).astype(np.float32),
+                    agent_pos=rng.normal(size=(t, 8)).astype(np.float32),
+                    action=rng.normal(size=(t, 8)).astype(np.float32),
+                    initial_object_poses=np.array([[0.0, 0.6, 0.02, 1, 0, 0, 0]]),
+                    first_frame_labels=np.zeros(10, np.int32),
+                    point_labels=rng.integers(0, 2, size=(t, 10)).astype(np.int32),
+                )
             )
-        )
-    return export_robomimic(load_dataset(root / "src.zarr"), root / "demo.hdf5")
+    return load_dataset(root / "src.zarr")
 
 
-def sequence_dataset_reads(path, filter_by_attribute):
-    """robomimic 0.3.0 ``SequenceDataset`` (utils/dataset.py) with load_next_obs=True: its hdf5 reads."""
-    with h5py.File(path, "r") as f:
-        demos = [e.decode("utf-8") for e in np.array(f[f"mask/{filter_by_attribute}"][:])]  # line 170
-        inds = np.argsort([int(e[5:]) for e in demos])
-        demos = [demos[i] for i in inds]
-        total = 0
-        for ep in demos:
-            n = f[f"data/{ep}"].attrs["num_samples"]  # line 188
-            obs = {k: f[f"data/{ep}/obs/{k}"][()] for k in OBS_KEYS}  # line 287
-            next_obs = {k: f[f"data/{ep}/next_obs/{k}"][()] for k in OBS_KEYS}  # line 289
-            data = {k: f[f"data/{ep}/{k}"][()].astype("float32") for k in DATASET_KEYS if k in f[f"data/{ep}"]}
-            assert set(data) == set(DATASET_KEYS)
-            for arr in (*obs.values(), *next_obs.values(), *data.values()):
-                assert len(arr) == n
-            total += int(n)
-    return demos, total
+def _child(*args):
+    """tests/robomimic_child.py with robomimic-site first on its path; its output, checked for success."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(SITE), os.environ.get("PYTHONPATH")]))}
+    run = subprocess.run([sys.executable, str(CHILD), *map(str, args)], env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    return run.stdout
 
 
-def test_env_and_shape_metadata(hdf5):
-    with h5py.File(hdf5, "r") as f:
-        env_meta = json.loads(f["data"].attrs["env_args"])  # get_env_metadata_from_dataset
-        demo = f[f"data/{next(iter(f['data'].keys()))}"]  # get_shape_metadata_from_dataset
-        assert demo["actions"].shape[1] == 8
-        assert {k: demo[f"obs/{k}"].shape[1:] for k in OBS_KEYS} == {"agent_pos": (8,), "point_cloud": (10, 3)}
-    assert env_meta == {"env_name": "DemoGen/PickCube-v0", "type": 2, "env_kwargs": {"rgb": True}}
+@pytest.fixture(scope="module")
+def read(source, tmp_path_factory):
+    """What robomimic reads from the export: the child's ``read`` (metadata, items per mask, BC config)."""
+    out = tmp_path_factory.mktemp("robomimic")
+    hdf5 = export_robomimic(source, out / "demo.hdf5")
+    _child("read", hdf5, out)
+    masks = {m: dict(np.load(out / f"{m}.npz")) for m in ("train", "valid")}
+    return json.loads((out / "read.json").read_text()), masks, out
 
 
-def test_sequence_dataset_train_and_valid(hdf5):
-    train, n_train = sequence_dataset_reads(hdf5, "train")
-    valid, n_valid = sequence_dataset_reads(hdf5, "valid")
-    assert not set(train) & set(valid) and len(train) + len(valid) == 11 and valid == ["demo_10"]
-    with h5py.File(hdf5, "r") as f:
-        assert n_train + n_valid == f["data"].attrs["total"]
+@needs_robomimic
+def test_file_utils_metadata(read):
+    report, _, _ = read
+    assert report["robomimic"] == "0.3.0"
+    assert report["env_meta"] == {"env_name": "DemoGen/PickCube-v0", "type": 2, "env_kwargs": {"rgb": True}}
+    assert report["ac_dim"] == 8
+    assert report["all_shapes"] == {"agent_pos": [8], "point_cloud": [10, 3], "point_labels": [10]}
+
+
+@needs_robomimic
+def test_sequence_dataset_gives_every_step(source, read):
+    report, masks, _ = read
+    train, valid = robomimic_split(source.num_episodes)
+    assert report["demos"] == {"train": [f"demo_{i}" for i in train], "valid": [f"demo_{i}" for i in valid]}
+    assert report["demos"]["valid"] == ["demo_10"]
+    for mask, episodes in (("train", train), ("valid", valid)):
+        eps = [source.episode(i) for i in episodes]
+        got = masks[mask]
+        np.testing.assert_array_equal(got["actions"], np.concatenate([e.action for e in eps]))
+        last = np.concatenate([np.arange(e.length) == e.length - 1 for e in eps])
+        np.testing.assert_array_equal(got["rewards"], last.astype(np.float32))
+        np.testing.assert_array_equal(got["dones"], last.astype(np.float32))
+        for key, values in (
+            ("agent_pos", [e.agent_pos for e in eps]),
+            ("point_cloud", [e.point_cloud for e in eps]),
+            ("point_labels", [e.point_labels for e in eps]),
+        ):
+            np.testing.assert_array_equal(got[f"obs/{key}"], np.concatenate(values), err_msg=key)
+            following = np.concatenate([np.concatenate([v[1:], v[-1:]]) for v in values])
+            np.testing.assert_array_equal(got[f"next_obs/{key}"], following, err_msg=key)
+
+
+@needs_robomimic
+def test_bc_trains_one_epoch_and_its_checkpoint_acts(read):
+    _, _, out = read
+    stdout = _child("train", out / "bc.json", out)
+    # train.py's main catches any error and prints it; success is this line.
+    assert "finished run successfully!" in stdout, stdout[-3000:]
+    assert "Validation Epoch 1" in stdout
+    policy = json.loads((out / "policy.json").read_text())
+    assert policy["checkpoints"] == ["model_epoch_1.pth"]
+    assert policy["action_shape"] == [8]
+    assert policy["env_meta"]["env_name"] == "DemoGen/PickCube-v0"
 
 
 def test_split():
