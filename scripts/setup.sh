@@ -18,7 +18,7 @@ fi
 
 stamp="$VENV/.demogen-installed"
 if [ -f "$stamp" ] && [ "$stamp" -nt pyproject.toml ] && [ "$stamp" -nt requirements/constraints.txt ] \
-  && [ "$stamp" -nt requirements/robomimic.txt ]; then
+  && [ "$stamp" -nt requirements/interop-tools.txt ]; then
   exit 0
 fi
 [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
@@ -26,10 +26,11 @@ fi
 # torch first and pinned: an unpinned torch pulls a multi-GB CUDA build.
 "$VENV/bin/python" -m pip install -q torch==2.13.0
 "$VENV/bin/python" -m pip install -q -c requirements/constraints.txt -e ".[all]"
-# robomimic 0.3.0 for tests/test_robomimic_interop.py, without its declared deps and outside
-# site-packages: its torchvision (the PyPI CUDA build) cannot import beside the CPU torch
-# without help, so it is kept off every other process's path (requirements/robomimic.txt).
-"$VENV/bin/python" -m pip install -q --no-deps --upgrade --target "$VENV/robomimic-site" -r requirements/robomimic.txt
+# robomimic 0.3.0 and lerobot 0.4.4 for the interop tests, without their declared deps (old
+# torch pins) and outside site-packages: their torchvision (the PyPI CUDA build) cannot import
+# beside the CPU torch without help, so it is kept off every other process's path
+# (requirements/interop-tools.txt, tests/interop_tools.py).
+"$VENV/bin/python" -m pip install -q --no-deps --upgrade --target "$VENV/interop-site" -r requirements/interop-tools.txt
 "$VENV/bin/python" -c "import demogen_gym, open3d, metaworld, fpsample, zarr, ompl" 2>/dev/null
 touch "$stamp"
 echo "[setup] ready: $VENV"

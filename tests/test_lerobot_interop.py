@@ -1,14 +1,19 @@
 """LeRobot v3 export and import: what LeRobot's loader, editing tools and normalisers read.
 
-LeRobot pins an older torch than this project, so CI cannot run it. The checks below are
-LeRobot's own, reproduced from its source (huggingface/lerobot v0.4.4 to v0.6.1, file and
-function named at each). By hand, in a throwaway venv (lerobot 0.4.4 forced beside torch
-2.13.0+cpu with ``--no-deps``, datasets 4.8.5), ``LeRobotDataset(root=...)`` loaded an
-export with the task text per frame, ``delete_episodes`` kept the task on an export with
-``observation.environment_state`` (a 2-D ``(N, C)`` feature, LeRobot's own writer's
-included, stops its ``delete_episodes`` in pandas), all five ``NormalizationMode``s gave
-finite values, and ``compute_episode_stats`` / ``aggregate_stats`` matched the export's
-stats to 2.4e-8.
+Run by lerobot 0.4.4 itself (:func:`test_lerobot_dataset_reads_every_frame`):
+``LeRobotDataset(root=...)`` reads every frame of both point-cloud layouts as the source's,
+and ``dataset_tools.delete_episodes`` edits the flat one (``observation.environment_state``)
+and stops on the 2-D one. lerobot 0.4.4 pins torch<2.11, so it cannot be installed into this
+venv (torch 2.13.0+cpu); scripts/setup.sh installs it ``--no-deps`` with datasets 5.2.0,
+pandas, accelerate, av and torchvision 0.28.0 into ``VENV/interop-site``
+(requirements/interop-tools.txt) and it runs in a subprocess (tests/interop_tools.py); without
+that folder the test skips.
+
+The other checks are LeRobot's own, reproduced from its source (huggingface/lerobot v0.4.4 to
+v0.6.1, file and function named at each): the stats, the normalisation modes, the policy
+feature types, the task table. By hand, in a throwaway venv (lerobot 0.4.4 forced beside torch
+2.13.0+cpu with ``--no-deps``, datasets 4.8.5), all five ``NormalizationMode``s gave finite
+values and ``compute_episode_stats`` / ``aggregate_stats`` matched the export's stats to 2.4e-8.
 """
 
 import json
@@ -39,6 +44,7 @@ from demogen_gym.interop.export import (
     task_from_env_id,
 )
 from demogen_gym.interop.lerobot_import import import_lerobot, main, read_lerobot_frames
+from tests.interop_tools import needs_tools, run_tool
 
 LENGTHS = (5, 7, 4)
 N_POINTS = 16
@@ -295,3 +301,44 @@ def test_import_refuses_what_the_generator_cannot_use(exported, tmp_path, capsys
         import_lerobot(root, tmp_path / "x.zarr")
     assert main(["--lerobot", str(tmp_path / "none"), "--out", str(tmp_path / "y.zarr")]) == 1
     assert "not a LeRobot dataset" in capsys.readouterr().err
+
+
+@needs_tools
+@pytest.mark.parametrize(
+    ("feature", "task"), [(LEROBOT_POINT_CLOUD, "Pick cube."), (LEROBOT_ENV_STATE, "Pick up the cube.")]
+)
+def test_lerobot_dataset_reads_every_frame(exported, dataset, tmp_path, feature, task):
+    """lerobot 0.4.4's own ``LeRobotDataset`` and ``delete_episodes`` (tests/interop_tools.py)."""
+    run_tool("lerobot", exported[feature], tmp_path)
+    report = json.loads((tmp_path / "lerobot.json").read_text())
+    got = dict(np.load(tmp_path / "lerobot.npz"))
+    n = sum(LENGTHS)
+    assert report["lerobot"] == "0.4.4"
+    assert (report["num_episodes"], report["num_frames"], report["fps"]) == (len(LENGTHS), n, 80)
+    assert report["tasks"] == [task] and report["strings"]["task"] == [task] * n
+    data, meta = dataset.data, dataset.meta
+    np.testing.assert_array_equal(got[LEROBOT_STATE], data[keys.DATA_AGENT_POS])
+    np.testing.assert_array_equal(got["action"], data[keys.DATA_ACTION])
+    np.testing.assert_array_equal(got[feature].reshape(n, N_POINTS, 6), data[keys.DATA_POINT_CLOUD])
+    np.testing.assert_array_equal(got["demogen.point_labels"], data["data/point_labels"])
+    episode = np.repeat(np.arange(len(LENGTHS)), LENGTHS)
+    np.testing.assert_array_equal(got[LEROBOT_FIRST_FRAME_LABELS], meta[keys.META_FIRST_FRAME_LABELS][episode])
+    poses = got[LEROBOT_INITIAL_OBJECT_POSES].reshape(n, 2, 7)
+    np.testing.assert_allclose(poses, meta[keys.META_INITIAL_OBJECT_POSES][episode], rtol=1e-6)  # float32
+    np.testing.assert_array_equal(got["episode_index"], episode)
+    np.testing.assert_array_equal(got["frame_index"], np.concatenate([np.arange(t) for t in LENGTHS]))
+    np.testing.assert_array_equal(got["index"], np.arange(n))
+    np.testing.assert_allclose(got["timestamp"], got["frame_index"] / 80, atol=1e-6)
+    last = np.isin(np.arange(n), np.cumsum(LENGTHS) - 1)
+    for key in (LEROBOT_REWARD, LEROBOT_DONE, LEROBOT_SUCCESS):
+        np.testing.assert_array_equal(got[key].astype(bool), last, err_msg=key)
+    deleted = json.loads((tmp_path / "deleted.json").read_text())
+    if feature == LEROBOT_POINT_CLOUD:
+        # A 2-D feature stops delete_episodes in pyarrow (so does one LeRobot's own writer made):
+        # the reason for --point-cloud-feature observation.environment_state.
+        assert deleted == {"error": "ArrowInvalid"}
+        return
+    keep = np.isin(episode, [0, 2])
+    assert deleted["num_episodes"] == 2 and deleted["tasks"] == [task] * int(keep.sum())
+    assert deleted["episode_index"] == [0] * LENGTHS[0] + [1] * LENGTHS[2]
+    np.testing.assert_array_equal(np.asarray(deleted["state"], np.float32), data[keys.DATA_AGENT_POS][keep])

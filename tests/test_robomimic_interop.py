@@ -1,9 +1,9 @@
 """robomimic export, read and trained on by robomimic 0.3.0 itself.
 
-robomimic 0.3.0 with torchvision 0.28.0 and tensorboardX 2.6.5, installed ``--no-deps`` by
-scripts/setup.sh into ``VENV/robomimic-site`` (requirements/robomimic.txt), runs beside this
-venv's torch 2.13.0+cpu and numpy in subprocesses (tests/robomimic_child.py, which says why
-torchvision needs two op schemas declared and why it is kept off other processes' paths):
+robomimic 0.3.0 (with torchvision 0.28.0 and tensorboardX 2.6.5), installed ``--no-deps`` by
+scripts/setup.sh into ``VENV/interop-site`` (requirements/interop-tools.txt), runs beside this
+venv's torch 2.13.0+cpu and numpy in subprocesses (tests/interop_tools.py, which says why
+torchvision needs two op schemas declared and is kept off other processes' paths):
 
 * ``robomimic.utils.file_utils.get_env_metadata_from_dataset`` and
   ``get_shape_metadata_from_dataset``;
@@ -13,27 +13,19 @@ torchvision needs two op schemas declared and why it is kept off other processes
 * ``robomimic/scripts/train.py`` with ``config_factory("bc")`` (tiny: one epoch of 5 steps,
   CPU, validation on, rollouts off), and its checkpoint through ``policy_from_checkpoint``.
 
-Without ``VENV/robomimic-site`` (a venv not made by scripts/setup.sh) the robomimic tests skip.
+Without ``VENV/interop-site`` (a venv not made by scripts/setup.sh) those tests skip.
 """
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.interop.export import export_robomimic, robomimic_split
+from tests.interop_tools import needs_tools, run_tool
 
-SITE = Path(sys.prefix) / "robomimic-site"
-CHILD = Path(__file__).with_name("robomimic_child.py")
 LENGTHS = (6, 4, 5, 3, 7, 5, 4, 6, 5, 4, 3)
-needs_robomimic = pytest.mark.skipif(
-    not (SITE / "robomimic").is_dir(), reason=f"robomimic 0.3.0 is not installed in {SITE} (scripts/setup.sh)"
-)
 
 
 @pytest.fixture(scope="module")
@@ -63,25 +55,17 @@ def source(tmp_path_factory):
     return load_dataset(root / "src.zarr")
 
 
-def _child(*args):
-    """tests/robomimic_child.py with robomimic-site first on its path; its output, checked for success."""
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(SITE), os.environ.get("PYTHONPATH")]))}
-    run = subprocess.run([sys.executable, str(CHILD), *map(str, args)], env=env, capture_output=True, text=True)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    return run.stdout
-
-
 @pytest.fixture(scope="module")
 def read(source, tmp_path_factory):
     """What robomimic reads from the export: the child's ``read`` (metadata, items per mask, BC config)."""
     out = tmp_path_factory.mktemp("robomimic")
     hdf5 = export_robomimic(source, out / "demo.hdf5")
-    _child("read", hdf5, out)
+    run_tool("robomimic-read", hdf5, out)
     masks = {m: dict(np.load(out / f"{m}.npz")) for m in ("train", "valid")}
     return json.loads((out / "read.json").read_text()), masks, out
 
 
-@needs_robomimic
+@needs_tools
 def test_file_utils_metadata(read):
     report, _, _ = read
     assert report["robomimic"] == "0.3.0"
@@ -90,7 +74,7 @@ def test_file_utils_metadata(read):
     assert report["all_shapes"] == {"agent_pos": [8], "point_cloud": [10, 3], "point_labels": [10]}
 
 
-@needs_robomimic
+@needs_tools
 def test_sequence_dataset_gives_every_step(source, read):
     report, masks, _ = read
     train, valid = robomimic_split(source.num_episodes)
@@ -113,10 +97,10 @@ def test_sequence_dataset_gives_every_step(source, read):
             np.testing.assert_array_equal(got[f"next_obs/{key}"], following, err_msg=key)
 
 
-@needs_robomimic
+@needs_tools
 def test_bc_trains_one_epoch_and_its_checkpoint_acts(read):
     _, _, out = read
-    stdout = _child("train", out / "bc.json", out)
+    stdout = run_tool("robomimic-train", out / "bc.json", out)
     # train.py's main catches any error and prints it; success is this line.
     assert "finished run successfully!" in stdout, stdout[-3000:]
     assert "Validation Epoch 1" in stdout
