@@ -1,6 +1,7 @@
 """Importing the DemoGen release's real-world source demos (flower, mug) and generating from them."""
 
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -343,3 +344,30 @@ def test_no_alignment_fits_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no action/state alignment fits" in err and "tolerance 3.0 mm" in err
     assert not (tmp_path / "x.zarr").exists()
+
+
+@pytest.mark.parametrize(
+    ("key", "index", "value", "message"),
+    [
+        ("data/state", (5, 0), np.nan, "key 'data/state' episode 0 frame 5 holds nan (the release's arrays must"),
+        ("data/action", (7, 2), np.inf, "key 'data/action' episode 0 frame 7 holds inf"),
+        ("data/point_cloud", (3, 10, 1), np.nan, "key 'data/point_cloud' episode 0 frame 3 holds nan"),
+        ("data/point_cloud", (3, 10, 1), 1e7, "has a position coordinate of 1e+07 m (more than 5.0 m"),
+        ("data/state", (200, 1), -40.0, "key 'data/state' episode 1 frame 94 has a position coordinate of -40 m"),
+    ],
+)
+def test_non_finite_or_absurd_release_values_are_refused_naming_key_episode_and_frame(
+    tmp_path, key, index, value, message
+):
+    """Measured before: NaN states and clouds and 1e7 m points were imported without a word, inf actions
+    ended in a misleading "no alignment fits"."""
+    src = tmp_path / "damaged.zarr"
+    shutil.copytree(REAL / "flower.zarr", src)
+    array = zarr.open_group(str(src), mode="r+")[key]
+    values = array[:]
+    values[index] = value
+    array[:] = values
+    objects, frames = TASKS["flower"]
+    with pytest.raises(MalformedDatasetError, match=re.escape(message)):
+        import_demogen(src, REAL / "sam_mask" / "flower", objects, frames, tmp_path / "out.zarr")
+    assert not (tmp_path / "out.zarr").exists()

@@ -71,10 +71,10 @@ import zarr
 from numpy.typing import NDArray
 
 from demogen_gym.data import keys
-from demogen_gym.exceptions import DatasetError, DemoGenError, LayoutError, MalformedDatasetError, MissingKeyError
 from demogen_gym.data.layout import SINGLE_ARM, Layout, layout_from_attr
-from demogen_gym.geometry.pose import POSE_DIM
 from demogen_gym.data.safe_io import OutputLock
+from demogen_gym.exceptions import DatasetError, DemoGenError, LayoutError, MalformedDatasetError, MissingKeyError
+from demogen_gym.geometry.pose import POSE_DIM
 
 __all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "BufferedCommits", "check_dataset", "load_dataset"]
 
@@ -169,7 +169,9 @@ class DatasetInfo:
     def __post_init__(self) -> None:
         for name in ("action_layout", "agent_pos_layout"):
             if not isinstance(getattr(self, name), Layout):
-                raise ValueError(f"DatasetInfo.{name} must be a demogen_gym.data.layout.Layout, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"DatasetInfo.{name} must be a demogen_gym.data.layout.Layout, got {getattr(self, name)!r}"
+                )
         if np.shape(self.camera_intrinsics) != (3, 3):
             raise ValueError(f"camera_intrinsics must be 3x3, got {np.shape(self.camera_intrinsics)}")
         if np.shape(self.camera_extrinsics) != (4, 4):

@@ -93,6 +93,9 @@ ALIGNMENT_TOLERANCE = 0.003
 The release's flower and mug datasets miss by 2.0 and 2.1 mm as the release reads them
 (shift 0) and by 0.0 mm with shift +1; copies lagged by one more frame miss by 4.4 and 5.1 mm
 at shift 0."""
+MAX_POSITION = 5.0
+"""Metres: the farthest a state or cloud coordinate may be from the robot's base (a tabletop arm's
+reach is about 1 m; the release's clouds are cropped to its workspace)."""
 _MOVING_STEP = 0.001  # m: steps shorter than this say nothing about the alignment
 ALIGNMENT_SHIFTS = (-2, -1, 0, 1, 2)
 """Shifts tried: ``action[t + k]`` is taken as the step from ``state[t]`` to ``state[t + 1]``."""
@@ -377,6 +380,41 @@ def manual_segments_from_parsing_frames(
     return tuple(skills)
 
 
+def _frame_of(index: int, ends: NDArray[np.int64]) -> str:
+    episode = int(np.searchsorted(ends, index, side="right"))
+    start = 0 if episode == 0 else int(ends[episode - 1])
+    return f"episode {episode} frame {index - start}"
+
+
+def _check_values(source: Path, key: str, array: NDArray[Any], ends: NDArray[np.int64]) -> None:
+    """Refuse non-finite values, and positions (state, cloud xyz) farther than :data:`MAX_POSITION` from the base.
+
+    The release's arrays hold metres in the robot's base frame (clouds cropped to the workspace);
+    a NaN or an absurd coordinate would otherwise flow into the parse, the labels and every
+    generated demo without an error.
+
+    Raises:
+        MalformedDatasetError: naming the key, the episode and frame, and the value.
+    """
+    bad = ~np.isfinite(array)
+    if bad.any():
+        first = np.argwhere(bad)[0]
+        raise MalformedDatasetError(
+            f"{source}: key {key!r} {_frame_of(int(first[0]), ends)} holds {array[tuple(first)]} "
+            "(the release's arrays must be finite)"
+        )
+    if key == _ACTION_KEY:
+        return  # deltas or absolute targets: the alignment check says whether they fit the states
+    xyz = np.abs(array[..., :3])
+    far = xyz > MAX_POSITION
+    if far.any():
+        first = np.argwhere(far)[0]
+        raise MalformedDatasetError(
+            f"{source}: key {key!r} {_frame_of(int(first[0]), ends)} has a position coordinate of "
+            f"{array[tuple(first)]:.4g} m (more than {MAX_POSITION} m from the robot's base: not metres in its frame?)"
+        )
+
+
 def _read_array(group: zarr.Group, key: str, path: Path) -> NDArray[Any]:
     if key not in group:
         raise MissingKeyError(f"{path}: missing key {key!r} (a DemoGen-release dataset has data/state, data/action)")
@@ -479,6 +517,8 @@ def import_demogen(
             f"{source}: key {keys.META_EPISODE_ENDS!r} must be strictly increasing and end at T={t}, "
             f"got {ends.tolist()}"
         )
+    for key, arr in ((_STATE_KEY, state), (_ACTION_KEY, action), (_CLOUD_KEY, clouds)):
+        _check_values(source, key, arr, ends)
     if clouds.shape[2] == 6 and clouds[..., 3:].max() > 1.0:
         clouds[..., 3:] /= 255.0  # the release stores 0..255; ours are in [0, 1]
     modes = ("delta", "absolute") if cfg.actions == "auto" else (cfg.actions,)
