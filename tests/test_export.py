@@ -14,7 +14,15 @@ import zarr
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
 from demogen_gym.exceptions import DatasetError
-from demogen_gym.interop.export import DP3_KEYS, LEROBOT_POINT_CLOUD, LEROBOT_STATE, export, main
+from demogen_gym.interop.export import (
+    DP3_KEYS,
+    LEROBOT_ENV_STATE,
+    LEROBOT_POINT_CLOUD,
+    LEROBOT_STATE,
+    export,
+    lerobot_flat_cloud_names,
+    main,
+)
 
 LENGTHS = (5, 7, 4)
 N_POINTS = 16
@@ -76,12 +84,14 @@ def dataset_with_images(tmp_path_factory):
 
 
 def test_lerobot_v3_round_trip(dataset, tmp_path):
-    out = export(dataset.path, "lerobot", str(tmp_path / "le"), fps=20)
+    out = export(dataset.path, "lerobot", str(tmp_path / "le"), fps=20)  # the default point cloud feature
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["codebase_version"] == "v3.0"
     assert info["total_episodes"] == 3 and info["total_frames"] == sum(LENGTHS) and info["fps"] == 20
-    assert info["features"][LEROBOT_POINT_CLOUD]["shape"] == [N_POINTS, 6]
-    assert {LEROBOT_STATE, "action", LEROBOT_POINT_CLOUD, "episode_index", "index"} <= set(info["features"])
+    assert info["features"][LEROBOT_ENV_STATE]["shape"] == [N_POINTS * 6]
+    assert info["features"][LEROBOT_ENV_STATE]["names"] == lerobot_flat_cloud_names(N_POINTS, 6)
+    assert {LEROBOT_STATE, "action", LEROBOT_ENV_STATE, "episode_index", "index"} <= set(info["features"])
+    assert LEROBOT_POINT_CLOUD not in info["features"]
     data_file = out / info["data_path"].format(chunk_index=0, file_index=0)
     table = pq.read_table(data_file)
     assert set(table.column_names) == set(info["features"])
@@ -89,8 +99,8 @@ def test_lerobot_v3_round_trip(dataset, tmp_path):
     state = np.array(table[LEROBOT_STATE].to_pylist(), np.float32)
     np.testing.assert_array_equal(state, dataset.data[keys.DATA_AGENT_POS])
     np.testing.assert_array_equal(np.array(table["action"].to_pylist(), np.float32), dataset.data[keys.DATA_ACTION])
-    clouds = np.array(table[LEROBOT_POINT_CLOUD].to_pylist(), np.float32)
-    np.testing.assert_array_equal(clouds, dataset.data[keys.DATA_POINT_CLOUD])
+    clouds = np.array(table[LEROBOT_ENV_STATE].to_pylist(), np.float32)
+    np.testing.assert_array_equal(clouds.reshape(-1, N_POINTS, 6), dataset.data[keys.DATA_POINT_CLOUD])
     episode = np.array(table["episode_index"].to_pylist())
     np.testing.assert_array_equal(np.bincount(episode), LENGTHS)
     frame = np.array(table["frame_index"].to_pylist())
@@ -104,11 +114,21 @@ def test_lerobot_v3_round_trip(dataset, tmp_path):
     assert tasks == [{"task_index": 0, "task": "Pick cube."}]
     stats = json.loads((out / "meta" / "stats.json").read_text())
     np.testing.assert_allclose(stats["action"]["max"], dataset.data[keys.DATA_ACTION].max(0), atol=1e-6)
+    flat = dataset.data[keys.DATA_POINT_CLOUD].reshape(sum(LENGTHS), -1)
+    np.testing.assert_allclose(stats[LEROBOT_ENV_STATE]["std"], flat.std(0), rtol=1e-5, atol=1e-6)
+    with pytest.raises(DatasetError, match="already exists"):
+        export(dataset.path, "lerobot", str(out))
+    # The 2-D option: (N, C) with per-channel stats.
+    points = export(dataset.path, "lerobot", str(tmp_path / "le2d"), fps=20, point_cloud_feature=LEROBOT_POINT_CLOUD)
+    info = json.loads((points / "meta" / "info.json").read_text())
+    assert info["features"][LEROBOT_POINT_CLOUD]["shape"] == [N_POINTS, 6] and LEROBOT_ENV_STATE not in info["features"]
+    table = pq.read_table(points / info["data_path"].format(chunk_index=0, file_index=0))
+    clouds = np.array(table[LEROBOT_POINT_CLOUD].to_pylist(), np.float32)
+    np.testing.assert_array_equal(clouds, dataset.data[keys.DATA_POINT_CLOUD])
+    stats = json.loads((points / "meta" / "stats.json").read_text())
     np.testing.assert_allclose(
         stats[LEROBOT_POINT_CLOUD]["std"], dataset.data[keys.DATA_POINT_CLOUD].std((0, 1)), rtol=1e-5
     )
-    with pytest.raises(DatasetError, match="already exists"):
-        export(dataset.path, "lerobot", str(out))
 
 
 def test_minari_round_trip(dataset, tmp_path, monkeypatch):
@@ -167,6 +187,17 @@ def test_cli(dataset, tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
     assert main(["--dataset", str(tmp_path / "none.zarr"), "--format", "lerobot", "--out", str(tmp_path / "x")]) == 1
     assert "no such dataset" in capsys.readouterr().err
+    # --format lerobot with no --point-cloud-feature: the flat cloud LeRobot's editing tools take.
+    for flag, feature in (
+        ([], LEROBOT_ENV_STATE),
+        (["--point-cloud-feature", LEROBOT_POINT_CLOUD], LEROBOT_POINT_CLOUD),
+    ):
+        le = tmp_path / f"le_{feature}"
+        assert (
+            main(["--dataset", str(dataset.path), "--format", "lerobot", "--out", str(le), "--fps", "20", *flag]) == 0
+        )
+        features = json.loads((le / "meta" / "info.json").read_text())["features"]
+        assert {LEROBOT_ENV_STATE, LEROBOT_POINT_CLOUD} & set(features) == {feature}
     with pytest.raises(SystemExit):
         main(["--dataset", str(dataset.path), "--format", "parquet", "--out", "x"])
 

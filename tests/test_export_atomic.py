@@ -84,6 +84,13 @@ def test_a_killed_export_leaves_nothing_published_and_the_rerun_completes(fmt, w
         import zarr
 
         assert zarr.open_group(str(final), mode="r")["data/action"].shape[0] > 0
+    if fmt == "lerobot":
+        import json
+
+        features = json.loads((final / "meta" / "info.json").read_text())["features"]
+        # The default's flat (N * C,) cloud, which LeRobot's delete_episodes takes; not the 2-D option.
+        assert ex.LEROBOT_DEFAULT_POINT_CLOUD_FEATURE == ex.LEROBOT_ENV_STATE
+        assert len(features[ex.LEROBOT_ENV_STATE]["shape"]) == 1 and ex.LEROBOT_POINT_CLOUD not in features
 
 
 def test_an_error_or_ctrl_c_mid_export_removes_the_staging(source, tmp_path, monkeypatch):

@@ -2,12 +2,14 @@
 
 Run by lerobot 0.4.4 itself (:func:`test_lerobot_dataset_reads_every_frame`):
 ``LeRobotDataset(root=...)`` reads every frame of both point-cloud layouts as the source's,
-and ``dataset_tools.delete_episodes`` edits the flat one (``observation.environment_state``)
-and stops on the 2-D one. lerobot 0.4.4 pins torch<2.11, so it cannot be installed into this
-venv (torch 2.13.0+cpu); scripts/setup.sh installs it ``--no-deps`` with datasets 5.2.0,
-pandas, accelerate, av and torchvision 0.28.0 into ``VENV/interop-site``
-(requirements/interop-tools.txt) and it runs in a subprocess (tests/interop_tools.py); without
-that folder the test skips.
+``dataset_tools.delete_episodes`` edits the default export (``observation.environment_state``,
+the export as a user gets it, with no option) and the importer reads its output back as a
+generation source, and ``delete_episodes``' stop on the 2-D option (``observation.point_cloud``)
+is asserted, so that the option's documented limitation stays true. lerobot 0.4.4 pins
+torch<2.11, so it cannot be installed into this venv (torch 2.13.0+cpu); scripts/setup.sh
+installs it ``--no-deps`` with datasets 5.2.0, pandas, accelerate, av and torchvision 0.28.0
+into ``VENV/interop-site`` (requirements/interop-tools.txt) and it runs in a subprocess
+(tests/interop_tools.py); without that folder the test skips.
 
 The other checks are LeRobot's own, reproduced from its source (huggingface/lerobot v0.4.4 to
 v0.6.1, file and function named at each): the stats, the normalisation modes, the policy
@@ -24,9 +26,10 @@ import pytest
 
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import DatasetInfo, DemoWriter, Episode, load_dataset
-from demogen_gym.exceptions import DatasetError, MissingKeyError
+from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
 from demogen_gym.generation.dataset_io import sources_from_dataset
 from demogen_gym.interop.export import (
+    LEROBOT_DEFAULT_POINT_CLOUD_FEATURE,
     LEROBOT_DEMOGEN_META,
     LEROBOT_DONE,
     LEROBOT_ENV_STATE,
@@ -41,6 +44,8 @@ from demogen_gym.interop.export import (
     export_lerobot,
     lerobot_aggregate_stats,
     lerobot_feature_stats,
+    lerobot_flat_cloud_names,
+    lerobot_flat_cloud_shape,
     task_from_env_id,
 )
 from demogen_gym.interop.lerobot_import import import_lerobot, main, read_lerobot_frames
@@ -92,11 +97,12 @@ def dataset(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def exported(dataset, tmp_path_factory):
+    """The export by point cloud feature: the default (no option given) and the 2-D option."""
     root = tmp_path_factory.mktemp("lerobot_out")
     return {
-        LEROBOT_POINT_CLOUD: export_lerobot(dataset, root / "points", fps=80),
-        LEROBOT_ENV_STATE: export_lerobot(
-            dataset, root / "flat", fps=80, task="Pick up the cube.", point_cloud_feature=LEROBOT_ENV_STATE
+        LEROBOT_ENV_STATE: export_lerobot(dataset, root / "default", fps=80),
+        LEROBOT_POINT_CLOUD: export_lerobot(
+            dataset, root / "points", fps=80, task="Pick up the cube.", point_cloud_feature=LEROBOT_POINT_CLOUD
         ),
     }
 
@@ -111,7 +117,7 @@ def load_tasks(root):
 
 
 def test_task_text_per_frame_and_after_editing(exported):
-    for feature, task in ((LEROBOT_POINT_CLOUD, "Pick cube."), (LEROBOT_ENV_STATE, "Pick up the cube.")):
+    for feature, task in ((LEROBOT_ENV_STATE, "Pick cube."), (LEROBOT_POINT_CLOUD, "Pick up the cube.")):
         root = exported[feature]
         tasks = load_tasks(root)
         assert tasks == {task: 0}
@@ -133,17 +139,49 @@ def test_task_from_env_id():
 
 
 def test_info_is_lerobot_dataset_info(exported, dataset):
-    info = json.loads((exported[LEROBOT_POINT_CLOUD] / "meta" / "info.json").read_text())
-    assert set(info) <= LEROBOT_INFO_FIELDS  # nothing LeRobot drops with a warning
-    assert info["codebase_version"] == "v3.0" and info["fps"] == 80 and isinstance(info["fps"], int)
-    assert info["total_tasks"] == 1 and info["total_frames"] == sum(LENGTHS)
-    assert all(len(f["shape"]) == 1 for k, f in info["features"].items() if k != LEROBOT_POINT_CLOUD)
+    for feature in (LEROBOT_ENV_STATE, LEROBOT_POINT_CLOUD):
+        info = json.loads((exported[feature] / "meta" / "info.json").read_text())
+        assert set(info) <= LEROBOT_INFO_FIELDS  # nothing LeRobot drops with a warning
+        assert info["codebase_version"] == "v3.0" and info["fps"] == 80 and isinstance(info["fps"], int)
+        assert info["total_tasks"] == 1 and info["total_frames"] == sum(LENGTHS)
     flat = json.loads((exported[LEROBOT_ENV_STATE] / "meta" / "info.json").read_text())["features"]
+    assert LEROBOT_POINT_CLOUD not in flat
     assert all(len(f["shape"]) == 1 for f in flat.values())  # LeRobot's delete_episodes needs 1-D features
     assert flat[LEROBOT_ENV_STATE]["shape"] == [N_POINTS * 6]
     assert flat[LEROBOT_INITIAL_OBJECT_POSES]["names"][:8] == [
         "cube.x", "cube.y", "cube.z", "cube.qw", "cube.qx", "cube.qy", "cube.qz", "plate.x",
     ]  # fmt: skip
+    points = json.loads((exported[LEROBOT_POINT_CLOUD] / "meta" / "info.json").read_text())["features"]
+    assert LEROBOT_ENV_STATE not in points
+    assert points[LEROBOT_POINT_CLOUD] == {
+        "dtype": "float32", "shape": [N_POINTS, 6], "names": ["points", ["x", "y", "z", "r", "g", "b"]],
+    }  # fmt: skip
+    assert all(len(f["shape"]) == 1 for k, f in points.items() if k != LEROBOT_POINT_CLOUD)
+
+
+def test_the_default_is_the_flat_cloud_whose_names_give_its_shape(exported, dataset):
+    """The default export (no option) writes ``(N * C,)`` point-major, and its names alone give ``(N, C)``."""
+    assert LEROBOT_DEFAULT_POINT_CLOUD_FEATURE == LEROBOT_ENV_STATE
+    root = exported[LEROBOT_ENV_STATE]  # exported with no point_cloud_feature
+    feature = json.loads((root / "meta" / "info.json").read_text())["features"][LEROBOT_ENV_STATE]
+    assert feature["dtype"] == "float32" and feature["shape"] == [N_POINTS * 6]
+    names = feature["names"]
+    assert names[:7] == ["point_0.x", "point_0.y", "point_0.z", "point_0.r", "point_0.g", "point_0.b", "point_1.x"]
+    assert names[-1] == f"point_{N_POINTS - 1}.b" and names == lerobot_flat_cloud_names(N_POINTS, 6)
+    # What a policy does: C is the number of point_0 names, N the rest; a C-order reshape.
+    c = sum(name.startswith("point_0.") for name in names)
+    assert (feature["shape"][0] // c, c) == lerobot_flat_cloud_shape(names) == (N_POINTS, 6)
+    _, cols = read_lerobot_frames(root)
+    np.testing.assert_array_equal(cols[LEROBOT_ENV_STATE].reshape(-1, N_POINTS, c), dataset.data[keys.DATA_POINT_CLOUD])
+    side = json.loads((root / "meta" / LEROBOT_DEMOGEN_META).read_text())
+    assert side["point_cloud_feature"] == LEROBOT_ENV_STATE and side["point_cloud_shape"] == [N_POINTS, 6]
+    assert lerobot_flat_cloud_shape(lerobot_flat_cloud_names(5, 3)) == (5, 3)
+    # Names in another order or form give no shape rather than a wrong one.
+    channel_major = [f"point_{i}.{ch}" for ch in "xyz" for i in range(5)]
+    for names in (channel_major, lerobot_flat_cloud_names(5, 3)[:-1], ["a", "b", "c"], None, [], [["points"]]):
+        assert lerobot_flat_cloud_shape(names) is None, names
+    with pytest.raises(ValueError, match="3 or 6 channels"):
+        lerobot_flat_cloud_names(5, 4)
 
 
 def policy_feature_types(features):
@@ -196,8 +234,9 @@ def test_every_normalisation_mode(exported, mode):
             assert out.min() >= -1 - 1e-6 and out.max() <= 1 + 1e-6
 
 
-def test_stats_are_lerobots(exported, dataset):
-    root = exported[LEROBOT_POINT_CLOUD]
+@pytest.mark.parametrize("feature", [LEROBOT_ENV_STATE, LEROBOT_POINT_CLOUD])
+def test_stats_cover_every_feature(exported, feature):
+    root = exported[feature]
     stats = json.loads((root / "meta" / "stats.json").read_text())
     info = json.loads((root / "meta" / "info.json").read_text())
     assert set(stats) == set(info["features"])
@@ -205,8 +244,17 @@ def test_stats_are_lerobots(exported, dataset):
         assert set(s) == {"min", "max", "mean", "std", "count", *QUANTILES}, key
         assert s["count"] == [sum(LENGTHS)]  # aggregate_stats' _assert_type_and_shape: count is (1,)
         assert all(np.ndim(v) == 1 for v in s.values()), key
-    # Per channel over every point of every frame, as RunningQuantileStats reshapes (-1, C).
+
+
+def test_stats_are_lerobots(exported, dataset):
     cloud = dataset.data[keys.DATA_POINT_CLOUD]
+    # The default's flat cloud: per entry (point i, channel j) over the frames.
+    flat = json.loads((exported[LEROBOT_ENV_STATE] / "meta" / "stats.json").read_text())[LEROBOT_ENV_STATE]
+    assert len(flat["mean"]) == N_POINTS * 6
+    np.testing.assert_allclose(flat["mean"], cloud.reshape(len(cloud), -1).mean(0), rtol=1e-5, atol=1e-6)
+    root = exported[LEROBOT_POINT_CLOUD]
+    stats = json.loads((root / "meta" / "stats.json").read_text())
+    # The 2-D option's: per channel over every point of every frame, as RunningQuantileStats reshapes (-1, C).
     assert len(stats[LEROBOT_POINT_CLOUD]["q50"]) == 6
     episodes = pq.read_table(root / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pylist()
     first = cloud[: LENGTHS[0]].reshape(-1, 6)
@@ -230,7 +278,7 @@ def test_fewer_than_two_frames_take_the_mean():
 
 
 def test_next_columns_and_object_poses(exported, dataset):
-    _, cols = read_lerobot_frames(exported[LEROBOT_POINT_CLOUD])
+    _, cols = read_lerobot_frames(exported[LEROBOT_ENV_STATE])
     ends = np.cumsum(LENGTHS) - 1
     for key in (LEROBOT_REWARD, LEROBOT_DONE, LEROBOT_SUCCESS):
         assert np.flatnonzero(cols[key]).tolist() == ends.tolist(), key
@@ -243,6 +291,8 @@ def test_next_columns_and_object_poses(exported, dataset):
     np.testing.assert_array_equal(
         cols[LEROBOT_FIRST_FRAME_LABELS][[0, 5, 12]], dataset.meta[keys.META_FIRST_FRAME_LABELS]
     )
+    np.testing.assert_array_equal(cols[LEROBOT_ENV_STATE].reshape(-1, N_POINTS, 6), dataset.data[keys.DATA_POINT_CLOUD])
+    _, cols = read_lerobot_frames(exported[LEROBOT_POINT_CLOUD])
     np.testing.assert_array_equal(cols[LEROBOT_POINT_CLOUD], dataset.data[keys.DATA_POINT_CLOUD])
 
 
@@ -257,7 +307,8 @@ def test_fps_is_the_envs_control_frequency(dataset, tmp_path):
         env.close()
     assert control_frequency("DemoGen/PickCube-v0") == pytest.approx(hz) == 80
     out = export_lerobot(dataset, tmp_path / "default_fps")
-    assert json.loads((out / "meta" / "info.json").read_text())["fps"] == 80
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == 80 and info["features"][LEROBOT_ENV_STATE]["shape"] == [N_POINTS * 6]
     with pytest.raises(DatasetError, match="give the frame rate"):
         control_frequency("DemoGen/NoSuchEnv-v0")
 
@@ -287,13 +338,37 @@ def test_import_without_the_side_file(exported, tmp_path):
     assert back.info.env_id == "DemoGen/PickCube-v0" and back.info.object_names == ("cube", "plate")
     assert back.data[keys.DATA_POINT_CLOUD].shape == (sum(LENGTHS), N_POINTS, 6)
     assert (back.meta[keys.META_EPISODE_SEEDS] == -1).all()
+    # Names that do not say the shape, with no side file to fall back on: refused, not guessed.
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["features"][LEROBOT_ENV_STATE]["names"] = [f"v{k}" for k in range(N_POINTS * 6)]
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(MalformedDatasetError, match="is not a point cloud of this package's export"):
+        import_lerobot(root, tmp_path / "unnamed.zarr")
+
+
+def test_import_reads_the_flat_shape_from_the_side_file_and_refuses_a_disagreement(exported, tmp_path):
+    import shutil
+
+    root = tmp_path / "renamed"
+    shutil.copytree(exported[LEROBOT_ENV_STATE], root)
+    info = json.loads((root / "meta" / "info.json").read_text())
+    info["features"][LEROBOT_ENV_STATE]["names"] = None  # lost: meta/demogen.json's point_cloud_shape serves
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    back = load_dataset(import_lerobot(root, tmp_path / "side.zarr"))
+    assert back.data[keys.DATA_POINT_CLOUD].shape == (sum(LENGTHS), N_POINTS, 6)
+    side = json.loads((root / "meta" / LEROBOT_DEMOGEN_META).read_text())
+    info["features"][LEROBOT_ENV_STATE]["names"] = lerobot_flat_cloud_names(N_POINTS * 2, 3)  # same width
+    (root / "meta" / "info.json").write_text(json.dumps(info))
+    assert side["point_cloud_shape"] == [N_POINTS, 6]
+    with pytest.raises(MalformedDatasetError, match=r"names give a \(32, 3\) cloud"):
+        import_lerobot(root, tmp_path / "disagree.zarr")
 
 
 def test_import_refuses_what_the_generator_cannot_use(exported, tmp_path, capsys):
     import shutil
 
     root = tmp_path / "no_poses"
-    shutil.copytree(exported[LEROBOT_POINT_CLOUD], root)
+    shutil.copytree(exported[LEROBOT_ENV_STATE], root)
     info = json.loads((root / "meta" / "info.json").read_text())
     del info["features"][LEROBOT_INITIAL_OBJECT_POSES]
     (root / "meta" / "info.json").write_text(json.dumps(info))
@@ -305,10 +380,14 @@ def test_import_refuses_what_the_generator_cannot_use(exported, tmp_path, capsys
 
 @needs_tools
 @pytest.mark.parametrize(
-    ("feature", "task"), [(LEROBOT_POINT_CLOUD, "Pick cube."), (LEROBOT_ENV_STATE, "Pick up the cube.")]
+    ("feature", "task"), [(LEROBOT_ENV_STATE, "Pick cube."), (LEROBOT_POINT_CLOUD, "Pick up the cube.")]
 )
 def test_lerobot_dataset_reads_every_frame(exported, dataset, tmp_path, feature, task):
-    """lerobot 0.4.4's own ``LeRobotDataset`` and ``delete_episodes`` (tests/interop_tools.py)."""
+    """lerobot 0.4.4's own ``LeRobotDataset`` and ``delete_episodes`` (tests/interop_tools.py).
+
+    On the default export both pass, and what ``delete_episodes`` wrote (no ``meta/demogen.json``)
+    imports back as a generation source; on the 2-D option ``delete_episodes`` stops, as documented.
+    """
     run_tool("lerobot", exported[feature], tmp_path)
     report = json.loads((tmp_path / "lerobot.json").read_text())
     got = dict(np.load(tmp_path / "lerobot.npz"))
@@ -334,11 +413,23 @@ def test_lerobot_dataset_reads_every_frame(exported, dataset, tmp_path, feature,
         np.testing.assert_array_equal(got[key].astype(bool), last, err_msg=key)
     deleted = json.loads((tmp_path / "deleted.json").read_text())
     if feature == LEROBOT_POINT_CLOUD:
-        # A 2-D feature stops delete_episodes in pyarrow (so does one LeRobot's own writer made):
-        # the reason for --point-cloud-feature observation.environment_state.
+        # The option's documented limitation: a 2-D feature stops delete_episodes in pyarrow
+        # (datasets' Array2D cannot take pandas' per-point arrays; it stops on one LeRobot's own
+        # writer made too). The reason the default is observation.environment_state.
         assert deleted == {"error": "ArrowInvalid"}
         return
     keep = np.isin(episode, [0, 2])
     assert deleted["num_episodes"] == 2 and deleted["tasks"] == [task] * int(keep.sum())
     assert deleted["episode_index"] == [0] * LENGTHS[0] + [1] * LENGTHS[2]
     np.testing.assert_array_equal(np.asarray(deleted["state"], np.float32), data[keys.DATA_AGENT_POS][keep])
+    # LeRobot's edit keeps info.json (the cloud's names) and drops meta/demogen.json; the importer
+    # reads what it wrote back into a source the generator takes.
+    assert not (tmp_path / "deleted" / "meta" / LEROBOT_DEMOGEN_META).exists()
+    back = load_dataset(import_lerobot(tmp_path / "deleted", tmp_path / "deleted.zarr"))
+    assert back.num_episodes == 2 and back.info.object_names == dataset.info.object_names
+    np.testing.assert_array_equal(back.data[keys.DATA_POINT_CLOUD], data[keys.DATA_POINT_CLOUD][keep])
+    np.testing.assert_array_equal(back.data[keys.DATA_ACTION], data[keys.DATA_ACTION][keep])
+    np.testing.assert_array_equal(
+        back.meta[keys.META_INITIAL_OBJECT_POSES], meta[keys.META_INITIAL_OBJECT_POSES][[0, 2]]
+    )
+    assert len(sources_from_dataset(back)) == 2

@@ -7,8 +7,9 @@ writes the same arrays, unchanged, in the other layout:
   with ``meta/info.json`` (``codebase_version`` ``"v3.0"``, the features, path templates),
   ``meta/stats.json``, ``meta/tasks.parquet``, ``meta/episodes/chunk-000/file-000.parquet``
   (per-episode lengths, row ranges and statistics) and ``data/chunk-000/file-000.parquet``
-  (one row per frame: ``observation.state`` = ``agent_pos``, ``action``,
-  ``observation.point_cloud`` ``(N, C)``, and LeRobot's index columns).
+  (one row per frame: ``observation.state`` = ``agent_pos``, ``action``, the point cloud as
+  ``observation.environment_state`` ``(N * C,)`` (or, as an option, ``observation.point_cloud``
+  ``(N, C)``), and LeRobot's index columns).
 * **Minari**: a dataset id under ``MINARI_DATASETS_PATH`` (ids that would leave it are
   refused) with the env spec of the task (``gymnasium.spec(env_id)`` and the dataset's kwargs),
   whose made env has exactly the dataset's spaces; dict observations ``{point_cloud,
@@ -56,6 +57,10 @@ __all__ = [
     "LEROBOT_POINT_CLOUD",
     "LEROBOT_ENV_STATE",
     "LEROBOT_POINT_CLOUD_FEATURES",
+    "LEROBOT_CLOUD_CHANNELS",
+    "LEROBOT_DEFAULT_POINT_CLOUD_FEATURE",
+    "lerobot_flat_cloud_names",
+    "lerobot_flat_cloud_shape",
     "LEROBOT_REWARD",
     "LEROBOT_DONE",
     "LEROBOT_SUCCESS",
@@ -89,10 +94,24 @@ FORMATS = ("lerobot", "minari", "robomimic", "dp3")
 LEROBOT_VERSION = "v3.0"
 LEROBOT_STATE = "observation.state"
 LEROBOT_POINT_CLOUD = "observation.point_cloud"
-"""The point cloud feature, ``(N, C)`` per frame (x, y, z, then r, g, b in [0, 1] where present)."""
+"""The 2-D point cloud option, ``(N, C)`` per frame (x, y, z, then r, g, b in [0, 1] where present).
+
+lerobot 0.4.4's ``LeRobotDataset`` reads it, but ``dataset_tools.delete_episodes`` stops on it
+with pyarrow's ``ArrowInvalid`` (as on any 2-D feature, its own writer's too): see
+:func:`export_lerobot`.
+"""
 LEROBOT_ENV_STATE = "observation.environment_state"
-"""The point cloud flattened to ``(N * C,)`` (``point_cloud_feature``): what ACT and Diffusion Policy take."""
-LEROBOT_POINT_CLOUD_FEATURES = (LEROBOT_POINT_CLOUD, LEROBOT_ENV_STATE)
+"""The point cloud flattened to ``(N * C,)``, point-major (:func:`lerobot_flat_cloud_names`): the default.
+
+LeRobot's loader and editing tools take it, and ACT and Diffusion Policy take it as their
+environment state (``FeatureType.ENV``).
+"""
+LEROBOT_DEFAULT_POINT_CLOUD_FEATURE = LEROBOT_ENV_STATE
+"""The point cloud feature :func:`export_lerobot` and ``scripts/export.py`` write unless told otherwise."""
+LEROBOT_POINT_CLOUD_FEATURES = (LEROBOT_ENV_STATE, LEROBOT_POINT_CLOUD)
+"""The point cloud features :func:`export_lerobot` can write (the default first)."""
+LEROBOT_CLOUD_CHANNELS = ("x", "y", "z", "r", "g", "b")
+"""A cloud's channel names, in order: position, then colour where the cloud has it (``C`` 3 or 6)."""
 LEROBOT_REWARD = "next.reward"
 LEROBOT_DONE = "next.done"
 LEROBOT_SUCCESS = "next.success"
@@ -432,20 +451,66 @@ def _episode_constant(per_episode: NDArray[Any], lengths: NDArray[np.int64]) -> 
     return np.repeat(np.asarray(per_episode), lengths, axis=0)
 
 
+def lerobot_flat_cloud_names(num_points: int, num_channels: int) -> list[str]:
+    """The ``names`` of the flat point cloud feature (:data:`LEROBOT_ENV_STATE`), point-major.
+
+    Entry ``k`` of the ``(N * C,)`` vector is channel ``k % C`` of point ``k // C``:
+    ``names[i * C + j] == f"point_{i}.{LEROBOT_CLOUD_CHANNELS[j]}"``, so a C-order
+    ``reshape(N, C)`` gives back the cloud (:func:`lerobot_flat_cloud_shape` reads ``N`` and ``C``
+    back from the names).
+
+    Args:
+        num_points: ``N``.
+        num_channels: ``C``, 3 (x, y, z) or 6 (and r, g, b).
+
+    Returns:
+        ``N * C`` names, ``point_0.x, point_0.y, ..., point_<N-1>.<last channel>``.
+
+    Raises:
+        ValueError: if ``num_channels`` is not 3 or 6.
+    """
+    if num_channels not in (3, 6):
+        raise ValueError(f"a point cloud has 3 or 6 channels, got {num_channels}")
+    channels = LEROBOT_CLOUD_CHANNELS[:num_channels]
+    return [f"point_{i}.{ch}" for i in range(num_points) for ch in channels]
+
+
+def lerobot_flat_cloud_shape(names: Sequence[Any] | None) -> tuple[int, int] | None:
+    """``(N, C)`` of a flat point cloud feature whose ``names`` are :func:`lerobot_flat_cloud_names`'.
+
+    The names alone decide the shape, since LeRobot's editing tools keep ``info.json``'s
+    features but drop ``meta/demogen.json``; names in any other order or form give None rather
+    than a guess, as a wrong ``(N, C)`` would reshape every cloud into garbage silently.
+
+    Args:
+        names: the feature's ``names`` in ``info.json`` (None or an empty list: unknown).
+
+    Returns:
+        ``(N, C)``, or None if the names are not exactly those of some ``N`` and ``C``.
+    """
+    if not names or not all(isinstance(v, str) for v in names):
+        return None
+    channels = 0
+    while channels < len(names) and names[channels].startswith("point_0."):
+        channels += 1
+    if channels not in (3, 6) or len(names) % channels:
+        return None
+    shape = (len(names) // channels, channels)
+    return shape if list(names) == lerobot_flat_cloud_names(*shape) else None
+
+
 @_atomic("directory")
 def export_lerobot(
     dataset: str | Path | DemoDataset,
     out: str | Path,
     fps: float | None = None,
     task: str | None = None,
-    point_cloud_feature: str = LEROBOT_POINT_CLOUD,
+    point_cloud_feature: str = LEROBOT_DEFAULT_POINT_CLOUD_FEATURE,
 ) -> Path:
     """Write a LeRobot v3 dataset directory.
 
     The frames carry ``observation.state`` (= ``agent_pos``), ``action``, the point cloud
-    (``point_cloud_feature``: :data:`LEROBOT_POINT_CLOUD` ``(N, C)`` by default, or
-    :data:`LEROBOT_ENV_STATE` flattened to ``(N * C,)``, the feature ACT and Diffusion
-    Policy take as their environment state), ``next.reward`` / ``next.done`` /
+    (``point_cloud_feature``, see below), ``next.reward`` / ``next.done`` /
     ``next.success`` (the stored demos are successful: 1 / True on each episode's last
     frame), the episode's initial (and, for generated demos, target) object poses
     flattened to ``(K * 7,)`` on every frame, its first-frame point labels ``(N,)``, the per-frame point
@@ -455,13 +520,39 @@ def export_lerobot(
     the LeRobot layout has no place for (env kwargs, camera, layouts, seeds) for
     :func:`~demogen_gym.interop.lerobot_import.import_lerobot`.
 
+    The point cloud, by default, is :data:`LEROBOT_ENV_STATE` ``observation.environment_state``,
+    the ``(N, C)`` cloud flattened point-major to ``(N * C,)``: the layout that LeRobot's
+    loader (``LeRobotDataset``) and editing tools (``dataset_tools.delete_episodes``) take
+    (lerobot 0.4.4 runs on it in the tests), that its five normalisation modes take (reproduced
+    from its source in the tests), and the environment state ACT and Diffusion Policy read.
+    Entry ``i * C + j`` is channel ``j`` of point ``i``, and the feature's ``names`` in
+    ``meta/info.json`` say so: ``point_0.x, point_0.y, point_0.z[, point_0.r, point_0.g,
+    point_0.b], point_1.x, ...`` (:func:`lerobot_flat_cloud_names`). A policy recovers the cloud
+    with a C-order reshape, ``x.reshape(*batch, N, C)``: ``C`` is the number of names that
+    start with ``point_0.`` (3, or 6 with colour) and ``N`` is ``shape[0] // C``
+    (:func:`lerobot_flat_cloud_shape`). ``meta/demogen.json`` also stores ``point_cloud_shape:
+    [N, C]``, but LeRobot's editing tools drop that file and keep the names. The feature's stats
+    are per flat entry (``(N * C,)``), not per channel.
+
+    :data:`LEROBOT_POINT_CLOUD` ``observation.point_cloud`` ``(N, C)`` (per-channel stats) is
+    the option. ``LeRobotDataset`` reads it, but lerobot 0.4.4's ``dataset_tools.delete_episodes``
+    stops on it with pyarrow's ``ArrowInvalid`` ("tried to convert to float32"): it rewrites the
+    data files through pandas and ``datasets.Dataset.from_dict`` with the feature's ``Array2D``
+    type, which cannot convert the per-point arrays pandas holds a 2-D cell as. That is LeRobot's
+    limitation, not this file's: a 2-D feature its own writer made (datasets' ``Array2D``
+    extension type) stops ``delete_episodes`` too, earlier, in pandas (``AttributeError`` when it
+    filters the rows); and ``split_dataset``, ``add_features`` and ``remove_feature`` rewrite
+    the data files through the same ``_write_parquet``.
+
     Args:
         dataset: the dataset (or its path).
         out: the directory to create (must not exist).
         fps: frames per second stored in ``info.json`` (timestamps are ``frame_index / fps``);
             by default the env's control frequency (:func:`control_frequency`).
         task: the task text of every frame; by default :func:`task_from_env_id`.
-        point_cloud_feature: :data:`LEROBOT_POINT_CLOUD` or :data:`LEROBOT_ENV_STATE`.
+        point_cloud_feature: :data:`LEROBOT_ENV_STATE` (the default: ``(N * C,)``, which
+            LeRobot's editing tools take) or :data:`LEROBOT_POINT_CLOUD` (``(N, C)``, which
+            lerobot 0.4.4's ``delete_episodes`` stops on with ``ArrowInvalid``).
 
     Returns:
         ``out``.
@@ -495,7 +586,7 @@ def export_lerobot(
     episode = np.repeat(np.arange(ds.num_episodes), lengths)
     frame = np.arange(t) - starts[episode]
     last = frame == (lengths[episode] - 1)
-    channels = ["x", "y", "z", "r", "g", "b"][:c]
+    channels = list(LEROBOT_CLOUD_CHANNELS[:c])
     poses_names = [f"{name}.{entry}" for name in ds.info.object_names for entry in _POSE_NAMES]
 
     # name -> (frames (T, ...), LeRobot feature description)
@@ -516,8 +607,11 @@ def export_lerobot(
     if point_cloud_feature == LEROBOT_POINT_CLOUD:
         columns[LEROBOT_POINT_CLOUD] = (cloud, {"dtype": "float32", "shape": [n, c], "names": ["points", channels]})
     else:
-        names = [f"point_{i}.{ch}" for i in range(n) for ch in channels]
-        columns[LEROBOT_ENV_STATE] = (cloud.reshape(t, n * c), {"dtype": "float32", "shape": [n * c], "names": names})
+        # C order: entry i * C + j is channel j of point i, as the names say.
+        columns[LEROBOT_ENV_STATE] = (
+            cloud.reshape(t, n * c),
+            {"dtype": "float32", "shape": [n * c], "names": lerobot_flat_cloud_names(n, c)},
+        )
     columns[LEROBOT_REWARD] = (last.astype(np.float32), {"dtype": "float32", "shape": [1], "names": None})
     columns[LEROBOT_DONE] = (last.copy(), {"dtype": "bool", "shape": [1], "names": None})
     columns[LEROBOT_SUCCESS] = (last.copy(), {"dtype": "bool", "shape": [1], "names": None})
@@ -1176,7 +1270,7 @@ def export(
     out: str,
     fps: float | None = None,
     task: str | None = None,
-    point_cloud_feature: str = LEROBOT_POINT_CLOUD,
+    point_cloud_feature: str = LEROBOT_DEFAULT_POINT_CLOUD_FEATURE,
     author: str | None = None,
     author_email: str | None = None,
     permalink: str | None = None,
@@ -1227,9 +1321,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--point-cloud-feature",
         choices=LEROBOT_POINT_CLOUD_FEATURES,
-        default=LEROBOT_POINT_CLOUD,
-        help=f"lerobot: the point cloud's feature: {LEROBOT_POINT_CLOUD} (N, C), or {LEROBOT_ENV_STATE} "
-        "flattened to N*C (what ACT and Diffusion Policy take as environment state)",
+        default=LEROBOT_DEFAULT_POINT_CLOUD_FEATURE,
+        help=f"lerobot: the point cloud's feature: {LEROBOT_ENV_STATE} (default), the (N, C) cloud "
+        "flattened point-major to N*C, names point_<i>.<x|y|z|r|g|b> (LeRobot's loader, editing tools "
+        f"and normalisers take it; ACT and Diffusion Policy read it as environment state), or "
+        f"{LEROBOT_POINT_CLOUD} (N, C), which LeRobotDataset reads but lerobot 0.4.4's delete_episodes "
+        "stops on with pyarrow's ArrowInvalid: it rewrites the data files through datasets' Array2D, "
+        "which cannot take the per-point arrays pandas holds a 2-D cell as (LeRobot's limitation: "
+        "it stops on its own writer's 2-D features too)",
     )
     parser.add_argument(
         "--author", default=None, help=f"minari: the dataset's author (default: {MINARI_DEFAULT_AUTHOR!r})"

@@ -2,9 +2,11 @@
 
 :func:`import_lerobot` reads a LeRobot v3 directory (``meta/info.json``, the data parquet
 files) whose frames have ``observation.state`` (the ``agent_pos``), ``action`` (absolute
-EE-pose targets) and a point cloud, either ``observation.point_cloud`` ``(N, C)`` or
-``observation.environment_state`` ``(N * C,)`` (the two features
-:func:`~demogen_gym.interop.export.export_lerobot` writes), and writes a dataset that
+EE-pose targets) and a point cloud, either ``observation.environment_state`` ``(N * C,)``
+(the default of :func:`~demogen_gym.interop.export.export_lerobot`; ``(N, C)`` read from the
+feature's names, :func:`~demogen_gym.interop.export.lerobot_flat_cloud_shape`, else from
+``meta/demogen.json``'s ``point_cloud_shape``) or ``observation.point_cloud`` ``(N, C)`` (its
+option), and writes a dataset that
 :func:`~demogen_gym.generation.dataset_io.sources_from_dataset` reads. The generator also
 needs each episode's initial object poses and first-frame point labels: the
 ``demogen.initial_object_poses`` (``(K * 7,)``) and ``demogen.first_frame_labels`` features (or frame 0 of
@@ -12,7 +14,8 @@ needs each episode's initial object poses and first-frame point labels: the
 layouts, seeds, workspaces) is read from ``meta/demogen.json`` when it is there; LeRobot's
 editing tools (``delete_episodes``, ``split_dataset``, ...) do not copy that file, so after
 them the env id comes from ``robot_type``, the object names from the pose feature's names,
-the layouts from the vector widths, and the camera is unknown (identity, 0 x 0).
+the cloud's shape from its feature's names, the layouts from the vector widths, and the camera
+is unknown (identity, 0 x 0).
 
 Example:
     >>> import_lerobot("exports/pick_cube_lerobot", "data/source/pick_cube_from_lerobot.zarr")  # doctest: +SKIP
@@ -41,6 +44,7 @@ from demogen_gym.interop.export import (
     LEROBOT_POINT_LABELS,
     LEROBOT_STATE,
     LEROBOT_TARGET_OBJECT_POSES,
+    lerobot_flat_cloud_shape,
 )
 
 __all__ = ["read_lerobot_frames", "import_lerobot", "main"]
@@ -105,17 +109,23 @@ def _point_clouds(info: dict[str, Any], cols: dict[str, NDArray[Any]], demogen: 
         return cloud.astype(np.float32)
     if LEROBOT_ENV_STATE in cols:
         flat = cols[LEROBOT_ENV_STATE]
-        shape = demogen.get("point_cloud_shape")
-        names = info["features"][LEROBOT_ENV_STATE].get("names") or []
-        if not shape and names and all(isinstance(n, str) and n.startswith("point_") for n in names):
-            c = len({n.rsplit(".", 1)[-1] for n in names})
-            shape = [len(names) // c, c]
-        if not shape or int(np.prod(shape)) != flat.shape[1] or shape[1] not in (3, 6):
+        # The names decide (LeRobot's editing tools keep them and drop meta/demogen.json); the
+        # side file's shape serves where the names were lost, and the two must not disagree.
+        shape = lerobot_flat_cloud_shape(info["features"][LEROBOT_ENV_STATE].get("names"))
+        stored = demogen.get("point_cloud_shape")
+        stored = tuple(int(v) for v in stored) if isinstance(stored, list) and len(stored) == 2 else None
+        if shape is not None and stored is not None and shape != stored:
+            raise MalformedDatasetError(
+                f"{root}: {LEROBOT_ENV_STATE!r}'s names give a {shape} cloud, meta/{LEROBOT_DEMOGEN_META}'s "
+                f"point_cloud_shape {list(stored)}"
+            )
+        shape = shape or stored
+        if not shape or shape[0] * shape[1] != flat.shape[1] or shape[1] not in (3, 6):
             raise MalformedDatasetError(
                 f"{root}: {LEROBOT_ENV_STATE!r} ({flat.shape[1]} values a frame) is not a point cloud of this "
-                "package's export (names point_<i>.<x|y|z|r|g|b>)"
+                "package's export (names point_<i>.<x|y|z[|r|g|b]>, point-major)"
             )
-        return flat.reshape(len(flat), int(shape[0]), int(shape[1])).astype(np.float32)
+        return flat.reshape(len(flat), *shape).astype(np.float32)
     raise MissingKeyError(
         f"{root}: no point cloud feature ({LEROBOT_POINT_CLOUD!r} or {LEROBOT_ENV_STATE!r}); a generation "
         "source needs one"
