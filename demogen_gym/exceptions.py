@@ -14,6 +14,7 @@ __all__ = [
     "DatasetError",
     "MissingKeyError",
     "MalformedDatasetError",
+    "ChunkDigestError",
     "CheckpointError",
     "PolicySpecError",
     "DriverError",
@@ -58,6 +59,13 @@ class MissingKeyError(DatasetError, KeyError):
 
 class MalformedDatasetError(DatasetError, ValueError):
     """A dataset key is present but has the wrong shape, dtype or content."""
+
+
+class ChunkDigestError(MalformedDatasetError):
+    """A chunk is not the one committed at its position (moved, swapped or edited), or the digest manifest is damaged.
+
+    The message names the file, the array and the chunk (or what is wrong with the manifest).
+    """
 
 
 class CheckpointError(DemoGenError, ValueError):
