@@ -10,7 +10,7 @@ import zarr
 
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import BufferedCommits, DatasetInfo, DemoWriter, Episode, load_dataset
-from demogen_gym.exceptions import DatasetError, MalformedDatasetError, MissingKeyError
+from demogen_gym.exceptions import ChunkDigestError, DatasetError, MalformedDatasetError, MissingKeyError
 
 INFO = DatasetInfo(
     env_id="DemoGen/PickCube-v0",
@@ -41,6 +41,17 @@ def write(path, episodes):
     for ep in episodes:
         w.append(ep)
     return w
+
+
+def as_earlier_layout(path):
+    """Make ``path`` a dataset of the layout before chunk digests (neither the manifest nor the meta attribute).
+
+    For tests that edit chunks on purpose to reach the checks behind the digests (which hold for
+    datasets of that layout, and for anything a writer committed wrong).
+    """
+    (Path(path) / keys.DIGESTS_FILE).unlink()
+    del zarr.open_group(str(path), mode="r+")[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS]
+    return path
 
 
 def test_round_trip(tmp_path):
@@ -96,9 +107,12 @@ def test_truncated_file_is_rejected(tmp_path):
     write(path, [make_episode(300, 0)])
     chunk = sorted((path / "data" / "action").glob("[0-9]*"))[0]
     chunk.write_bytes(chunk.read_bytes()[:20])  # a chunk cut short
-    # Blosc alone may decode a cut chunk to plausible numbers; the chunk checksum catches it.
-    with pytest.raises(MalformedDatasetError, match=r"'data/action' cannot be read .*checksum"):
+    # Its digest is not the committed one: it is never decoded.
+    with pytest.raises(ChunkDigestError, match=r"'data/action' chunk 0\.0: its digest is not the one committed"):
         load_dataset(path)
+    # Blosc alone may decode a cut chunk to plausible numbers; without digests the chunk checksum catches it.
+    with pytest.raises(MalformedDatasetError, match=r"'data/action' cannot be read .*checksum"):
+        load_dataset(as_earlier_layout(path))
 
 
 def test_inconsistent_episode_ends_are_rejected(tmp_path):
@@ -106,6 +120,9 @@ def test_inconsistent_episode_ends_are_rejected(tmp_path):
     write(path, [make_episode(4, 0), make_episode(4, 1)])
     root = zarr.open_group(str(path), mode="r+")
     root["meta/episode_ends"][:] = [4, 12]
+    with pytest.raises(ChunkDigestError, match="'meta/episode_ends' chunk 0: its digest is not the one committed"):
+        load_dataset(path)
+    as_earlier_layout(path)  # the checks behind the digests
     with pytest.raises(MalformedDatasetError, match="has 8 rows but 'meta/episode_ends' says 12"):
         load_dataset(path)
     root["meta/episode_ends"][:] = [4, 4]

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import zarr
 
-from demogen_gym.data.dataset import check_dataset, load_dataset
+from demogen_gym.data.dataset import DemoWriter, check_dataset, load_dataset
 from demogen_gym.exceptions import MalformedDatasetError
 from demogen_gym.experts.collect import collect
+from tests.test_dataset import as_earlier_layout
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -22,6 +23,13 @@ def source(tmp_path_factory):
     out = tmp_path_factory.mktemp("checker") / "src.zarr"
     collect("DemoGen/PickCube-v0", 1, 0, out, progress=False)
     return out
+
+
+def _committed_as_is(path):
+    """Record the edited chunks' digests, as if a writer had committed this content (else the load refuses
+    the edited chunks before check_dataset sees them): the dataset loses its manifest, and the writer's
+    resume gives it one of its chunks as they are."""
+    DemoWriter.open(as_earlier_layout(path)).close()
 
 
 def _retype(g):
@@ -71,6 +79,7 @@ def test_each_damage_is_one_line_naming_what_is_wrong(damage, source, tmp_path):
     bad = tmp_path / "bad.zarr"
     shutil.copytree(source, bad)
     edit(zarr.open_group(str(bad), mode="r+"))
+    _committed_as_is(bad)
     with pytest.raises(MalformedDatasetError, match=match) as err:
         check_dataset(load_dataset(bad))
     assert "\n" not in str(err.value) and str(bad) in str(err.value)
@@ -81,6 +90,7 @@ def test_the_clean_dataset_passes_and_the_commands_refuse_a_damaged_one_before_w
     bad = tmp_path / "bad.zarr"
     shutil.copytree(source, bad)
     _retype(zarr.open_group(str(bad), mode="r+"))
+    _committed_as_is(bad)
     for cmd in (
         ["generate.py", "--source", str(bad), "--n", "2", "--out", str(tmp_path / "g.zarr")],
         ["train.py", "--dataset", str(bad), "--out", str(tmp_path / "run"), "--obs-action-pairs", "64"],

@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import DemoWriter, load_dataset
-from demogen_gym.exceptions import DemoGenError
-from tests.test_dataset import INFO, make_episode
+from demogen_gym.exceptions import ChunkDigestError, DemoGenError
+from tests.test_dataset import INFO, as_earlier_layout, make_episode
 
 JSON = st.recursive(
     st.none() | st.booleans() | st.integers(-(2**40), 2**40) | st.floats(allow_nan=False) | st.text(max_size=8),
@@ -88,6 +88,10 @@ def test_200_loads_of_a_truncated_chunk_fail_cleanly(pristine, tmp_path_factory)
     path, files = fresh(pristine, tmp_path_factory)
     for chunk in (path / keys.DATA_POINT_CLOUD).glob("[0-9]*"):
         chunk.write_bytes(chunk.read_bytes()[: chunk.stat().st_size // 2])
+    for _ in range(20):  # their digests are not the committed ones: never decoded
+        with pytest.raises(ChunkDigestError, match="'data/point_cloud' chunk 0.0.0: its digest is not the one"):
+            load_dataset(path)
+    as_earlier_layout(path)  # without digests they reach the checksum (and never blosc), 200 times
     for _ in range(200):
         with pytest.raises(DemoGenError, match="cannot be read"):
             load_dataset(path)

@@ -20,7 +20,7 @@ from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.data.safe_io import OutputLock, lock_path, refuse_self_overwrite
 from demogen_gym.exceptions import MalformedDatasetError, OutputLockedError, SelfOverwriteError
 from tests.reliability_tools import KILLED, plain_zarr_view, run_killed, same_dataset
-from tests.test_dataset import INFO, make_episode
+from tests.test_dataset import INFO, as_earlier_layout, make_episode
 
 ROOT = Path(__file__).parents[1]
 # Lengths that cross the 64-row chunks: appends rewrite partial chunks holding committed rows.
@@ -116,6 +116,7 @@ def test_integer_fill_values_are_refused(tmp_path):
     root = zarr.open_group(str(path), mode="r+")
     labels = root[keys.META_FIRST_FRAME_LABELS]
     labels[1] = labels.fill_value  # an episode whose labels chunk was never written
+    as_earlier_layout(path)  # (with the digests, the edited chunk is refused before its values are read)
     with pytest.raises(MalformedDatasetError, match="'meta/first_frame_point_labels' holds the fill value -32768"):
         load_dataset(path)
 

@@ -32,6 +32,13 @@ to wrong numbers or crashing blosc (a truncated chunk given to blosc could segfa
 process). Datasets of the earlier layout (checksum inside the compression) are still read;
 their chunk sizes are checked against the blosc header first.
 
+Position: a checksum does not say where a chunk belongs (two chunks swapped, or one copied
+over another array's, decode without error), so each commit also publishes the digest of
+every committed chunk by its position, in ``chunk_digests.json`` beside the arrays, and the
+loader checks every chunk it reads against it (:mod:`demogen_gym.data.digests`, which also
+gives the manifest's format). Datasets written before it (no manifest) still load, checked by
+their checksums alone, and gain a manifest when :meth:`DemoWriter.open` resumes them.
+
 Crash safety (a kill at any moment, including before the first commit):
 
 * a new dataset is built in a staging folder next to the output and published by one
@@ -39,11 +46,13 @@ Crash safety (a kill at any moment, including before the first commit):
   a valid dataset of 0 committed episodes;
 * zarr writes every chunk and metadata file by an atomic rename, so each is the old or the
   new version, never a torn one;
-* a commit appends rows to every array, then ``meta/episode_ends``, and last writes the
+* a commit appends rows to every array, then ``meta/episode_ends``, then publishes the
+  manifest of the chunk digests of the new state (one atomic rename), and last writes the
   committed episode count (the root attribute ``committed_episodes``) in one atomic write.
   What lies past that count is unfinished: :func:`load_dataset` refuses it unless
-  ``repair=True``, and :meth:`DemoWriter.open` discards it (and zarr's half-written temp
-  files) before appending;
+  ``repair=True``, and :meth:`DemoWriter.open` discards it (and the half-written temp files)
+  before appending, having published the manifest of what is committed (how each kill is
+  recovered: :mod:`demogen_gym.data.digests`);
 * integer arrays are filled with their most negative value, floats with NaN, so a chunk
   that was never written reads as values the loader rejects.
 
@@ -69,12 +78,21 @@ import numcodecs
 import numpy as np
 import zarr
 from numpy.typing import NDArray
+from zarr.storage import LocalStore
 
 from demogen_gym.data import keys
-from demogen_gym.exceptions import DatasetError, DemoGenError, LayoutError, MalformedDatasetError, MissingKeyError
+from demogen_gym.data.digests import DigestStore, Manifest, array_digests, read_manifest, write_manifest
 from demogen_gym.data.layout import SINGLE_ARM, Layout, layout_from_attr
-from demogen_gym.geometry.pose import POSE_DIM
 from demogen_gym.data.safe_io import OutputLock
+from demogen_gym.exceptions import (
+    ChunkDigestError,
+    DatasetError,
+    DemoGenError,
+    LayoutError,
+    MalformedDatasetError,
+    MissingKeyError,
+)
+from demogen_gym.geometry.pose import POSE_DIM
 
 __all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "BufferedCommits", "check_dataset", "load_dataset"]
 
@@ -169,7 +187,9 @@ class DatasetInfo:
     def __post_init__(self) -> None:
         for name in ("action_layout", "agent_pos_layout"):
             if not isinstance(getattr(self, name), Layout):
-                raise ValueError(f"DatasetInfo.{name} must be a demogen_gym.data.layout.Layout, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"DatasetInfo.{name} must be a demogen_gym.data.layout.Layout, got {getattr(self, name)!r}"
+                )
         if np.shape(self.camera_intrinsics) != (3, 3):
             raise ValueError(f"camera_intrinsics must be 3x3, got {np.shape(self.camera_intrinsics)}")
         if np.shape(self.camera_extrinsics) != (4, 4):
@@ -209,6 +229,23 @@ def _remove_partials(path: Path) -> None:
         leftover.unlink(missing_ok=True)
 
 
+def _arrays_of(group: zarr.Group) -> list[tuple[str, zarr.Array]]:
+    """Every array of the dataset layout (``data/*``, ``meta/*``) by key."""
+    out = []
+    for name in (keys.DATA_GROUP, keys.META_GROUP):
+        if name in group and isinstance(group[name], zarr.Group):
+            out.extend((f"{name}/{child}", arr) for child, arr in group[name].arrays())
+    return out
+
+
+def _marked(group: zarr.Group) -> bool:
+    """Whether the dataset was written with a chunk digest manifest (the ``meta`` group says so)."""
+    if keys.META_GROUP not in group:
+        return False
+    meta = group[keys.META_GROUP]
+    return isinstance(meta, zarr.Group) and keys.ATTR_CHUNK_DIGESTS in meta.attrs
+
+
 def _publish(stage: Path, path: Path) -> None:
     """Put the finished ``stage`` at ``path`` by renames (the old ``path``, if any, is removed)."""
     if not path.exists():
@@ -235,10 +272,18 @@ class DemoWriter:
         ...     writer.append(episode)
     """
 
-    def __init__(self, path: str | Path, group: zarr.Group, lock: OutputLock | None = None) -> None:
+    def __init__(
+        self, path: str | Path, group: zarr.Group, lock: OutputLock | None = None, manifest: Manifest | None = None
+    ) -> None:
         self.path = Path(path)
         self._group = group
         self._lock = lock
+        # The chunk digests of the committed state (create() and open() publish it): each commit
+        # hashes only the chunks it wrote. None: the dataset's own (none yet for the earlier layout).
+        if manifest is None:
+            manifest = read_manifest(self.path, _marked(group)) or Manifest(0, {})
+        self._manifest = manifest
+        self._tails: dict[str, NDArray[Any]] = {}  # per array, the committed rows of its last partial chunk
         # Array handles and the committed ends are kept here: every zarr metadata lookup
         # is a round trip through zarr's event loop (~1 ms), the bulk of a small append.
         self._arrays: dict[str, zarr.Array] = {}
@@ -316,8 +361,14 @@ class DemoWriter:
                 fill_value=_fill_value(np.int64),
                 **_codecs(),
             )
+            # Published with the rest: a new dataset has its manifest from the start.
+            manifest = Manifest(
+                0, {key: array_digests(stage, key, arr, arr.shape[0]) for key, arr in _arrays_of(group)}
+            )
+            write_manifest(stage, manifest)
+            group[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS] = keys.DIGESTS_FILE
             _publish(stage, path)
-            return cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock)
+            return cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock, manifest)
         except BaseException:
             lock.release()
             raise
@@ -335,8 +386,9 @@ class DemoWriter:
         try:
             if path.is_dir():
                 _remove_partials(path)
-            load_dataset(path, repair=True)  # validates what is committed
+            load_dataset(path, repair=True)  # validates what is committed, chunk digests included
             writer = cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock)
+            writer._reseal()
             writer._truncate_uncommitted()
             return writer
         except BaseException:
@@ -411,15 +463,52 @@ class DemoWriter:
                     raise DatasetError(f"{self.path}: episodes of one batch must have the same keys")
                 for key, value in new.items():
                     target.setdefault(key, []).append(value)
+        written: dict[str, tuple[int, int]] = {}  # key: its rows before and after
+        tails: dict[str, NDArray[Any]] = {}
+
+        def stage(key: str, value: NDArray[Any], before: int) -> None:
+            self._append_rows(key, value, before)
+            written[key] = (before, before + len(value))
+            tails[key] = self._tail_after(key, before, value)
+
         for key, values in steps.items():
-            self._append_rows(key, np.concatenate(values), start)
+            stage(key, np.concatenate(values), start)
         for key, values in per_episode.items():
-            self._append_rows(key, np.concatenate(values), n_eps)
+            stage(key, np.concatenate(values), n_eps)
         ends = start + np.cumsum([e.length for e in episodes])
-        self._append_rows(keys.META_EPISODE_ENDS, ends.astype(np.int64), n_eps)
+        stage(keys.META_EPISODE_ENDS, ends.astype(np.int64), n_eps)
+        # The digests of the new state, published before the commit point: a kill between the two
+        # leaves a manifest that also covers the committed prefix (see demogen_gym.data.digests).
+        arrays = dict(self._manifest.arrays)
+        for key, (before, after) in written.items():
+            arrays[key] = array_digests(
+                self.path, key, self._arrays[key], after, arrays.get(key), unchanged=before, tail_rows=tails[key]
+            )
+        manifest = Manifest(n_eps + len(episodes), arrays)
+        write_manifest(self.path, manifest)
         # The commit point: one atomic write of the root attributes.
         self._group.attrs[keys.ATTR_COMMITTED_EPISODES] = n_eps + len(episodes)
+        self._manifest = manifest
+        self._tails.update(tails)
         self._ends.extend(int(v) for v in ends)
+
+    def _tail_after(self, key: str, before: int, value: NDArray[Any]) -> NDArray[Any]:
+        """The rows of array ``key``'s last chunk once ``value`` follows its first ``before`` rows (none if it is full).
+
+        Kept from commit to commit for the manifest's ``tail`` digest: reading them back through
+        zarr costs ~1 ms an array, a quarter of a small commit.
+        """
+        arr = self._arrays[key]
+        c0 = arr.chunks[0]
+        first, last = before - before % c0, (before + len(value)) // c0 * c0
+        if last >= before:
+            tail = value[last - before :]
+        else:  # the chunk began in an earlier commit
+            old = self._tails.get(key)
+            if old is None or len(old) != before - first:
+                old = arr[first:before]  # the first commit after a resume
+            tail = np.concatenate([old[last - first :], value])
+        return np.array(tail, dtype=arr.dtype)  # a copy (the batch is not kept), in the stored dtype
 
     def _append_rows(self, key: str, value: NDArray[Any], expected_len: int) -> None:
         g = self._group
@@ -445,6 +534,34 @@ class DemoWriter:
             arr.resize((expected_len, *arr.shape[1:]))
         arr.append(value)
 
+    def _committed_rows(self, key: str, arr: zarr.Array) -> int:
+        """The rows of array ``key`` that the committed episodes hold."""
+        if key in (keys.META_CAMERA_INTRINSICS, keys.META_CAMERA_EXTRINSICS):
+            return arr.shape[0]
+        if key.startswith(keys.DATA_GROUP + "/"):
+            return self._ends[-1] if self._ends else 0
+        return self.num_episodes
+
+    def _reseal(self) -> None:
+        """Publish the manifest of the committed part as it is on disk, before the rest is truncated.
+
+        The load before this checked every committed chunk (against the manifest, or by its
+        checksum alone for a dataset of the earlier layout, which gains a manifest here). The
+        digests of chunks holding only committed rows are kept; each array's last partial chunk is
+        hashed again, as an unfinished commit may have rewritten it (its committed rows were
+        checked by their ``tail`` digest). Truncating rewrites no chunk that holds committed rows.
+        """
+        arrays = {}
+        for key, arr in _arrays_of(self._group):
+            rows = self._committed_rows(key, arr)
+            known = self._manifest.arrays.get(key)
+            unchanged = min(rows, known.rows) if known is not None else 0
+            arrays[key] = array_digests(self.path, key, arr, rows, known, unchanged)
+        self._manifest = Manifest(self.num_episodes, arrays)
+        write_manifest(self.path, self._manifest)
+        if not _marked(self._group):  # after the manifest: a kill between the two leaves a manifest, which is checked
+            self._group[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS] = keys.DIGESTS_FILE
+
     def _truncate_uncommitted(self) -> None:
         g = self._group
         n_eps = self.num_episodes
@@ -461,6 +578,7 @@ class DemoWriter:
         if g.attrs.get(keys.ATTR_COMMITTED_EPISODES) != n_eps:  # a dataset of the earlier layout
             g.attrs[keys.ATTR_COMMITTED_EPISODES] = n_eps
         self._arrays = {keys.META_EPISODE_ENDS: g[keys.META_EPISODE_ENDS]}  # shapes changed under the old handles
+        self._tails = {}
 
 
 class BufferedCommits:
@@ -658,10 +776,20 @@ def _read(group: zarr.Group, key: str, path: Path, rows: int | None = None, whol
             f"{path}: key {key!r} is truncated: {arr.nchunks_initialized} of {arr.nchunks} chunks are on disk"
         )
     _check_blosc_sizes(arr, key, path)
+    store = group.store_path.store
+    checker = store if isinstance(store, DigestStore) else None
+    n = arr.shape[0] if rows is None and arr.ndim else (rows or 0)
+    if checker is not None:
+        # A repair reads an array that may hold an unfinished commit's rows: its last chunk may be rewritten.
+        checker.arm(key, arr, n, repair_tail=not whole and arr.ndim > 0 and arr.shape[0] > n)
     try:
         value = arr[...] if rows is None else arr[:rows]
     except Exception as err:  # a damaged chunk fails its checksum or its decompression
+        if checker is not None:
+            checker.check(key, None, n)  # a chunk not the committed one is the better explanation
         raise MalformedDatasetError(f"{path}: key {key!r} cannot be read ({type(err).__name__}: {err})") from None
+    if checker is not None:
+        checker.check(key, value, n)  # before any value is used
     fill = arr.fill_value
     if np.issubdtype(value.dtype, np.signedinteger) and fill is not None and fill == np.iinfo(value.dtype).min:
         if value.size and np.any(value == fill):
@@ -688,6 +816,9 @@ def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
         DatasetError: the path is not a zarr group.
         MissingKeyError: a required key or attribute is absent (names file and key).
         MalformedDatasetError: a key has the wrong shape, dtype or content.
+        ChunkDigestError: (a MalformedDatasetError) a chunk is not the one committed at its position
+            (moved, swapped or edited: names file, key and chunk), or the digest manifest is missing
+            or damaged (:mod:`demogen_gym.data.digests`).
     """
     path = Path(path)
     if not path.exists():
@@ -742,13 +873,16 @@ def _check_attrs(attrs: Mapping[str, Any], path: Path) -> None:
 
 
 def _load(path: Path, repair: bool) -> DemoDataset:
+    # Every chunk is read through the digest check (it passes everything for a dataset without a manifest).
+    store = DigestStore(LocalStore(path, read_only=True))
     try:
-        group = zarr.open_group(str(path), mode="r")
+        group = zarr.open_group(store=store, mode="r")
     except Exception as err:
         raise DatasetError(f"{path}: not a readable zarr group ({type(err).__name__}: {err})") from None
 
     attrs = dict(group.attrs)
     _check_attrs(attrs, path)
+    store.use(read_manifest(path, _marked(group)))
     if keys.META_EPISODE_ENDS not in group:
         raise MissingKeyError(f"{path}: missing key {keys.META_EPISODE_ENDS!r}")
     ends_arr = group[keys.META_EPISODE_ENDS]
@@ -759,6 +893,12 @@ def _load(path: Path, repair: bool) -> DemoDataset:
         raise MalformedDatasetError(
             f"{path}: key {keys.META_EPISODE_ENDS!r} has {ends_arr.shape[0]} entries but {e} episodes are committed "
             "(truncated or unfinished write)"
+        )
+    if store.manifest is not None and store.manifest.committed_episodes < e:
+        # Published before each commit point: it can be ahead of the count (a kill between), never behind.
+        raise ChunkDigestError(
+            f"{path}: {keys.DIGESTS_FILE!r} was written for {store.manifest.committed_episodes} committed episodes, "
+            f"but {e} are committed (a stale manifest)"
         )
     ends = _read(group, keys.META_EPISODE_ENDS, path, e, whole=not repair)
     if len(ends) and (ends[0] <= 0 or np.any(np.diff(ends) <= 0)):
@@ -796,9 +936,9 @@ def _load(path: Path, repair: bool) -> DemoDataset:
                         f"{path}: key {key!r} has {group[key].shape[0]} rows but no episode is committed "
                         "(truncated or unfinished write)"
                     )
-        return DemoDataset(
-            path=path, info=_info(group, attrs, path), data={}, meta={}, episode_ends=np.zeros(0, np.int64), attrs=attrs
-        )
+        info = _info(group, attrs, path)
+        _check_committed_arrays(group, store, path)
+        return DemoDataset(path=path, info=info, data={}, meta={}, episode_ends=np.zeros(0, np.int64), attrs=attrs)
     for key in dict.fromkeys((*_STEP_KEYS, *optional)):
         data[key] = rows_of(key, t, "rows")
     pc = data[keys.DATA_POINT_CLOUD]
@@ -841,7 +981,23 @@ def _load(path: Path, repair: bool) -> DemoDataset:
             f"got {meta[keys.META_FIRST_FRAME_LABELS].shape}"
         )
     info = _info(group, attrs, path)
+    _check_committed_arrays(group, store, path)
     return DemoDataset(path=path, info=info, data=data, meta=meta, episode_ends=ends.astype(np.int64), attrs=attrs)
+
+
+def _check_committed_arrays(group: zarr.Group, store: DigestStore, path: Path) -> None:
+    """Every array the manifest has committed rows of is still there (an optional one deleted would load without it).
+
+    Checked last, so that a missing required key is reported as such first.
+    """
+    if store.manifest is None:
+        return
+    for key, entry in store.manifest.arrays.items():
+        if entry.rows and key not in group:
+            raise ChunkDigestError(
+                f"{path}: key {key!r} has {entry.rows} committed rows in {keys.DIGESTS_FILE!r} but is not in the "
+                "dataset"
+            )
 
 
 MAX_POSITION_M = 10.0
