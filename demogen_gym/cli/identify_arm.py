@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym.cli.args import positive_arg, run_command
+from demogen_gym.cli.args import positive_arg, run_command, seed_arg
 from demogen_gym.data.safe_io import refuse_self_overwrite
 from demogen_gym.generation.arm_identification import DEFAULT_TAPS, save_arm_model
 from demogen_gym.robots.arm_calibration import CALIBRATION_SEED, calibrate_arm
@@ -28,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     positive_arg(p, "--n", args.n)
     positive_arg(p, "--taps", args.taps)
+    seed_arg(p, "--seed", args.seed)  # as every command's: an int64 the simulators take as 32 bits
 
     def run() -> int:
         refuse_self_overwrite(args.out, [args.source], "--out")
