@@ -6,9 +6,13 @@
 * concurrent: two forked writers started together on one output; a trial passes when the
   result is the uninterrupted dataset and every refused writer got OutputLockedError;
 * bad inputs: the table of tests/test_cli_errors.py (one-line error, right exit status);
-* damaged loads: loads of a dataset with truncated chunks, each must end in our error.
+* damaged loads: loads of a dataset with truncated chunks, each must end in our error;
+* ``--fuzz``: the two batteries of ``tests/cli_fuzz.py`` in full (every command's arguments
+  mutated one option at a time; every damage of a dataset given to every command that reads
+  datasets and to the loader), each case judged clean or broken; its own section.
 
     python benchmarks/reliability.py [--every 1] [--trials 20]
+    python benchmarks/reliability.py --fuzz [--fuzz-seed 0]
 """
 
 from __future__ import annotations
@@ -87,13 +91,75 @@ def damaged_loads(tmp: Path, n: int) -> tuple[int, int]:
     return clean, n
 
 
+def fuzz(tmp: Path, seed: int) -> list:
+    """Every case of both batteries (:mod:`tests.cli_fuzz`), run and judged: their outcomes."""
+    from tests import cli_fuzz
+
+    cases = [*cli_fuzz.cli_cases(seed, None), *cli_fuzz.damage_cases(seed, None)]
+    paths = cli_fuzz.build_inputs(tmp, cases)
+    return cli_fuzz.run_cases(cases, paths, tmp / "cases", timeout=120)
+
+
+def fuzz_section(outcomes: list, seed: int, seconds: float) -> tuple[str, str]:
+    """The fuzz section's body and its index line: tried / clean / broken per battery and per command."""
+    from tests.cli_fuzz import Tally, known_damage
+
+    def tally_row(name: str, group: list) -> str:
+        t = Tally.of(group)
+        known = sum(1 for o in t.broken if o.case.known or known_damage(o))
+        return f"| {name} | {t.tried} | {t.clean} | {len(t.broken) - known} | {known} | {t.not_applicable} |"
+
+    head = [
+        "| battery / command | tried | clean | broken | known failures | not applicable |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for battery, label in (("cli", "CLI arguments"), ("damage", "damaged datasets")):
+        group = [o for o in outcomes if o.case.battery == battery]
+        rows.append(tally_row(f"**{label}**", group))
+        for command in sorted({o.case.command for o in group}):
+            rows.append(tally_row(f"{label}: {command}", [o for o in group if o.case.command == command]))
+    broken = [o for o in outcomes if o.verdict == "broken" and not (o.case.known or known_damage(o))]
+    lines = [*head, *rows, ""]
+    lines += [
+        f"Seed {seed}; every case of both batteries; {seconds:.0f} s. A case is **clean** when the command runs",
+        "(a valid input) or refuses with exit 1/2 and one `error:` line naming the option, value or file, with",
+        "no traceback, and writes or changes nothing; otherwise **broken** (a traceback, a timeout, a signal, exit 0",
+        "on an input that must be refused, or a partial output). Every damaged dataset must be refused.",
+        "*Not applicable*: a damage with no target in that dataset, or the DemoGen release's demos absent",
+        "(import_demogen's cases).",
+        "`make test` runs a fixed sample of both (`tests/test_cli_fuzz.py`); all of them: `pytest -m slow` there.",
+    ]
+    if broken:
+        lines += ["", "Broken:", "", *(f"- `{o.describe()}`" for o in broken)]
+    cli = Tally.of(o for o in outcomes if o.case.battery == "cli")
+    dmg = Tally.of(o for o in outcomes if o.case.battery == "damage")
+    key = (
+        f"fuzz: CLI arguments {cli.tried} tried, {cli.clean} clean, {len(cli.broken)} broken; damaged datasets "
+        f"{dmg.tried} tried, {dmg.clean} clean, {len(dmg.broken)} broken"
+    )
+    return "\n".join(lines), key
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--every", type=int, default=1, help="kill at every this-many-th file write")
     parser.add_argument("--trials", type=int, default=20, help="concurrent-writer trials")
     parser.add_argument("--loads", type=int, default=200)
     parser.add_argument("--no-write", action="store_true", help="print, do not update its page")
+    parser.add_argument("--fuzz", action="store_true", help="run the fuzz batteries (their own section) instead")
+    parser.add_argument("--fuzz-seed", type=int, default=0, help="the batteries' seed (the same cases every run)")
     a = parser.parse_args()
+    if a.fuzz:
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as d:
+            outcomes = fuzz(Path(d), a.fuzz_seed)
+        body, key = fuzz_section(outcomes, a.fuzz_seed, time.perf_counter() - t0)
+        print(body)
+        if not a.no_write:
+            command = f"python benchmarks/reliability.py --fuzz --fuzz-seed {a.fuzz_seed}"
+            write_section("Reliability: fuzz batteries", command, body, page="reliability", summary=key)
+        return 0
     if a.every <= 0 or a.trials <= 0 or a.loads <= 0:
         parser.error("--every, --trials and --loads must be positive")
     t0 = time.perf_counter()

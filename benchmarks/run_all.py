@@ -50,6 +50,7 @@ STEPS = (
     Step("synthesis_speed", ("--end-to-end", "--n", "64")),
     Step("validation_figures"),
     Step("reliability", ("--every", "1", "--trials", "20", "--loads", "200")),
+    Step("reliability", ("--fuzz", "--fuzz-seed", "0")),
     Step("parallel_evaluation", ("--episodes", "100"), needs=("ray",)),
     Step("parallel_validation", ("--n", "100"), needs=("ray",)),
     Step("env_speed", ("--env", *ROBOSUITE, "--repeats", "3", "--section", "Env speed (robosuite)"), ("robosuite",)),

@@ -940,15 +940,14 @@ def _attr_deleted(path: Path, rng: random.Random, other: Path) -> str:
     return f"root attribute {name!r} deleted"
 
 
-POSITION = "a chunk moved to another place decodes (its checksum is its own): needs per-chunk position digests"
 DAMAGES: dict[str, tuple[Callable[[Path, random.Random, Path], str], str | None]] = {
     "chunk-truncated": (_chunk_truncated, None),
     "chunk-deleted": (_chunk_deleted, None),
     "chunk-garbled": (_chunk_garbled, None),
     "chunk-bit-flipped": (_chunk_bit_flipped, None),
-    "chunks-swapped": (_chunks_swapped, POSITION),
-    "chunk-transplanted": (_chunk_transplanted, POSITION),
-    "chunk-from-other-dataset": (_chunk_from_other_dataset, POSITION),
+    "chunks-swapped": (_chunks_swapped, None),
+    "chunk-transplanted": (_chunk_transplanted, None),
+    "chunk-from-other-dataset": (_chunk_from_other_dataset, None),
     "metadata-garbled": (_metadata_garbled, None),
     "metadata-deleted": (_metadata_deleted, None),
     "dtype-edited": (_dtype_changed, None),

@@ -73,7 +73,7 @@ CASES = [
         "generate",
         "--source {src} --out {tmp}/a.zarr --config cfg:lag.toml:tracking_lag = -2",
         1,
-        "tracking_lag must be a non-negative integer (steps) or null, got -2",
+        "tracking_lag must be an integer in [0, 1000] (steps) or null, got -2",
     ),
     (
         "gen-motion",
@@ -136,7 +136,7 @@ CASES = [
         "generate",
         "--source {src} --out {tmp}/a.zarr --config cfg:l.toml:skill_lead = 'auto'",
         1,
-        "skill_lead must be 'lag' or a non-negative integer, got 'auto'",
+        "skill_lead must be 'lag' or an integer in [0, 1000], got 'auto'",
     ),
     ("gen-self", "generate", "--source {src} --out {src} --overwrite", 3, "would overwrite the input"),
     ("gen-self-alias", "generate", "--source {src} --out {tmp}/alias.zarr --overwrite", 3, "would overwrite the input"),

@@ -76,7 +76,7 @@ def test_cli_errors_are_clear(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert proc.returncode == 2 and "unknown env id 'DemoGen/Nope-v0'" in proc.stderr
+    assert proc.returncode == 2 and "'DemoGen/Nope-v0': unknown env id" in proc.stderr
     proc = subprocess.run(
         [
             sys.executable,

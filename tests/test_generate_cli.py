@@ -256,8 +256,8 @@ def test_bad_arguments_are_reported(source, tmp_path, capsys):
     [
         ("settle_steps", -2, "settle_steps must be a non-negative integer, got -2"),
         ("settle_steps", 2.5, "settle_steps must be a non-negative integer, got 2.5"),
-        ("skill_lead", "auto", "skill_lead must be 'lag' or a non-negative integer, got 'auto'"),
-        ("skill_lead", -1, "skill_lead must be 'lag' or a non-negative integer, got -1"),
+        ("skill_lead", "auto", "skill_lead must be 'lag' or an integer in [0, 1000], got 'auto'"),
+        ("skill_lead", -1, "skill_lead must be 'lag' or an integer in [0, 1000], got -1"),
     ],
 )
 def test_bad_timing_config_is_reported(source, tmp_path, capsys, key, value, message):

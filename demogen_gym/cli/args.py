@@ -44,7 +44,9 @@ __all__ = [
     "command_main",
     "env_kwargs_arg",
     "env_kwargs_for",
+    "MAX_INT",
     "MAX_SEED",
+    "check_values",
     "seed_arg",
     "registered_env_arg",
     "non_negative_arg",
@@ -138,12 +140,38 @@ def env_kwargs_arg(parser: argparse.ArgumentParser, text: str) -> dict[str, Any]
         value = json.loads(text)
         if not isinstance(value, dict):
             raise ValueError("not a JSON object")
-    except ValueError as err:
-        parser.error(f"--env-kwargs must be a JSON object: {err}")
+    except (ValueError, RecursionError) as err:  # RecursionError: nested past json's depth limit
+        parser.error(f"--env-kwargs must be a JSON object: {str(err)[:200]}")
     return value
 
 
-MAX_SEED = 2**31 - 1
+MAX_INT = 2**31 - 1
+"""The largest integer any option takes (a count, an index, a seed): past it, a value is a typo, not a
+request (counts are stored as int64 attributes and looped over; 2**31 episodes is decades of work)."""
+
+
+def check_values(parser: argparse.ArgumentParser, ns: argparse.Namespace) -> None:
+    """The checks every option of every command gets, before the command's own: a parser error (exit 2).
+
+    An empty value (``--out ''``: the current folder, by accident), an integer past
+    :data:`MAX_INT` (or below its negative) and a NaN are refused, naming the option. (An
+    infinite float is left to the command: ``--commit-seconds inf`` means "by count only".)
+    """
+    for action in parser._actions:
+        if not action.option_strings or action.dest not in vars(ns):
+            continue
+        value = getattr(ns, action.dest)
+        flag = max(action.option_strings, key=len)
+        for item in value if isinstance(value, list) else [value]:
+            if isinstance(item, str) and item == "" and action.default != "":
+                parser.error(f"{flag}: an empty value; give a path or value (or leave the option out)")
+            if isinstance(item, int) and not isinstance(item, bool) and abs(item) > MAX_INT:
+                parser.error(f"{flag} {item}: past the largest value any option takes ({MAX_INT})")
+            if isinstance(item, float) and item != item:
+                parser.error(f"{flag} nan: not a number")
+
+
+MAX_SEED = MAX_INT
 """The largest ``--seed`` a command takes: seeds are stored as int64 and offset per episode, and the
 simulators take 32-bit seeds."""
 
@@ -190,10 +218,14 @@ def env_kwargs_for(parser: argparse.ArgumentParser, env_id: str, kwargs: dict[st
 
 def registered_env_arg(parser: argparse.ArgumentParser, env_id: str) -> str:
     """``--env``, checked against Gymnasium's registry; a parser error listing the DemoGen ids otherwise."""
-    if env_id not in gym.registry:
+    ids = sorted(k for k in gym.registry if k.startswith("DemoGen/"))
+    if env_id in gym.registry and not env_id.startswith("DemoGen/"):
         parser.error(
-            f"unknown env id {env_id!r}; DemoGen ids: {sorted(k for k in gym.registry if k.startswith('DemoGen/'))}"
+            f"--env {env_id}: not a DemoGen env (the commands need point-cloud observations, absolute EE-pose "
+            f"actions and an expert); DemoGen ids: {ids}"
         )
+    if env_id not in gym.registry:
+        parser.error(f"--env {env_id!r}: unknown env id; DemoGen ids: {ids}")
     return env_id
 
 
@@ -371,6 +403,7 @@ def _checked_parse(command: Command) -> Iterator[None]:
                 "--overwrite", action="store_true", help="replace existing outputs (never an input of the command)"
             )
         ns = real(parser, args, namespace)
+        check_values(parser, ns)
         check_outputs(command.outputs(ns), command.inputs(ns), bool(ns.overwrite))
         _check_input_datasets(command, ns)
         sigint_point("parsed")

@@ -14,7 +14,7 @@ from demogen_gym.cli.args import (
     run_command,
     seed_arg,
 )
-from demogen_gym.data.safe_io import refuse_self_overwrite
+from demogen_gym.data.safe_io import check_writable, refuse_self_overwrite
 from demogen_gym.experts.collect import PICTURE_SUFFIXES, collect
 
 
@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if args.png:
             refuse_self_overwrite(args.png, [args.out], "--png")
+            check_writable(args.png)  # now, not after the episodes: a picture with nowhere to go loses the run
         stats = collect(args.env, args.episodes, args.seed, args.out, env_kwargs, args.max_tries, args.overwrite)
         print(
             f"{args.env}: kept {stats.kept} of {stats.tried} episodes tried (lengths {list(stats.lengths)}) "

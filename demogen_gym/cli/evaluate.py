@@ -5,11 +5,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
 import demogen_gym  # noqa: F401  (registers the ids)
-from demogen_gym.cli.args import env_kwargs_arg, positive_arg, registered_env_arg, run_command, seed_arg
+from demogen_gym.cli.args import (
+    env_kwargs_arg,
+    env_kwargs_for,
+    positive_arg,
+    registered_env_arg,
+    run_command,
+    seed_arg,
+)
 from demogen_gym.data.held_out import (
     EVALUATION_SEED,
     SOURCE_RADIUS,
@@ -17,6 +25,7 @@ from demogen_gym.data.held_out import (
 from demogen_gym.data.safe_io import check_writable, refuse_self_overwrite
 from demogen_gym.distributed import add_worker_args
 from demogen_gym.exceptions import ProtocolError
+from demogen_gym.experts.collect import PICTURE_SUFFIXES
 from demogen_gym.learning.evaluation import dataset_hold_out, evaluate
 from demogen_gym.learning.evaluation_protocols import (
     Disturbances,
@@ -91,6 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     env_kwargs = env_kwargs_arg(parser, args.env_kwargs)
     registered_env_arg(parser, args.env)
+    env_kwargs_for(parser, args.env, env_kwargs)
+    if args.device is not None:
+        from demogen_gym.learning.training import device_arg  # torch: only when a device is named
+
+        device_arg(parser, args.device)
     positive_arg(parser, "--episodes", args.episodes)
     positive_arg(parser, "--grid", args.grid)
     if args.grid is not None and args.episodes is not None:
@@ -115,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
             protocols.append(ObjectStages())
     except ProtocolError as err:
         parser.error(str(err))
+    if args.heatmap is not None and Path(args.heatmap).suffix.lower() not in PICTURE_SUFFIXES:
+        parser.error(f"--heatmap {args.heatmap}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
 
     def body() -> int:
         # Checked before the run: a report that cannot be written would lose the whole run.

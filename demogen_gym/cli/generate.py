@@ -28,7 +28,7 @@ from demogen_gym.envs.registry import env_crop
 from demogen_gym.exceptions import DatasetError
 from demogen_gym.generation.adr import adr_config_from_table
 from demogen_gym.generation.arm_identification import load_arm_model
-from demogen_gym.generation.config_schema import validate_config
+from demogen_gym.generation.config_schema import MAX_SETTLE_STEPS, validate_config
 from demogen_gym.generation.dataset_io import (
     episode_from_generated,
     generated_attrs,
@@ -215,12 +215,12 @@ def _settle_steps(cfg: dict[str, Any]) -> int:
 
 
 def _skill_lead(cfg: dict[str, Any]) -> int | None:
-    """The config's ``skill_lead``: ``"lag"`` (the source's tracking lag) or a non-negative integer."""
+    """The config's ``skill_lead``: ``"lag"`` (the source's tracking lag) or an integer in ``[0, MAX_SETTLE_STEPS]``."""
     value = cfg.get("skill_lead", "lag" if GenerationConfig.skill_lead is None else GenerationConfig.skill_lead)
     if value == "lag":
         return None
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise GenerationError(f"skill_lead must be 'lag' or a non-negative integer, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SETTLE_STEPS:
+        raise GenerationError(f"skill_lead must be 'lag' or an integer in [0, {MAX_SETTLE_STEPS}], got {value!r}")
     return value
 
 

@@ -22,6 +22,8 @@ def _parse_override(text: str) -> tuple[str, Any]:
         return name, json.loads(value)
     except json.JSONDecodeError:
         return name, value  # a bare string, e.g. --set lr_scheduler=constant
+    except RecursionError:  # nested past json's depth limit: no DP3Config field is that deep
+        raise ValueError(f"--set {name}=...: the value is nested too deeply to be a DP3Config field") from None
 
 
 def main(argv: list[str] | None = None) -> int:

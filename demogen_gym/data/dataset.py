@@ -1015,6 +1015,8 @@ def check_dataset(ds: DemoDataset) -> DemoDataset:
     Raises:
         MalformedDatasetError: the first thing found wrong.
     """
+    if ds.num_episodes == 0:  # a begun, never-filled output: no key to read, no configuration to use
+        raise MalformedDatasetError(f"{ds.path}: the dataset has no episodes (expected at least one)")
     layouts = {keys.ATTR_ACTION_LAYOUT: ds.info.action_layout, keys.ATTR_AGENT_POS_LAYOUT: ds.info.agent_pos_layout}
     _check_content(ds.data, ds.meta, ds.attrs, layouts, len(ds.info.object_names), Path(ds.path))
     return ds

@@ -3,7 +3,7 @@
 A config (TOML or JSON, see ``scripts/generate.py --config``) is a table of the keys in
 :data:`SCHEMA`. :func:`validate_config` checks every key before anything runs; each message
 names the key, the value and what is allowed, e.g.
-``tracking_lag must be a non-negative integer (steps) or null, got -2``.
+``tracking_lag must be an integer in [0, 1000] (steps) or null, got -2``.
 """
 
 from __future__ import annotations
@@ -39,6 +39,11 @@ so a larger value can only make demos no env replays (and, at 10^9, arrays no me
 
 
 def _settle_steps(v: Any) -> bool:
+    return _non_negative_int(v) and v <= MAX_SETTLE_STEPS
+
+
+def _lag_steps(v: Any) -> bool:
+    """A lag or lead in steps: bounded as the settle is (a lag longer than any episode shifts every frame out)."""
     return _non_negative_int(v) and v <= MAX_SETTLE_STEPS
 
 
@@ -158,7 +163,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "motion_length": (lambda v: v in ("source", "speed"), "'source' or 'speed'"),
     "obstacles": (lambda v: isinstance(v, dict), f"a table with keys {list(_OBSTACLE_KEYS)}"),
     "perturb_offset": (lambda v: _is_number(v) and v >= 0, "a non-negative number (m)"),
-    "tracking_lag": (lambda v: v is None or _non_negative_int(v), "a non-negative integer (steps) or null"),
+    "tracking_lag": (lambda v: v is None or _lag_steps(v), f"an integer in [0, {MAX_SETTLE_STEPS}] (steps) or null"),
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
     "arm_model": (lambda v: v is None or (isinstance(v, str) and bool(v)), "the path of an arm model (.json) or null"),
@@ -169,7 +174,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
         f"or one with robot (a robot model's twin) and {list(_ROBOT_TWIN_KEYS[1:])}",
     ),
     "settle_steps": (_settle_steps, f"an integer in [0, {MAX_SETTLE_STEPS}]"),
-    "skill_lead": (lambda v: v == "lag" or _non_negative_int(v), "'lag' or a non-negative integer"),
+    "skill_lead": (lambda v: v == "lag" or _lag_steps(v), f"'lag' or an integer in [0, {MAX_SETTLE_STEPS}]"),
     "object_yaw": (
         _object_yaw,
         "[lo, hi] degrees with -180 <= lo <= hi <= 180, or a table {object = [lo, hi]} of them",

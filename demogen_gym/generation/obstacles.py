@@ -253,12 +253,18 @@ def load_obstacles(spec: str | Path | Sequence[Any] | Mapping[str, Any] | None) 
                 data = json.loads(path.read_text())
             else:
                 raise ConfigError(f"obstacles file {str(path)!r} must end in .json or .toml")
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
-            raise ConfigError(f"obstacles file {str(path)!r} is not valid {path.suffix[1:].upper()}: {err}") from None
+        except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as err:
+            what = str(err) if not isinstance(err, RecursionError) else "nested too deeply"
+            raise ConfigError(f"obstacles file {str(path)!r} is not valid {path.suffix[1:].upper()}: {what}") from None
         # A TOML file cannot hold a bare list: its shapes sit in a table.
         if isinstance(data, Mapping) and "obstacles" in data and not set(data) & set(_TABLE_KEYS):
             data = data["obstacles"]
-        return load_obstacles(data) if not isinstance(data, str | Path) else ()
+        if isinstance(data, str | Path):
+            return ()
+        try:
+            return load_obstacles(data)
+        except ConfigError as err:  # the entry's error, said with the file it is in
+            raise ConfigError(f"obstacles file {str(path)!r}: {err}") from None
     if isinstance(spec, Mapping):
         unknown = sorted(set(spec) - set(_TABLE_KEYS) - {"points", "clearance", "insert_points", "file"})
         if unknown:

@@ -29,6 +29,8 @@ Example:
 
 from __future__ import annotations
 
+import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -137,8 +139,13 @@ class ImportConfig:
     alignment_tolerance: float = ALIGNMENT_TOLERANCE
 
     def __post_init__(self) -> None:
-        if self.alignment_tolerance <= 0:
-            raise ValueError(f"alignment tolerance must be positive (m), got {self.alignment_tolerance}")
+        if not 0 < self.alignment_tolerance < math.inf:
+            raise ValueError(f"--alignment-tolerance must be a positive number (m), got {self.alignment_tolerance}")
+        if not re.fullmatch(r"[xyz]{3}|[XYZ]{3}", self.euler_order):
+            raise ValueError(
+                f"--euler-order {self.euler_order!r}: expected three axes, all of xyz (extrinsic) or all of XYZ "
+                "(intrinsic), e.g. XYZ"
+            )
         if not self.objects:
             raise ValueError("give at least one object name")
         if len(set(self.objects)) != len(self.objects):
@@ -148,15 +155,16 @@ class ImportConfig:
                 f"parsing frames must be motion/skill first frames, two per object ({2 * len(self.objects)} "
                 f"for {list(self.objects)}), got {list(self.parsing_frames)}"
             )
-        if self.generation_range < 0:
-            raise ValueError(f"generation range must be a non-negative half-width in m, got {self.generation_range}")
+        if not 0 < self.generation_range < math.inf:  # 0: every target is the source's own configuration
+            raise ValueError(f"--generation-range must be a positive half-width in m, got {self.generation_range}")
         if self.actions not in ("auto", "delta", "absolute"):
             raise ValueError(f"actions must be 'auto', 'delta' or 'absolute', got {self.actions!r}")
-        if np.shape(self.intrinsics) != (3, 3) or np.shape(self.extrinsics) != (4, 4):
-            raise ValueError(
-                f"camera intrinsics must be 3x3 and extrinsics 4x4, got {np.shape(self.intrinsics)} "
-                f"and {np.shape(self.extrinsics)}"
-            )
+        for name, value, shape in (("intrinsics", self.intrinsics, (3, 3)), ("extrinsics", self.extrinsics, (4, 4))):
+            if np.shape(value) != shape:
+                size = f"{shape[0]}x{shape[1]}"
+                raise ValueError(f"--{name}: the camera's {name} must be {size}, got shape {np.shape(value)}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"--{name}: the camera's {name} must be finite, got {np.asarray(value).tolist()}")
 
 
 @dataclass(frozen=True)
@@ -633,13 +641,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resolution", type=int, nargs=2, default=None, metavar=("W", "H"))
     parser.add_argument("--overwrite", action="store_true")
     a = parser.parse_args(argv)
+
+    def matrix(flag: str, text: str | None, default: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not text:
+            return default.copy()
+        try:
+            return np.asarray(json.loads(text), float)
+        except (ValueError, TypeError, RecursionError) as err:  # not JSON, ragged, not numbers, nested too deep
+            what = "nested too deeply" if isinstance(err, RecursionError) else str(err)[:120]
+            parser.error(f"{flag} {text[:60]!r}: expected a JSON matrix of numbers ({what})")
+
     try:
         config = ImportConfig(
             tuple(a.objects),
             tuple(a.parsing_frames),
             generation_range=a.generation_range,
-            intrinsics=np.asarray(json.loads(a.intrinsics), float) if a.intrinsics else RELEASE_INTRINSICS.copy(),
-            extrinsics=np.asarray(json.loads(a.extrinsics), float) if a.extrinsics else RELEASE_EXTRINSICS.copy(),
+            intrinsics=matrix("--intrinsics", a.intrinsics, RELEASE_INTRINSICS),
+            extrinsics=matrix("--extrinsics", a.extrinsics, RELEASE_EXTRINSICS),
             resolution=tuple(a.resolution) if a.resolution else RELEASE_RESOLUTION,
             actions=a.actions,
             euler_order=a.euler_order,

@@ -1343,8 +1343,8 @@ def main(argv: list[str] | None = None) -> int:
     if "--overwrite" not in parser._option_string_actions:  # the scripts' entry adds it to every command
         parser.add_argument("--overwrite", action="store_true", help="replace an earlier export at --out")
     a = parser.parse_args(argv)
-    if a.fps is not None and a.fps <= 0:
-        parser.error(f"--fps must be positive, got {a.fps}")
+    if a.fps is not None and not (0 < a.fps < float("inf")):
+        parser.error(f"--fps must be a positive number of frames per second, got {a.fps}")
     try:
         path = export(
             a.dataset,

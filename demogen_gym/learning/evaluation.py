@@ -63,7 +63,7 @@ from demogen_gym.data.held_out import (
 )
 from demogen_gym.distributed import actor_pool, start_ray, uses_ray
 from demogen_gym.envs.task import range_name
-from demogen_gym.exceptions import PolicySpecError, ProtocolError
+from demogen_gym.exceptions import DatasetError, PolicySpecError, ProtocolError
 from demogen_gym.learning.evaluation_protocols import (
     EpisodeProtocol,
     EvalEpisode,
@@ -134,6 +134,8 @@ def dataset_hold_out(path: str | Path, radius: float = SOURCE_RADIUS) -> HoldOut
     from demogen_gym.data.dataset import load_dataset
 
     ds = load_dataset(path)
+    if ds.num_episodes == 0:
+        raise DatasetError(f"--hold-out {path}: the dataset has no episodes, so no configurations to keep out")
     configs = np.asarray(ds.meta[keys.META_INITIAL_OBJECT_POSES], np.float64)
     return HoldOut(str(path), configs, radius, {"dataset": str(path), "episodes": int(ds.num_episodes)})
 

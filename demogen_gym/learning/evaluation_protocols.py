@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from demogen_gym.data import keys
-from demogen_gym.exceptions import ProtocolError, WorkspaceError
+from demogen_gym.exceptions import DemoGenError, ProtocolError, WorkspaceError
 from demogen_gym.geometry.pose import canonical_quat, quat_multiply, yaw_quat
 
 __all__ = [
@@ -393,6 +393,12 @@ class ObstacleCourse(EpisodeProtocol):
     def __init__(self, path: str | Path) -> None:
         if not Path(path).is_file():
             raise ProtocolError(f"--obstacles: no such obstacle file {str(path)!r}")
+        from demogen_gym.generation.obstacles import load_obstacles
+
+        try:  # its content too, before any episode: a bad entry is said with the file's name
+            load_obstacles(path)
+        except DemoGenError as err:
+            raise ProtocolError(f"--obstacles: {err}") from None
         self.path = str(path)
         self._contacts = 0
         self._contact_steps = 0

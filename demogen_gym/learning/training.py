@@ -541,6 +541,10 @@ def device_arg(parser: argparse.ArgumentParser, text: str) -> None:
         parser.error(
             f"--device {text!r} is not a torch device ({' '.join(str(err).split())[:120]}); e.g. cpu, cuda, cuda:1"
         )
+    if device.type not in ("cpu", "cuda", "mps"):
+        parser.error(f"--device {text}: not a device DP3 runs on; use cpu, cuda or cuda:N (or mps)")
+    if device.type == "cpu" and device.index not in (None, 0):
+        parser.error(f"--device {text}: there is one CPU device; use --device cpu")
     if device.type == "cuda":
         count = torch.cuda.device_count() if torch.cuda.is_available() else 0
         if count == 0 or (device.index is not None and device.index >= count):

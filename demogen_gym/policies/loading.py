@@ -289,7 +289,12 @@ def _load_factory(spec: str, env: gym.Env) -> LoadedPolicy:
         raise PolicySpecError(
             f"--policy {spec!r}: module {module_name!r} has no callable {name!r} (factory(env) -> policy)"
         )
-    policy = factory(env)
+    try:
+        policy = factory(env)
+    except TypeError as err:  # not a factory(env): a function of other arguments (a bug inside it stays a traceback)
+        raise PolicySpecError(
+            f"--policy {spec!r}: {name}(env) is not a policy factory: {type(err).__name__}: {str(err)[:200]}"
+        ) from None
     if not callable(policy):
         raise PolicySpecError(
             f"--policy {spec!r}: {name}(env) returned {type(policy).__name__}, not an obs->action callable"

@@ -46,6 +46,12 @@ _QUAT_NORMS = ("unit", "range")
 _LATER_FIELDS = ("action_quat_norm", "action_layout", "agent_pos_layout")
 
 
+_MAX_SIZE = 2**16
+"""The largest width, length, count or batch a DP3Config takes: a network or a batch of clouds past it does
+not fit in memory (a batch of 2**16 clouds of 1,024 points is 0.8 GB), so a larger value is a typo."""
+_MAX_STEP_COUNT = 2**31 - 1
+"""The largest step count (warm-up, EMA start): counted in optimiser steps, bounded as a command's integers."""
+_STEP_COUNTS = ("lr_warmup_steps", "ema_update_after_step")
 _POSITIVE = (
     "lr",
     "adam_eps",
@@ -308,6 +314,11 @@ class DP3Config:
                 continue
             if not ok:
                 raise ValueError(f"DP3Config.{f.name} must be {kind}, got {value!r}")
+            limit = _MAX_STEP_COUNT if f.name in _STEP_COUNTS else _MAX_SIZE
+            if isinstance(default, int) and not isinstance(default, bool) and value > limit:
+                raise ValueError(f"DP3Config.{f.name} must be at most {limit}, got {value!r}")
+            if isinstance(default, tuple) and isinstance(default[0], int) and max(value) > _MAX_SIZE:
+                raise ValueError(f"DP3Config.{f.name} entries must be at most {_MAX_SIZE}, got {list(value)!r}")
         for name in _POSITIVE:
             if not getattr(self, name) > 0:
                 raise ValueError(f"DP3Config.{name} must be positive, got {getattr(self, name)!r}")
