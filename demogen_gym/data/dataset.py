@@ -557,8 +557,12 @@ class DemoWriter:
             known = self._manifest.arrays.get(key)
             unchanged = min(rows, known.rows) if known is not None else 0
             arrays[key] = array_digests(self.path, key, arr, rows, known, unchanged)
-        self._manifest = Manifest(self.num_episodes, arrays)
-        write_manifest(self.path, self._manifest)
+        manifest = Manifest(self.num_episodes, arrays)
+        # Unchanged (a resume with nothing to discard, or one refused after the open): the file stays as it is,
+        # so that opening a dataset to append writes nothing until the first commit.
+        if manifest != self._manifest or not (self.path / keys.DIGESTS_FILE).is_file():
+            write_manifest(self.path, manifest)
+        self._manifest = manifest
         if not _marked(self._group):  # after the manifest: a kill between the two leaves a manifest, which is checked
             self._group[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS] = keys.DIGESTS_FILE
 
