@@ -4,15 +4,36 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-from demogen_gym.cli.args import non_negative_arg, positive_arg, run_command  # noqa: E402
-from demogen_gym.data.safe_io import refuse_self_overwrite  # noqa: E402
-from demogen_gym.exceptions import DemoGenError  # noqa: E402
-
-if TYPE_CHECKING:
-    pass
+from demogen_gym.cli.args import non_negative_arg, positive_arg, run_command
+from demogen_gym.data import keys
+from demogen_gym.data.dataset import load_dataset
+from demogen_gym.data.safe_io import refuse_self_overwrite
+from demogen_gym.exceptions import DemoGenError
+from demogen_gym.experts.collect import PICTURE_SUFFIXES
 from demogen_gym.learning.visualize import plot_episode, plot_generation
+
+
+def _report(path: str) -> dict:
+    """A validation report (``validate.py --report``): its per-episode successes and counts, checked."""
+    import json
+
+    try:
+        report = json.loads(Path(path).read_text())
+    except (ValueError, RecursionError) as err:
+        raise DemoGenError(f"--report {path}: not a validation report (not JSON: {str(err)[:100]})") from None
+    ok = (
+        isinstance(report, dict)
+        and isinstance(report.get("per_episode"), list)
+        and all(isinstance(e, dict) and {"episode", "success"} <= set(e) for e in report["per_episode"])
+        and {"successes", "episodes"} <= set(report)
+    )
+    if not ok:
+        raise DemoGenError(
+            f"--report {path}: not a validation report (expected a JSON object with 'per_episode' "
+            "[{episode, success}, ...], 'successes' and 'episodes', as validate.py --report writes)"
+        )
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,14 +48,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     non_negative_arg(parser, "--episode", args.episode)
     positive_arg(parser, "--frames", args.frames)
+    if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES:
+        parser.error(f"--out {args.out}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
+    if args.report and not args.generated:
+        parser.error("--report colours a generated dataset's targets: give --generated with it")
 
     def body() -> int:
         refuse_self_overwrite(args.out, [args.dataset, args.generated, args.report], "--out")
         try:
             if args.generated:
-                import json
-
-                report = json.loads(Path(args.report).read_text()) if args.report else None
+                report = _report(args.report) if args.report else None
+                if keys.META_TARGET_OBJECT_POSES not in load_dataset(args.generated).meta:
+                    raise DemoGenError(
+                        f"--generated {args.generated}: not a generated dataset (no {keys.META_TARGET_OBJECT_POSES!r}; "
+                        "a source? give it as --dataset)"
+                    )
                 path = plot_generation(args.dataset, args.generated, args.out, report=report)
             else:
                 path = plot_episode(args.dataset, args.episode, args.out, args.frames)

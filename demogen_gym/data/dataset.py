@@ -64,6 +64,7 @@ file lock on ``<output>.lock`` beside the resolved output (see :mod:`demogen_gym
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -1023,7 +1024,41 @@ def check_dataset(ds: DemoDataset) -> DemoDataset:
         raise MalformedDatasetError(f"{ds.path}: the dataset has no episodes (expected at least one)")
     layouts = {keys.ATTR_ACTION_LAYOUT: ds.info.action_layout, keys.ATTR_AGENT_POS_LAYOUT: ds.info.agent_pos_layout}
     _check_content(ds.data, ds.meta, ds.attrs, layouts, len(ds.info.object_names), Path(ds.path))
+    _check_camera_and_scalars(ds, Path(ds.path))
     return ds
+
+
+def _check_camera_and_scalars(ds: DemoDataset, path: Path) -> None:
+    """Float camera matrices and object poses; a positive parse distance; a camera resolution of two sizes."""
+    for key, value in (
+        (keys.META_CAMERA_INTRINSICS, ds.info.camera_intrinsics),
+        (keys.META_CAMERA_EXTRINSICS, ds.info.camera_extrinsics),
+        *((k, ds.meta[k]) for k in (keys.META_INITIAL_OBJECT_POSES, keys.META_TARGET_OBJECT_POSES) if k in ds.meta),
+    ):
+        if not np.issubdtype(np.asarray(value).dtype, np.floating):
+            raise MalformedDatasetError(f"{path}: key {key!r} must be float, got dtype {np.asarray(value).dtype}")
+    distance = ds.attrs.get(keys.ATTR_PARSE_DISTANCE)
+    if distance is not None:
+        values = distance if isinstance(distance, list) else [distance]
+        if not values or not all(_is_positive_number(v) for v in values):
+            raise MalformedDatasetError(
+                f"{path}: root attribute {keys.ATTR_PARSE_DISTANCE!r} must be a positive distance (m) or a list of "
+                f"them, one per object; got {distance!r}"
+            )
+    resolution = ds.attrs.get(keys.ATTR_CAMERA_RESOLUTION)
+    if resolution is not None and not (
+        isinstance(resolution, list)
+        and len(resolution) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in resolution)
+    ):
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_CAMERA_RESOLUTION!r} must be [width, height] in pixels, got "
+            f"{resolution!r}"
+        )
+
+
+def _is_positive_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
 def _check_content(
