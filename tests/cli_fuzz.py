@@ -289,7 +289,8 @@ def mutations(opt: Opt) -> list[Mut]:
             _m("no-module", "no_such_module:make"),
             _m("not-callable", "os:sep"),
             _m("wrong-factory", "json:loads"),
-            _m("ckpt-other-points", "<ckpt>", extra=("--env-kwargs", '{"num_points": 64}')),
+            # Another cloud size is allowed (a robustness probe): the loader warns, naming both settings.
+            _m("ckpt-other-points", "<ckpt>", ok=True, extra=("--env-kwargs", '{"num_points": 64}')),
             _m("ckpt-other-env", "<ckpt>", extra=("--env", "DemoGen/StackCube-v0")),
         ]
     elif kind in ("dataset", "datasets"):

@@ -237,6 +237,16 @@ def _is_zarr(path: Path) -> bool:
     return (path / ".zgroup").is_file() or (path / "zarr.json").is_file()
 
 
+def _refuse_inside_dataset(out: Output) -> None:
+    """An output inside an existing dataset (any zarr folder above it) would be taken for part of that dataset."""
+    for parent in Path(os.path.abspath(out.path)).parents:
+        if parent.is_dir() and _is_zarr(parent):
+            raise SelfOverwriteError(
+                f"{out.option} {out.path}: lies inside the dataset {parent}; not written there, even with "
+                "--overwrite: choose a path outside it"
+            )
+
+
 def _check_existing(out: Output, overwrite: bool) -> None:
     path = out.path
     if not path.exists():  # nothing there (a dangling symlink too: the writer makes its target)
@@ -308,6 +318,7 @@ def check_outputs(outputs: Sequence[Output], inputs: Sequence[tuple[str, str | P
                     f"{out.option} {out.path}: would overwrite the output {other.option} {other.path} ({how})"
                 )
     for out in outputs:
+        _refuse_inside_dataset(out)
         _check_existing(out, overwrite)
 
 
