@@ -905,11 +905,18 @@ ATTR_WRONG_TYPES: dict[str, list] = {
     "parse_distance": ["x", [], {"a": 1}],
     "workspaces": [5, "x", [], {"generation": 5}],
 }
+ATTR_REGISTRY_VALUES: dict[str, list] = {
+    "env_id": ["DemoGen/Nope-v0"],
+    "env_kwargs": [{"bogus": 1}],
+}
+"""Attributes wrong only against the installed envs (an id not registered, keywords the env refuses): the
+commands that make envs refuse them; the loader reads data alone (its layer knows no registry), so these
+are not given to it."""
 ATTR_BAD_VALUES: dict[str, list] = {
-    "env_id": ["DemoGen/Nope-v0", ""],
+    "env_id": [""],
+    "env_kwargs": [{"num_points": -1}, {"num_points": 7}],  # not the clouds' point count
     "object_names": [[], ["cube", "lid"]],
-    "env_kwargs": [{"bogus": 1}, {"num_points": -1}],
-    "camera_resolution": [[-1, 128], [0, 0]],
+    "camera_resolution": [[-1, 128], [128, -5]],  # [0, 0] is valid: no camera (a LeRobot import without one)
     "episodes_tried": [-1],
     "committed_episodes": [-1, 99],
     "demogen_format_version": [999, -1],
@@ -966,9 +973,13 @@ DAMAGES: dict[str, tuple[Callable[[Path, random.Random, Path], str], str | None]
     "episode-ends-broken": (_episode_ends_broken, None),
     "attribute-wrong-type": (_edit_attr(ATTR_WRONG_TYPES), None),
     "attribute-bad-value": (_edit_attr(ATTR_BAD_VALUES), None),
+    "attribute-unknown-to-the-envs": (_edit_attr(ATTR_REGISTRY_VALUES), None),
     "attribute-deleted": (_attr_deleted, None),
 }
 """Every damage: ``name -> (apply(path, rng, other dataset) -> what it did, known-failure reason)``."""
+
+REGISTRY_DAMAGES = ("attribute-unknown-to-the-envs",)
+"""Damages that only a command knowing the installed envs can find (not given to the loader alone)."""
 
 READERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "load": ((), ("src", "gen")),
@@ -991,7 +1002,7 @@ READERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 def damage_cases(seed: int, n: int | None, readers: Sequence[str] = tuple(READERS)) -> list[Case]:
     """``n`` damage cases (every damage x reader pair: None), drawn with ``seed``; each with its own damage seed."""
     rng = random.Random(seed)
-    pairs = [(d, r) for d in DAMAGES for r in readers]
+    pairs = [(d, r) for d in DAMAGES for r in readers if not (r == "load" and d in REGISTRY_DAMAGES)]
     if n is not None and n < len(pairs):
         pairs = sorted(rng.sample(pairs, n), key=pairs.index)
     cases = []

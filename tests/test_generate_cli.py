@@ -254,8 +254,8 @@ def test_bad_arguments_are_reported(source, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("key", "value", "message"),
     [
-        ("settle_steps", -2, "settle_steps must be a non-negative integer, got -2"),
-        ("settle_steps", 2.5, "settle_steps must be a non-negative integer, got 2.5"),
+        ("settle_steps", -2, "settle_steps must be an integer in [0, 1000], got -2"),
+        ("settle_steps", 2.5, "settle_steps must be an integer in [0, 1000], got 2.5"),
         ("skill_lead", "auto", "skill_lead must be 'lag' or an integer in [0, 1000], got 'auto'"),
         ("skill_lead", -1, "skill_lead must be 'lag' or an integer in [0, 1000], got -1"),
     ],

@@ -44,6 +44,7 @@ __all__ = [
     "command_main",
     "env_kwargs_arg",
     "env_kwargs_for",
+    "unknown_env_keywords",
     "MAX_INT",
     "MAX_SEED",
     "check_values",
@@ -183,16 +184,13 @@ def seed_arg(parser: argparse.ArgumentParser, name: str, value: int | None) -> N
         parser.error(f"{name} must be at most {MAX_SEED}, got {value}")
 
 
-def env_kwargs_for(parser: argparse.ArgumentParser, env_id: str, kwargs: dict[str, Any]) -> dict[str, Any]:
-    """``--env-kwargs`` checked against the env before any work: a parser error naming the problem otherwise.
+def unknown_env_keywords(env_id: str, kwargs: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """The keywords of ``kwargs`` that the registered env's entry point does not take, and those it takes.
 
-    An unknown keyword is named with the env's keywords; a bad value is what making the env says of it
-    (the env is made once with them, and closed).
+    An entry point that takes ``**kwargs`` (or whose signature cannot be read) takes every keyword.
     """
     import inspect
 
-    if not kwargs:
-        return kwargs
     spec = gym.spec(env_id)
     entry = spec.entry_point
     if isinstance(entry, str):
@@ -200,11 +198,22 @@ def env_kwargs_for(parser: argparse.ArgumentParser, env_id: str, kwargs: dict[st
         entry = getattr(importlib.import_module(module), name)
     try:
         params = inspect.signature(entry).parameters
-    except (TypeError, ValueError):  # a builtin or an odd callable: left to the trial below
+    except (TypeError, ValueError):  # a builtin or an odd callable: nothing to tell
         params = {}
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     known = sorted(n for n, p in params.items() if p.kind is not inspect.Parameter.VAR_KEYWORD and n not in spec.kwargs)
-    unknown = sorted(set(kwargs) - set(known)) if params and not takes_any else []
+    return (sorted(set(kwargs) - set(known)) if params and not takes_any else []), known
+
+
+def env_kwargs_for(parser: argparse.ArgumentParser, env_id: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """``--env-kwargs`` checked against the env before any work: a parser error naming the problem otherwise.
+
+    An unknown keyword is named with the env's keywords; a bad value is what making the env says of it
+    (the env is made once with them, and closed).
+    """
+    if not kwargs:
+        return kwargs
+    unknown, known = unknown_env_keywords(env_id, kwargs)
     if unknown:
         parser.error(f"--env-kwargs: {env_id} takes no keyword {unknown[0]!r}; it takes {known}")
     try:
@@ -434,6 +443,29 @@ def _check_input_datasets(command: Command, ns: argparse.Namespace) -> None:
         except DemoGenError:  # missing, truncated, locked: the command says so in its own words
             continue
         check_dataset(ds)
+        _check_dataset_env(ds)
+
+
+def _check_dataset_env(ds: Any) -> None:
+    """A dataset's env as this installation knows it: its id registered, its keywords taken by that env.
+
+    (The data layer below cannot ask Gymnasium's registry; every command can.)
+    """
+    from demogen_gym.data import keys
+    from demogen_gym.exceptions import MalformedDatasetError
+
+    env_id = ds.info.env_id
+    if env_id not in gym.registry:
+        raise MalformedDatasetError(
+            f"{ds.path}: root attribute {keys.ATTR_ENV_ID!r} is {env_id!r}, an env this installation does not "
+            "register (a plugin not installed, or a damaged attribute)"
+        )
+    unknown, known = unknown_env_keywords(env_id, dict(ds.info.env_kwargs))
+    if unknown:
+        raise MalformedDatasetError(
+            f"{ds.path}: root attribute {keys.ATTR_ENV_KWARGS!r} holds {unknown[0]!r}, a keyword {env_id} does not "
+            f"take (it takes {known})"
+        )
 
 
 def command_main(name: str, argv: list[str] | None = None) -> int:

@@ -1037,6 +1037,15 @@ def _check_camera_and_scalars(ds: DemoDataset, path: Path) -> None:
     ):
         if not np.issubdtype(np.asarray(value).dtype, np.floating):
             raise MalformedDatasetError(f"{path}: key {key!r} must be float, got dtype {np.asarray(value).dtype}")
+    if not ds.info.env_id.strip():
+        raise MalformedDatasetError(f"{path}: root attribute {keys.ATTR_ENV_ID!r} is empty (expected an env id)")
+    points = ds.info.env_kwargs.get("num_points")
+    cloud = ds.data.get(keys.DATA_POINT_CLOUD)
+    if points is not None and cloud is not None and cloud.ndim == 3 and points != cloud.shape[1]:
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_ENV_KWARGS!r} says num_points={points!r}, but "
+            f"{keys.DATA_POINT_CLOUD!r} holds {cloud.shape[1]} points per frame"
+        )
     distance = ds.attrs.get(keys.ATTR_PARSE_DISTANCE)
     if distance is not None:
         values = distance if isinstance(distance, list) else [distance]
@@ -1157,7 +1166,25 @@ def _layouts(attrs: Mapping[str, Any], path: Path) -> dict[str, Layout]:
     return out
 
 
+def _check_format_version(attrs: Mapping[str, Any], path: Path) -> None:
+    """The format version, where stated (datasets from before it have none): an integer this code reads."""
+    if keys.ATTR_FORMAT_VERSION not in attrs:
+        return
+    version = attrs[keys.ATTR_FORMAT_VERSION]
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_FORMAT_VERSION!r} must be a format number (1 to "
+            f"{keys.FORMAT_VERSION}), got {version!r}"
+        )
+    if version > keys.FORMAT_VERSION:
+        raise MalformedDatasetError(
+            f"{path}: written in format {version} by a newer demogen-gym; this one reads formats 1 to "
+            f"{keys.FORMAT_VERSION} (upgrade demogen-gym)"
+        )
+
+
 def _info(group: zarr.Group, attrs: Mapping[str, Any], path: Path) -> DatasetInfo:
+    _check_format_version(attrs, path)
     layouts = _layouts(attrs, path)
     camera = {}
     for key, shape in ((keys.META_CAMERA_INTRINSICS, (3, 3)), (keys.META_CAMERA_EXTRINSICS, (4, 4))):
