@@ -48,13 +48,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     non_negative_arg(parser, "--episode", args.episode)
     positive_arg(parser, "--frames", args.frames)
-    if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES:
-        parser.error(f"--out {args.out}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
     if args.report and not args.generated:
         parser.error("--report colours a generated dataset's targets: give --generated with it")
 
     def body() -> int:
         refuse_self_overwrite(args.out, [args.dataset, args.generated, args.report], "--out")
+        if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES:  # after the overwrite check: that error first
+            raise DemoGenError(f"--out {args.out}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
         try:
             if args.generated:
                 report = _report(args.report) if args.report else None
