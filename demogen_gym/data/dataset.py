@@ -64,6 +64,7 @@ file lock on ``<output>.lock`` beside the resolved output (see :mod:`demogen_gym
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -557,8 +558,12 @@ class DemoWriter:
             known = self._manifest.arrays.get(key)
             unchanged = min(rows, known.rows) if known is not None else 0
             arrays[key] = array_digests(self.path, key, arr, rows, known, unchanged)
-        self._manifest = Manifest(self.num_episodes, arrays)
-        write_manifest(self.path, self._manifest)
+        manifest = Manifest(self.num_episodes, arrays)
+        # Unchanged (a resume with nothing to discard, or one refused after the open): the file stays as it is,
+        # so that opening a dataset to append writes nothing until the first commit.
+        if manifest != self._manifest or not (self.path / keys.DIGESTS_FILE).is_file():
+            write_manifest(self.path, manifest)
+        self._manifest = manifest
         if not _marked(self._group):  # after the manifest: a kill between the two leaves a manifest, which is checked
             self._group[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS] = keys.DIGESTS_FILE
 
@@ -1015,9 +1020,54 @@ def check_dataset(ds: DemoDataset) -> DemoDataset:
     Raises:
         MalformedDatasetError: the first thing found wrong.
     """
+    if ds.num_episodes == 0:  # a begun, never-filled output: no key to read, no configuration to use
+        raise MalformedDatasetError(f"{ds.path}: the dataset has no episodes (expected at least one)")
     layouts = {keys.ATTR_ACTION_LAYOUT: ds.info.action_layout, keys.ATTR_AGENT_POS_LAYOUT: ds.info.agent_pos_layout}
     _check_content(ds.data, ds.meta, ds.attrs, layouts, len(ds.info.object_names), Path(ds.path))
+    _check_camera_and_scalars(ds, Path(ds.path))
     return ds
+
+
+def _check_camera_and_scalars(ds: DemoDataset, path: Path) -> None:
+    """Float camera matrices and object poses; a positive parse distance; a camera resolution of two sizes."""
+    for key, value in (
+        (keys.META_CAMERA_INTRINSICS, ds.info.camera_intrinsics),
+        (keys.META_CAMERA_EXTRINSICS, ds.info.camera_extrinsics),
+        *((k, ds.meta[k]) for k in (keys.META_INITIAL_OBJECT_POSES, keys.META_TARGET_OBJECT_POSES) if k in ds.meta),
+    ):
+        if not np.issubdtype(np.asarray(value).dtype, np.floating):
+            raise MalformedDatasetError(f"{path}: key {key!r} must be float, got dtype {np.asarray(value).dtype}")
+    if not ds.info.env_id.strip():
+        raise MalformedDatasetError(f"{path}: root attribute {keys.ATTR_ENV_ID!r} is empty (expected an env id)")
+    points = ds.info.env_kwargs.get("num_points")
+    cloud = ds.data.get(keys.DATA_POINT_CLOUD)
+    if points is not None and cloud is not None and cloud.ndim == 3 and points != cloud.shape[1]:
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_ENV_KWARGS!r} says num_points={points!r}, but "
+            f"{keys.DATA_POINT_CLOUD!r} holds {cloud.shape[1]} points per frame"
+        )
+    distance = ds.attrs.get(keys.ATTR_PARSE_DISTANCE)
+    if distance is not None:
+        values = distance if isinstance(distance, list) else [distance]
+        if not values or not all(_is_positive_number(v) for v in values):
+            raise MalformedDatasetError(
+                f"{path}: root attribute {keys.ATTR_PARSE_DISTANCE!r} must be a positive distance (m) or a list of "
+                f"them, one per object; got {distance!r}"
+            )
+    resolution = ds.attrs.get(keys.ATTR_CAMERA_RESOLUTION)
+    if resolution is not None and not (
+        isinstance(resolution, list)
+        and len(resolution) == 2
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in resolution)
+    ):
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_CAMERA_RESOLUTION!r} must be [width, height] in pixels, got "
+            f"{resolution!r}"
+        )
+
+
+def _is_positive_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
 def _check_content(
@@ -1116,7 +1166,25 @@ def _layouts(attrs: Mapping[str, Any], path: Path) -> dict[str, Layout]:
     return out
 
 
+def _check_format_version(attrs: Mapping[str, Any], path: Path) -> None:
+    """The format version, where stated (datasets from before it have none): an integer this code reads."""
+    if keys.ATTR_FORMAT_VERSION not in attrs:
+        return
+    version = attrs[keys.ATTR_FORMAT_VERSION]
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise MalformedDatasetError(
+            f"{path}: root attribute {keys.ATTR_FORMAT_VERSION!r} must be a format number (1 to "
+            f"{keys.FORMAT_VERSION}), got {version!r}"
+        )
+    if version > keys.FORMAT_VERSION:
+        raise MalformedDatasetError(
+            f"{path}: written in format {version} by a newer demogen-gym; this one reads formats 1 to "
+            f"{keys.FORMAT_VERSION} (upgrade demogen-gym)"
+        )
+
+
 def _info(group: zarr.Group, attrs: Mapping[str, Any], path: Path) -> DatasetInfo:
+    _check_format_version(attrs, path)
     layouts = _layouts(attrs, path)
     camera = {}
     for key, shape in ((keys.META_CAMERA_INTRINSICS, (3, 3)), (keys.META_CAMERA_EXTRINSICS, (4, 4))):
