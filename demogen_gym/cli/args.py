@@ -53,6 +53,7 @@ __all__ = [
     "non_negative_arg",
     "positive_arg",
     "describe_os_error",
+    "picture_suffix_error",
     "run_command",
     "run_script",
 ]
@@ -80,6 +81,15 @@ def non_negative_arg(parser: argparse.ArgumentParser, name: str, value: int | No
     """A parser error (exit 2) unless ``value`` is None or >= 0."""
     if value is not None and value < 0:
         parser.error(f"{name} must be non-negative, got {value}")
+
+
+def picture_suffix_error(flag: str, path: str) -> str | None:
+    """The one-line error for a picture path whose suffix no plotting command writes, or None."""
+    from demogen_gym.experts.collect import PICTURE_SUFFIXES
+
+    if Path(path).suffix.lower() in PICTURE_SUFFIXES:
+        return None
+    return f"{flag} {path}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}"
 
 
 def describe_os_error(err: OSError) -> str:

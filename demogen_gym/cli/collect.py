@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym.cli.args import (
     env_kwargs_arg,
     env_kwargs_for,
+    picture_suffix_error,
     positive_arg,
     registered_env_arg,
     run_command,
     seed_arg,
 )
 from demogen_gym.data.safe_io import check_writable, refuse_self_overwrite
-from demogen_gym.experts.collect import PICTURE_SUFFIXES, collect
+from demogen_gym.experts.collect import collect
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -35,8 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     positive_arg(parser, "--episodes", args.episodes)
     positive_arg(parser, "--max-tries", args.max_tries)
     seed_arg(parser, "--seed", args.seed)
-    if args.png is not None and Path(args.png).suffix.lower() not in PICTURE_SUFFIXES:
-        parser.error(f"--png {args.png}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
+    if args.png is not None and (error := picture_suffix_error("--png", args.png)):
+        parser.error(error)
     env_kwargs_for(parser, args.env, env_kwargs)
 
     def body() -> int:

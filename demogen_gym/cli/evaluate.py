@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -13,6 +12,7 @@ import demogen_gym  # noqa: F401  (registers the ids)
 from demogen_gym.cli.args import (
     env_kwargs_arg,
     env_kwargs_for,
+    picture_suffix_error,
     positive_arg,
     registered_env_arg,
     run_command,
@@ -25,7 +25,6 @@ from demogen_gym.data.held_out import (
 from demogen_gym.data.safe_io import check_writable, refuse_self_overwrite
 from demogen_gym.distributed import add_worker_args
 from demogen_gym.exceptions import ProtocolError
-from demogen_gym.experts.collect import PICTURE_SUFFIXES
 from demogen_gym.learning.evaluation import dataset_hold_out, evaluate
 from demogen_gym.learning.evaluation_protocols import (
     Disturbances,
@@ -129,8 +128,8 @@ def main(argv: list[str] | None = None) -> int:
             protocols.append(ObjectStages())
     except ProtocolError as err:
         parser.error(str(err))
-    if args.heatmap is not None and Path(args.heatmap).suffix.lower() not in PICTURE_SUFFIXES:
-        parser.error(f"--heatmap {args.heatmap}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
+    if args.heatmap is not None and (error := picture_suffix_error("--heatmap", args.heatmap)):
+        parser.error(error)
 
     def body() -> int:
         # Checked before the run: a report that cannot be written would lose the whole run.

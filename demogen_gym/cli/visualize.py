@@ -5,12 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from demogen_gym.cli.args import non_negative_arg, positive_arg, run_command
+from demogen_gym.cli.args import non_negative_arg, picture_suffix_error, positive_arg, run_command
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.data.safe_io import refuse_self_overwrite
 from demogen_gym.exceptions import DemoGenError
-from demogen_gym.experts.collect import PICTURE_SUFFIXES
 from demogen_gym.learning.visualize import plot_episode, plot_generation
 
 
@@ -53,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> int:
         refuse_self_overwrite(args.out, [args.dataset, args.generated, args.report], "--out")
-        if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES:  # after the overwrite check: that error first
-            raise DemoGenError(f"--out {args.out}: the picture's name must end in one of {list(PICTURE_SUFFIXES)}")
+        if error := picture_suffix_error("--out", args.out):  # after the overwrite check: that error first
+            raise DemoGenError(error)
         try:
             if args.generated:
                 report = _report(args.report) if args.report else None

@@ -38,12 +38,8 @@ MAX_SETTLE_STEPS = 1000
 so a larger value can only make demos no env replays (and, at 10^9, arrays no memory holds)."""
 
 
-def _settle_steps(v: Any) -> bool:
-    return _non_negative_int(v) and v <= MAX_SETTLE_STEPS
-
-
-def _lag_steps(v: Any) -> bool:
-    """A lag or lead in steps: bounded as the settle is (a lag longer than any episode shifts every frame out)."""
+def _steps(v: Any) -> bool:
+    """A settle, lag or lead in steps: at most MAX_SETTLE_STEPS (longer than any episode shifts every frame out)."""
     return _non_negative_int(v) and v <= MAX_SETTLE_STEPS
 
 
@@ -163,7 +159,7 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
     "motion_length": (lambda v: v in ("source", "speed"), "'source' or 'speed'"),
     "obstacles": (lambda v: isinstance(v, dict), f"a table with keys {list(_OBSTACLE_KEYS)}"),
     "perturb_offset": (lambda v: _is_number(v) and v >= 0, "a non-negative number (m)"),
-    "tracking_lag": (lambda v: v is None or _lag_steps(v), f"an integer in [0, {MAX_SETTLE_STEPS}] (steps) or null"),
+    "tracking_lag": (lambda v: v is None or _steps(v), f"an integer in [0, {MAX_SETTLE_STEPS}] (steps) or null"),
     "visibility": (lambda v: v in VISIBILITY_MODES, f"one of {list(VISIBILITY_MODES)}"),
     "ee_orientation": (lambda v: v in EE_ORIENTATIONS, f"one of {list(EE_ORIENTATIONS)}"),
     "arm_model": (lambda v: v is None or (isinstance(v, str) and bool(v)), "the path of an arm model (.json) or null"),
@@ -173,8 +169,8 @@ SCHEMA: dict[str, tuple[Callable[[Any], bool], str]] = {
         "(a table of positive factors), latency and fit_latency (control periods, 0-20), max_residual (m); "
         f"or one with robot (a robot model's twin) and {list(_ROBOT_TWIN_KEYS[1:])}",
     ),
-    "settle_steps": (_settle_steps, f"an integer in [0, {MAX_SETTLE_STEPS}]"),
-    "skill_lead": (lambda v: v == "lag" or _lag_steps(v), f"'lag' or an integer in [0, {MAX_SETTLE_STEPS}]"),
+    "settle_steps": (_steps, f"an integer in [0, {MAX_SETTLE_STEPS}]"),
+    "skill_lead": (lambda v: v == "lag" or _steps(v), f"'lag' or an integer in [0, {MAX_SETTLE_STEPS}]"),
     "object_yaw": (
         _object_yaw,
         "[lo, hi] degrees with -180 <= lo <= hi <= 180, or a table {object = [lo, hi]} of them",
