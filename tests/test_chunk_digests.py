@@ -10,13 +10,16 @@ Without digests (a dataset of the earlier layout) the same swaps and edits load 
 import json
 import re
 import shutil
+import threading
 
 import numcodecs
 import numpy as np
 import pytest
 import zarr
+import zarr.storage._local as zarr_local
 
-from demogen_gym.data import digests, keys
+from demogen_gym.data import chunk_writes, digests, keys
+from demogen_gym.data import dataset as dataset_module
 from demogen_gym.data.dataset import DemoWriter, load_dataset
 from demogen_gym.exceptions import ChunkDigestError, MalformedDatasetError
 from tests.reliability_tools import same_dataset
@@ -27,6 +30,17 @@ LENGTHS = (70, 5, 64, 30, 9)
 EPISODES = [make_episode(t, s) for s, t in enumerate(LENGTHS)]
 STEP_ARRAYS = (keys.DATA_POINT_CLOUD, keys.DATA_AGENT_POS, keys.DATA_ACTION, f"{keys.DATA_GROUP}/{keys.POINT_LABELS}")
 REFUSED = "its digest is not the one committed (moved, swapped or edited)"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def small_chunks():
+    """Every per-step array in 64-row chunks (the clouds' layout): the cases here need arrays of several chunks.
+
+    With the default layout the short rows of these small episodes would fit in one chunk.
+    """
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(dataset_module, "_CHUNK_BYTES", 0)
+        yield
 
 
 def commits(writer, episodes=EPISODES):
@@ -214,18 +228,37 @@ class Killed(BaseException):
     """A kill at a point of the commit protocol (a BaseException: nothing in the writer catches it)."""
 
 
-def _die_at_append(k):
-    real = zarr.Array.append
+def _die_at_put(k):
+    """Killed right after the commit's ``k``-th file write (zarr's atomic file write, which every file goes through)."""
+    real = zarr_local._put
     calls = []
+    guard = threading.Lock()  # the chunks are written from a pool
 
-    def dying(self, data, axis=0):
-        calls.append(self.path)
-        out = real(self, data, axis)
-        if len(calls) == k:  # after this array's rows are on disk
-            raise Killed(self.path)
+    def dying(path, value, exclusive=False):
+        with guard:
+            calls.append(path)
+            n = len(calls)
+        out = real(path, value, exclusive)
+        if n == k:  # after this file is on disk
+            raise Killed(str(path))
         return out
 
-    return "append", dying
+    return "_put", dying
+
+
+def _die_after_batch(k):
+    """Killed after the commit's ``k``-th batch of arrays is on disk (the second holds the episode ends)."""
+    real = chunk_writes.append_rows
+    calls = []
+
+    def dying(items):
+        out = real(items)
+        calls.append(len(items))
+        if len(calls) == k:
+            raise Killed(f"batch {k}")
+        return out
+
+    return dying
 
 
 def _manifest_killed(mid_write):
@@ -245,12 +278,15 @@ def _killed(*_):
     raise Killed("truncate")
 
 
-# Every point of a commit at which a kill leaves a different state. A commit of this layout appends
-# to 9 arrays: 4 per step, 4 per episode, then the episode ends.
+# Every point of a commit at which a kill leaves a different state. A commit of this layout writes
+# the new shapes of 8 arrays (4 per step, 4 per episode), then their chunks, then the episode ends'
+# shape and chunk, the manifest and the committed count.
 KILL_POINTS = {
-    "staging the first array": lambda m: m.setattr(zarr.Array, *_die_at_append(1)),
-    "staging half the arrays": lambda m: m.setattr(zarr.Array, *_die_at_append(5)),
-    "after the episode ends": lambda m: m.setattr(zarr.Array, *_die_at_append(9)),
+    "the first new shape": lambda m: m.setattr(zarr_local, *_die_at_put(1)),
+    "every new shape, no chunk": lambda m: m.setattr(zarr_local, *_die_at_put(8)),
+    "half the chunks": lambda m: m.setattr(zarr_local, *_die_at_put(12)),
+    "the arrays but the episode ends": lambda m: m.setattr("demogen_gym.data.dataset.append_rows", _die_after_batch(1)),
+    "after the episode ends": lambda m: m.setattr("demogen_gym.data.dataset.append_rows", _die_after_batch(2)),
     "writing the manifest": lambda m: m.setattr("demogen_gym.data.dataset.write_manifest", _manifest_killed(True)),
     "after the manifest": lambda m: m.setattr("demogen_gym.data.dataset.write_manifest", _manifest_killed(False)),
 }
@@ -301,7 +337,7 @@ def test_a_repair_accepts_a_rewritten_last_chunk_only_with_its_committed_rows_in
     w = DemoWriter.create(path, INFO)
     w.append_many(EPISODES[:2])  # 75 rows: data chunk 1 holds rows 64..74, partial
     with monkeypatch.context() as m:
-        m.setattr(zarr.Array, *_die_at_append(3))  # point cloud, agent_pos, action staged
+        m.setattr("demogen_gym.data.dataset.append_rows", _die_after_batch(1))  # every array but the episode ends
         with pytest.raises(Killed):
             w.append_many(EPISODES[2:4])
     w.close()

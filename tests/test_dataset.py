@@ -149,16 +149,17 @@ import os, sys, numpy as np
 sys.path.insert(0, {root!r})
 from tests.test_dataset import make_episode, write
 from demogen_gym.data.dataset import DemoWriter
-import zarr.core.array as za
+import zarr.storage._local as local
 w = write({path!r}, [make_episode(5, 0), make_episode(6, 1)])
-real = za.Array.append
+real = local._put
 calls = []
-def dying_append(self, data, axis=0):
-    calls.append(self.path)
-    if len(calls) == 3:  # after two arrays of the third episode, before its commit
+def dying_put(path, value, exclusive=False):
+    calls.append(path)
+    out = real(path, value, exclusive)
+    if len(calls) == 12:  # the new shapes and some chunks of the third episode on disk, before its commit
         os._exit(9)
-    return real(self, data, axis)
-za.Array.append = dying_append
+    return out
+local._put = dying_put
 w.append(make_episode(7, 2))
 """
 

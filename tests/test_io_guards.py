@@ -415,7 +415,7 @@ runpy.run_path(script, run_name="__main__")
 """
 
 
-@pytest.mark.parametrize("k", [30, 150])  # 210 writes: 30 before the output is published, 150 in a commit
+@pytest.mark.parametrize("k", [10, 80])  # 111 writes: 19 before the output is published, 80 in a commit
 def test_ctrl_c_at_a_file_write_of_generate_leaves_what_a_kill_leaves_and_the_rerun_completes(io, tmp_path, k):
     out, ref = tmp_path / "g.zarr", tmp_path / "ref.zarr"
     args = ["--source", str(io["src"]), "--n", "3", "--commit-every", "1"]

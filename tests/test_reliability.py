@@ -66,14 +66,14 @@ def check_every_kill(tmp_path, run, mid_write, ks=None):
 @pytest.mark.parametrize("mid_write", [False, True], ids=["after-write", "mid-write"])
 def test_a_kill_after_any_file_write_is_completed_by_the_rerun(tmp_path, mid_write):
     survived, tried, writes = check_every_kill(tmp_path, writing_run, mid_write)
-    assert survived == tried == writes  # 183 of 183 writes each, ~75 s
+    assert survived == tried == writes  # 103 of 103 writes each
 
 
 @pytest.mark.parametrize("mid_write", [False, True], ids=["after-write", "mid-write"])
-def test_a_kill_after_every_seventh_file_write_is_completed_by_the_rerun(tmp_path, mid_write):
-    """The fast variant of the test above: every 7th write, offset so the two variants meet different writes."""
+def test_a_kill_after_every_fourth_file_write_is_completed_by_the_rerun(tmp_path, mid_write):
+    """The fast variant of the test above: every 4th write, offset so the two variants meet different writes."""
     _, writes = run_killed(lambda: writing_run(tmp_path / "count.zarr"))
-    ks = range(1 + 3 * mid_write, writes + 1, 7)
+    ks = range(1 + 2 * mid_write, writes + 1, 4)
     survived, tried, _ = check_every_kill(tmp_path, writing_run, mid_write, ks)
     assert survived == tried == len(ks) > 20
 

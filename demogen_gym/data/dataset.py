@@ -82,6 +82,7 @@ from numpy.typing import NDArray
 from zarr.storage import LocalStore
 
 from demogen_gym.data import keys
+from demogen_gym.data.chunk_writes import ArraySpec, Rows, append_rows, create_arrays
 from demogen_gym.data.digests import DigestStore, Manifest, array_digests, read_manifest, write_manifest
 from demogen_gym.data.layout import SINGLE_ARM, Layout, layout_from_attr
 from demogen_gym.data.safe_io import OutputLock
@@ -100,6 +101,10 @@ __all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "BufferedCommi
 _STEP_KEYS = (keys.DATA_POINT_CLOUD, keys.DATA_AGENT_POS, keys.DATA_ACTION)
 _DATA_POINT_LABELS = f"{keys.DATA_GROUP}/{keys.POINT_LABELS}"
 _CHUNK_STEPS = 64  # an append rewrites the last partial chunk: keep chunks small
+# ...but not tiny: per-step arrays of short rows (proprio, actions, stages) get chunks of up to this size.
+# Storing a file costs ~0.15 ms whatever its size, and 64 rows of 8 floats (2 KB) made 4 of every 5
+# files of a generated dataset and half of its write time.
+_CHUNK_BYTES = 1 << 18
 # Blosc's own worker threads share global state: decoding a damaged chunk there crashed the
 # process in about 1 load in 5. Its single-threaded (context) API is safe and as fast here.
 numcodecs.blosc.use_threads = False
@@ -213,6 +218,15 @@ def _codecs() -> dict[str, Any]:
     }
 
 
+def _chunk_rows(value: NDArray[Any] | Rows) -> int:
+    """Rows per chunk of a per-step array: ``_CHUNK_STEPS``, doubled while a chunk stays within ``_CHUNK_BYTES``."""
+    row_bytes = max(1, math.prod(value.shape[1:]) * value.dtype.itemsize)
+    rows = _CHUNK_STEPS
+    while 2 * rows * row_bytes <= _CHUNK_BYTES:
+        rows *= 2
+    return rows
+
+
 def _fill_value(dtype: Any) -> Any:
     """A fill value no real row can equal, so that zarr never skips writing a chunk.
 
@@ -285,6 +299,7 @@ class DemoWriter:
             manifest = read_manifest(self.path, _marked(group)) or Manifest(0, {})
         self._manifest = manifest
         self._tails: dict[str, NDArray[Any]] = {}  # per array, the committed rows of its last partial chunk
+        self._members: set[str] | None = None  # the keys of the dataset's arrays (listed on the first commit)
         # Array handles and the committed ends are kept here: every zarr metadata lookup
         # is a round trip through zarr's event loop (~1 ms), the bulk of a small append.
         self._arrays: dict[str, zarr.Array] = {}
@@ -335,7 +350,7 @@ class DemoWriter:
             stage = path.with_name(f".{path.name}.staging")
             shutil.rmtree(stage, ignore_errors=True)  # left by a killed create (we hold the lock)
             group = zarr.open_group(str(stage), mode="w", zarr_format=2)
-            group.attrs.update(
+            group.update_attributes(  # one write (``attrs.update`` writes the file once per attribute)
                 {
                     keys.ATTR_FORMAT_VERSION: keys.FORMAT_VERSION,
                     keys.ATTR_ENV_ID: info.env_id,
@@ -349,27 +364,31 @@ class DemoWriter:
                     keys.ATTR_COMMITTED_EPISODES: 0,
                 }
             )
-            for key, value in (
-                (keys.META_CAMERA_INTRINSICS, info.camera_intrinsics),
-                (keys.META_CAMERA_EXTRINSICS, info.camera_extrinsics),
-            ):
-                group.create_array(key, data=np.asarray(value, np.float64), **_codecs())
-            group.create_array(
-                keys.META_EPISODE_ENDS,
-                shape=(0,),
-                chunks=(4096,),
-                dtype=np.int64,
-                fill_value=_fill_value(np.int64),
-                **_codecs(),
+
+            filters = tuple(_codecs()["filters"])
+            cameras = (
+                (keys.META_CAMERA_INTRINSICS, np.asarray(info.camera_intrinsics, np.float64)),
+                (keys.META_CAMERA_EXTRINSICS, np.asarray(info.camera_extrinsics, np.float64)),
             )
+            # Their fill value stays zarr's default for an array made from data (0.0): they are whole from the start.
+            specs = [ArraySpec(key, value.shape[1:], len(value), value.dtype, 0.0, filters) for key, value in cameras]
+            specs.append(
+                ArraySpec(keys.META_EPISODE_ENDS, (), 4096, np.dtype(np.int64), _fill_value(np.int64), filters)
+            )
+            intrinsics, extrinsics, ends = create_arrays(group, specs)
+            filled = append_rows([(intrinsics, cameras[0][1], None), (extrinsics, cameras[1][1], None)])
+            arrays = {spec.key: arr for spec, arr in zip(specs, [a for a, _ in filled] + [ends], strict=True)}
             # Published with the rest: a new dataset has its manifest from the start.
-            manifest = Manifest(
-                0, {key: array_digests(stage, key, arr, arr.shape[0]) for key, arr in _arrays_of(group)}
-            )
+            manifest = Manifest(0, {key: array_digests(stage, key, arr, arr.shape[0]) for key, arr in arrays.items()})
+            members = set(arrays)
             write_manifest(stage, manifest)
-            group[keys.META_GROUP].attrs[keys.ATTR_CHUNK_DIGESTS] = keys.DIGESTS_FILE
+            zarr.open_group(str(stage / keys.META_GROUP), mode="r+", zarr_format=2).update_attributes(
+                {keys.ATTR_CHUNK_DIGESTS: keys.DIGESTS_FILE}
+            )
             _publish(stage, path)
-            return cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock, manifest)
+            writer = cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock, manifest)
+            writer._members = members  # what it made: nothing to list
+            return writer
         except BaseException:
             lock.release()
             raise
@@ -464,26 +483,36 @@ class DemoWriter:
                     raise DatasetError(f"{self.path}: episodes of one batch must have the same keys")
                 for key, value in new.items():
                     target.setdefault(key, []).append(value)
+        ends = start + np.cumsum([e.length for e in episodes])
+        batches = (  # episode_ends after the rest, as its own batch: the ends never run ahead of the rows
+            [(key, Rows(values), start) for key, values in steps.items()]  # not joined: see Rows
+            + [(key, np.concatenate(values), n_eps) for key, values in per_episode.items()],
+            [(keys.META_EPISODE_ENDS, ends.astype(np.int64), n_eps)],
+        )
         written: dict[str, tuple[int, int]] = {}  # key: its rows before and after
         tails: dict[str, NDArray[Any]] = {}
-
-        def stage(key: str, value: NDArray[Any], before: int) -> None:
-            self._append_rows(key, value, before)
-            written[key] = (before, before + len(value))
-            tails[key] = self._tail_after(key, before, value)
-
-        for key, values in steps.items():
-            stage(key, np.concatenate(values), start)
-        for key, values in per_episode.items():
-            stage(key, np.concatenate(values), n_eps)
-        ends = start + np.cumsum([e.length for e in episodes])
-        stage(keys.META_EPISODE_ENDS, ends.astype(np.int64), n_eps)
+        fresh: dict[str, dict[str, str]] = {}  # key: the digests of the chunks this commit stored
+        for batch in batches:
+            self._prepare_arrays(batch)
+            stored = append_rows([(self._arrays[key], value, self._tails.get(key)) for key, value, _ in batch])
+            for (key, value, before), (arr, digests) in zip(batch, stored, strict=True):
+                self._arrays[key] = arr
+                fresh[key] = digests
+                written[key] = (before, before + len(value))
+                tails[key] = self._tail_after(key, before, value)
         # The digests of the new state, published before the commit point: a kill between the two
         # leaves a manifest that also covers the committed prefix (see demogen_gym.data.digests).
         arrays = dict(self._manifest.arrays)
         for key, (before, after) in written.items():
             arrays[key] = array_digests(
-                self.path, key, self._arrays[key], after, arrays.get(key), unchanged=before, tail_rows=tails[key]
+                self.path,
+                key,
+                self._arrays[key],
+                after,
+                arrays.get(key),
+                unchanged=before,
+                tail_rows=tails[key],
+                stored=fresh[key],
             )
         manifest = Manifest(n_eps + len(episodes), arrays)
         write_manifest(self.path, manifest)
@@ -493,7 +522,7 @@ class DemoWriter:
         self._tails.update(tails)
         self._ends.extend(int(v) for v in ends)
 
-    def _tail_after(self, key: str, before: int, value: NDArray[Any]) -> NDArray[Any]:
+    def _tail_after(self, key: str, before: int, value: NDArray[Any] | Rows) -> NDArray[Any]:
         """The rows of array ``key``'s last chunk once ``value`` follows its first ``before`` rows (none if it is full).
 
         Kept from commit to commit for the manifest's ``tail`` digest: reading them back through
@@ -502,38 +531,70 @@ class DemoWriter:
         arr = self._arrays[key]
         c0 = arr.chunks[0]
         first, last = before - before % c0, (before + len(value)) // c0 * c0
+        rows = value if isinstance(value, Rows) else Rows([value])
         if last >= before:
-            tail = value[last - before :]
+            tail = rows.rows(last - before, len(rows))
         else:  # the chunk began in an earlier commit
             old = self._tails.get(key)
             if old is None or len(old) != before - first:
                 old = arr[first:before]  # the first commit after a resume
-            tail = np.concatenate([old[last - first :], value])
+            tail = np.concatenate([old[last - first :], rows.rows(0, len(rows))])
         return np.array(tail, dtype=arr.dtype)  # a copy (the batch is not kept), in the stored dtype
 
-    def _append_rows(self, key: str, value: NDArray[Any], expected_len: int) -> None:
+    def _append_rows(self, key: str, value: NDArray[Any], expected_len: int) -> dict[str, str]:
+        """Append ``value`` to array ``key`` alone, after its first ``expected_len`` rows: one array of a commit.
+
+        What a writer killed part-way through a commit leaves (the fault-injection tests use it).
+        """
+        self._prepare_arrays([(key, value, expected_len)])
+        ((arr, digests),) = append_rows([(self._arrays[key], value, self._tails.get(key))])
+        self._arrays[key] = arr
+        self._tails.pop(key, None)  # rows past the committed ones: the next commit reads its tail back
+        return digests
+
+    def _prepare_arrays(self, batch: Sequence[tuple[str, NDArray[Any] | Rows, int]]) -> None:
+        """Make each ``(key, rows, expected_len)`` of ``batch`` ready to take its rows after its first ``expected_len``.
+
+        The arrays that do not exist yet are created together (:func:`~.chunk_writes.create_arrays`:
+        through zarr's API each cost ~5 ms, a tenth of a 5,000-step commit); leftovers of a failed
+        write are cut off.
+        """
         g = self._group
-        if key not in self._arrays and key in g:
-            self._arrays[key] = g[key]
-        if key not in self._arrays:
+        if self._members is None:  # every array of the dataset, listed once
+            self._members = {key for key, _ in _arrays_of(g)}
+        new = []
+        for key, value, expected_len in batch:
+            if key in self._arrays:
+                continue
+            if key in self._members:
+                self._arrays[key] = g[key]
+                continue
             if expected_len != 0:
                 raise DatasetError(f"{self.path}: key {key!r} appears only from episode {self.num_episodes} on")
-            chunk0 = _CHUNK_STEPS if key.startswith(keys.DATA_GROUP + "/") else 1024
-            g.create_array(
+            new.append((key, value))
+        specs = [
+            ArraySpec(
                 key,
-                shape=(0, *value.shape[1:]),
-                chunks=(chunk0, *value.shape[1:]),
-                dtype=value.dtype,
-                fill_value=_fill_value(value.dtype),
-                **_codecs(),
+                tuple(value.shape[1:]),
+                _chunk_rows(value) if key.startswith(keys.DATA_GROUP + "/") else 1024,
+                value.dtype,
+                _fill_value(value.dtype),
+                tuple(_codecs()["filters"]),
             )
-            self._arrays[key] = g[key]
-        arr = self._arrays[key]
-        if arr.shape[1:] != value.shape[1:]:
-            raise DatasetError(f"{self.path}: key {key!r} holds rows of shape {arr.shape[1:]}, got {value.shape[1:]}")
-        if arr.shape[0] != expected_len:  # leftovers of a failed write
-            arr.resize((expected_len, *arr.shape[1:]))
-        arr.append(value)
+            for key, value in new
+        ]
+        for spec, arr in zip(specs, create_arrays(g, specs), strict=True):
+            self._arrays[spec.key] = arr
+            self._members.add(spec.key)
+        for key, value, expected_len in batch:
+            arr = self._arrays[key]
+            if arr.shape[1:] != value.shape[1:]:
+                raise DatasetError(
+                    f"{self.path}: key {key!r} holds rows of shape {arr.shape[1:]}, got {value.shape[1:]}"
+                )
+            if arr.shape[0] != expected_len:  # leftovers of a failed write
+                arr.resize((expected_len, *arr.shape[1:]))
+                self._tails.pop(key, None)
 
     def _committed_rows(self, key: str, arr: zarr.Array) -> int:
         """The rows of array ``key`` that the committed episodes hold."""
@@ -584,6 +645,7 @@ class DemoWriter:
             g.attrs[keys.ATTR_COMMITTED_EPISODES] = n_eps
         self._arrays = {keys.META_EPISODE_ENDS: g[keys.META_EPISODE_ENDS]}  # shapes changed under the old handles
         self._tails = {}
+        self._members = None
 
 
 class BufferedCommits:

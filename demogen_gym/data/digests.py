@@ -143,7 +143,7 @@ class Manifest:
     def to_json(self) -> str:
         """The manifest document (compact JSON: it is rewritten by every commit)."""
         arrays: dict[str, Any] = {}
-        for key, entry in self.arrays.items():
+        for key, entry in sorted(self.arrays.items()):  # one order, whichever order the arrays were written in
             doc: dict[str, Any] = {keys.DIGESTS_ROWS: entry.rows, keys.DIGESTS_CHUNKS: dict(entry.chunks)}
             if entry.tail is not None:
                 doc[keys.DIGESTS_TAIL] = entry.tail
@@ -274,6 +274,7 @@ def array_digests(
     known: ArrayDigests | None = None,
     unchanged: int = 0,
     tail_rows: NDArray[Any] | None = None,
+    stored: Mapping[str, str] | None = None,
 ) -> ArrayDigests:
     """The manifest entry of array ``key`` for its first ``rows`` rows, hashing its chunk files.
 
@@ -286,6 +287,8 @@ def array_digests(
             rows are kept (a commit hashes only the chunks it wrote).
         unchanged: rows of ``known`` that nothing has written since.
         tail_rows: the rows of the last chunk as written, when partial (None: read back through zarr).
+        stored: digests of chunks just stored, by name, from the bytes handed to the store (the
+            others are read back from disk).
 
     Raises:
         DatasetError: a chunk that must be on disk is not (the write lost it).
@@ -296,6 +299,9 @@ def array_digests(
         name = arr.metadata.encode_chunk_key(coords)
         if known is not None and coords and coords[0] < keep and name in known.chunks:
             chunks[name] = known.chunks[name]
+            continue
+        if stored is not None and name in stored:
+            chunks[name] = stored[name]
             continue
         try:
             chunks[name] = chunk_digest((root / key / name).read_bytes())
