@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from demogen_gym.generation import GenerationConfig, SourceDemo, generate_one
-from demogen_gym.generation.observation_synthesis import estimate_tracking_response, response_weights
+from demogen_gym.generation.observation_synthesis import (
+    MAX_TRACKING_LAG,
+    estimate_tracking_response,
+    response_weights,
+)
 from demogen_gym.generation.pipeline import parse_source
 
 SAG = np.array([0.001, -0.002, -0.0038])
@@ -82,3 +86,14 @@ def test_a_source_that_never_moves_gets_the_plain_formula():
         source.object_names,
     )
     np.testing.assert_array_equal(estimate_tracking_response(still), response_weights(0, 0.0, 0.0))
+
+
+@pytest.mark.parametrize("max_delay", [0, 3, MAX_TRACKING_LAG])
+def test_the_candidate_kernels_are_the_response_weights_bit_for_bit(max_delay):
+    from demogen_gym.generation.observation_synthesis import _POLES, _response_kernels
+
+    candidates = [(d, a, b) for d in range(max_delay + 1) for a in _POLES for b in _POLES if b <= a]
+    kernels = _response_kernels(max_delay)
+    assert kernels.shape == (len(candidates), 40) and not kernels.flags.writeable
+    for row, (d, a, b) in zip(kernels, candidates, strict=True):
+        assert row.tobytes() == response_weights(d, a, b).tobytes(), (d, a, b)

@@ -269,10 +269,20 @@ _TIE = 1e-12
 def _response_kernels(max_delay: int) -> NDArray[np.float64]:
     """``(C, L)`` the weights of every candidate response (delays ``0..max_delay``, pole pairs ``b <= a``).
 
-    The same for every source of a length: built once per process (~2,000 small convolutions).
+    The same for every source of a length: built once per process. Row ``d * P + j`` is
+    :func:`response_weights` of delay ``d`` and the ``j``-th of the ``P`` pole pairs, bit for bit
+    (tested): a delay only shifts the pair's convolution, so each of the ~190 convolutions is made
+    once, not once per delay (~2,000 of them took ~40 ms of a process's first parse).
     """
-    candidates = [(d, a, b) for d in range(max_delay + 1) for a in _POLES for b in _POLES if b <= a]
-    kernels = np.stack([response_weights(d, a, b) for d, a, b in candidates])
+    length = _RESPONSE_LENGTH
+    steps = np.arange(length)
+    pairs = [(a, b) for a in _POLES for b in _POLES if b <= a]
+    convolved = np.stack([np.convolve((1 - a) * a**steps, (1 - b) * b**steps)[:length] for a, b in pairs])
+    shifted = np.zeros((max_delay + 1, len(pairs), length))
+    for d in range(min(max_delay, length - 1) + 1):
+        shifted[d, :, d:] = convolved[:, : length - d]
+    shifted = shifted.reshape(-1, length)
+    kernels = shifted / shifted.sum(axis=1, keepdims=True)
     kernels.setflags(write=False)
     return kernels
 
