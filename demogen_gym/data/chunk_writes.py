@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import os
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,13 +39,13 @@ from numpy.typing import NDArray
 from zarr.core.array import AsyncArray
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.dtype import parse_dtype
-from zarr.core.group import GroupMetadata
+from zarr.core.group import AsyncGroup, GroupMetadata
 from zarr.core.metadata.v2 import ArrayV2Metadata
 from zarr.storage import LocalStore, StorePath
 
 from demogen_gym.data.digests import chunk_digest
 
-__all__ = ["ArraySpec", "Rows", "append_rows", "create_arrays", "direct_writes_apply"]
+__all__ = ["ArraySpec", "Rows", "append_rows", "create_arrays", "direct_writes_apply", "write_group"]
 
 _T = TypeVar("_T")
 _R = TypeVar("_R")
@@ -176,6 +176,29 @@ def _zarray(meta: ArrayV2Metadata) -> bytes:
     doc = dict(template)
     doc["shape"] = list(meta.shape)
     return json.dumps(doc, indent=zarr.config.get("json_indent"), allow_nan=True).encode()
+
+
+def write_group(store_path: StorePath, attributes: Mapping[str, Any], new: bool = False) -> zarr.Group:
+    """Write a zarr-2 group's attributes (all of them), as ``Group.update_attributes`` writes them.
+
+    Args:
+        store_path: the group.
+        attributes: its attributes, replacing those it has.
+        new: the group does not exist yet (its ``.zgroup`` is written too).
+
+    Returns:
+        A handle on the group with these attributes.
+    """
+    meta = GroupMetadata(attributes=dict(attributes), zarr_format=2)
+    root = _local_root(store_path)
+    if root is None:
+        group = zarr.open_group(store=store_path, mode="w" if new else "r+", zarr_format=2)
+        return group.update_attributes(dict(attributes))
+    folder = root / store_path.path if store_path.path else root
+    files = _metadata_files(meta)
+    # An existing group's .zgroup never changes: the attributes are one file, written by one rename.
+    _map(lambda item: _put(*item), [(folder / name, data) for name, data in files.items() if new or name == ".zattrs"])
+    return zarr.Group(AsyncGroup(meta, store_path))
 
 
 def create_arrays(group: zarr.Group, specs: Iterable[ArraySpec]) -> list[zarr.Array]:

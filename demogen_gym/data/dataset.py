@@ -79,10 +79,10 @@ import numcodecs
 import numpy as np
 import zarr
 from numpy.typing import NDArray
-from zarr.storage import LocalStore
+from zarr.storage import LocalStore, StorePath
 
 from demogen_gym.data import keys
-from demogen_gym.data.chunk_writes import ArraySpec, Rows, append_rows, create_arrays
+from demogen_gym.data.chunk_writes import ArraySpec, Rows, append_rows, create_arrays, write_group
 from demogen_gym.data.digests import DigestStore, Manifest, array_digests, read_manifest, write_manifest
 from demogen_gym.data.layout import SINGLE_ARM, Layout, layout_from_attr
 from demogen_gym.data.safe_io import OutputLock
@@ -105,6 +105,9 @@ _CHUNK_STEPS = 64  # an append rewrites the last partial chunk: keep chunks smal
 # Storing a file costs ~0.15 ms whatever its size, and 64 rows of 8 floats (2 KB) made 4 of every 5
 # files of a generated dataset and half of its write time.
 _CHUNK_BYTES = 1 << 18
+# Per-episode arrays: this many episodes a chunk, halved (down to _CHUNK_STEPS) while a chunk is larger than
+# _CHUNK_BYTES: every commit rewrites the last one, and 1024 first-frame labels of 1024 points are 2 MB.
+_CHUNK_EPISODES = 1024
 # Blosc's own worker threads share global state: decoding a damaged chunk there crashed the
 # process in about 1 load in 5. Its single-threaded (context) API is safe and as fast here.
 numcodecs.blosc.use_threads = False
@@ -224,6 +227,15 @@ def _chunk_rows(value: NDArray[Any] | Rows) -> int:
     rows = _CHUNK_STEPS
     while 2 * rows * row_bytes <= _CHUNK_BYTES:
         rows *= 2
+    return rows
+
+
+def _episode_chunk_rows(value: NDArray[Any]) -> int:
+    """Rows (episodes) per chunk of a per-episode array: ``_CHUNK_EPISODES``, halved while above ``_CHUNK_BYTES``."""
+    row_bytes = max(1, math.prod(value.shape[1:]) * value.dtype.itemsize)
+    rows = _CHUNK_EPISODES
+    while rows > _CHUNK_STEPS and rows * row_bytes > _CHUNK_BYTES:
+        rows //= 2
     return rows
 
 
@@ -349,8 +361,9 @@ class DemoWriter:
                 raise DatasetError(f"{path}: already exists (pass overwrite=True, or open() it to append)")
             stage = path.with_name(f".{path.name}.staging")
             shutil.rmtree(stage, ignore_errors=True)  # left by a killed create (we hold the lock)
-            group = zarr.open_group(str(stage), mode="w", zarr_format=2)
-            group.update_attributes(  # one write (``attrs.update`` writes the file once per attribute)
+            stage.mkdir(parents=True)
+            group = write_group(
+                StorePath(LocalStore(stage)),
                 {
                     keys.ATTR_FORMAT_VERSION: keys.FORMAT_VERSION,
                     keys.ATTR_ENV_ID: info.env_id,
@@ -362,7 +375,8 @@ class DemoWriter:
                     keys.ATTR_AGENT_POS_LAYOUT: info.agent_pos_layout.to_dict(),
                     **dict(attrs or {}),
                     keys.ATTR_COMMITTED_EPISODES: 0,
-                }
+                },
+                new=True,
             )
 
             filters = tuple(_codecs()["filters"])
@@ -382,9 +396,7 @@ class DemoWriter:
             manifest = Manifest(0, {key: array_digests(stage, key, arr, arr.shape[0]) for key, arr in arrays.items()})
             members = set(arrays)
             write_manifest(stage, manifest)
-            zarr.open_group(str(stage / keys.META_GROUP), mode="r+", zarr_format=2).update_attributes(
-                {keys.ATTR_CHUNK_DIGESTS: keys.DIGESTS_FILE}
-            )
+            write_group(group.store_path / keys.META_GROUP, {keys.ATTR_CHUNK_DIGESTS: keys.DIGESTS_FILE})
             _publish(stage, path)
             writer = cls(path, zarr.open_group(str(path), mode="r+", zarr_format=2), lock, manifest)
             writer._members = members  # what it made: nothing to list
@@ -435,7 +447,11 @@ class DemoWriter:
         """Set a root attribute (e.g. ``episodes_tried`` at the end of a collection)."""
         if name == keys.ATTR_COMMITTED_EPISODES:
             raise DatasetError(f"{self.path}: {name!r} is written by commits only")
-        self._group.attrs[name] = value
+        self._set_attrs({name: value})
+
+    def _set_attrs(self, values: Mapping[str, Any]) -> None:
+        """Update root attributes in one atomic write of the attributes file."""
+        self._group = write_group(self._group.store_path, {**self._group.attrs.asdict(), **values})
 
     def append(self, episode: Episode) -> None:
         """Write one episode; it is committed (visible to readers) only when this returns."""
@@ -517,7 +533,7 @@ class DemoWriter:
         manifest = Manifest(n_eps + len(episodes), arrays)
         write_manifest(self.path, manifest)
         # The commit point: one atomic write of the root attributes.
-        self._group.attrs[keys.ATTR_COMMITTED_EPISODES] = n_eps + len(episodes)
+        self._set_attrs({keys.ATTR_COMMITTED_EPISODES: n_eps + len(episodes)})
         self._manifest = manifest
         self._tails.update(tails)
         self._ends.extend(int(v) for v in ends)
@@ -576,7 +592,7 @@ class DemoWriter:
             ArraySpec(
                 key,
                 tuple(value.shape[1:]),
-                _chunk_rows(value) if key.startswith(keys.DATA_GROUP + "/") else 1024,
+                _chunk_rows(value) if key.startswith(keys.DATA_GROUP + "/") else _episode_chunk_rows(value),
                 value.dtype,
                 _fill_value(value.dtype),
                 tuple(_codecs()["filters"]),
