@@ -22,6 +22,7 @@ Usage: python benchmarks/synthesis_speed.py [--n 200] [--rollouts 10] [--repeats
 from __future__ import annotations
 
 import argparse
+import inspect
 import os
 import sys
 import tempfile
@@ -124,9 +125,14 @@ targets = random_targets(workspace_from_dataset(ds, "generation"), int(sys.argv[
 config = config_for_dataset(ds, **json.loads(sys.argv[3]))
 a = time.perf_counter(); first = generate(ds, targets, config); b = time.perf_counter()
 generate(ds, targets, config); c = time.perf_counter()
-print(json.dumps({"imports": t1 - t0, "first": b - a, "warm": c - b, "pairs": sum(d.length for d in first)}))
+from demogen_gym.generation.segment_transform import kernel_backend
+print(json.dumps({"imports": t1 - t0, "first": b - a, "warm": c - b, "pairs": sum(d.length for d in first),
+                  "kernel": kernel_backend()}))
 """
-"""A fresh process: its imports, its first ``generate()`` (numba's dispatch, the response kernels) and a warm one."""
+"""A fresh process: its imports, its first ``generate()`` (the kernel's load, the response kernels) and a warm one."""
+
+CLI_COMMIT_SECONDS = inspect.signature(run_generation).parameters["commit_seconds"].default
+"""generate.py's commit interval (its writer also commits at 64 MB pending, BufferedCommits' default)."""
 
 TIMINGS = {"default": {}, "paper": {"settle_steps": 0, "skill_lead": 0, "tracking_lag": 0}}
 """The generation's timing: this project's defaults (settle frames, skill lead, the fitted lag) and the paper's."""
@@ -139,7 +145,9 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
     import json
     import subprocess
 
+    from demogen_gym.data.dataset import BufferedCommits, DemoWriter
     from demogen_gym.generation import config_for_dataset, save_demos
+    from demogen_gym.generation.dataset_io import episode_from_generated, generated_attrs, generated_info
 
     src_path = tmp / f"e2e_src_{num_points}.zarr"
     if not src_path.exists():
@@ -147,6 +155,7 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
     ds = load_dataset(src_path)
     source = sources_from_dataset(ds)[0]
     cfg = config_for_dataset(ds, **TIMINGS[timing])
+    workspace = workspace_from_dataset(ds, "generation")
     targets = random_targets(workspace_from_dataset(ds), n, seed=0)
     parse_source(source, cfg)  # the response kernels are built once per process: the first parse pays for them
     t_parse = _median_time(lambda: parse_source(source, cfg), max(repeats, 5))
@@ -161,17 +170,29 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
         save_demos(generate_batch([parsed], targets, cfg), out, like=ds)
 
     t_write = _median_time(synth_and_write, repeats)
+
+    def synth_and_cli_writer() -> None:  # generate.py's writer: commits by time and size from a thread
+        out = tmp / f"e2e_{num_points}_{timing}_{next(k)}.zarr"
+        labels = {i: ds.episode(i).first_frame_labels for i in range(ds.num_episodes)}
+        with DemoWriter.create(out, generated_info(ds), attrs=generated_attrs(ds, workspace, ())) as writer:
+            with BufferedCommits(writer, seconds=CLI_COMMIT_SECONDS) as commits:
+                for i, demo in enumerate(generate_batch([parsed], targets, cfg)):
+                    commits.add(episode_from_generated(demo, labels[demo.source_index], seed=i))
+
+    t_cli_writer = _median_time(synth_and_cli_writer, repeats)
     outputs = [np.concatenate([d.point_clouds.reshape(d.length, -1), d.agent_pos, d.actions], 1) for d in demos]
     t_copy = _median_time(lambda: [o.copy() for o in outputs], repeats)
-    fresh = []
-    for _ in range(repeats):
+    fresh, cold = [], []
+    for r in range(repeats + 1):  # the first in a cache folder of its own: the C kernel is compiled there
+        env = {**os.environ, "XDG_CACHE_HOME": str(tmp / f"cold_cache_{num_points}_{timing}")} if r == 0 else None
         proc = subprocess.run(
             [sys.executable, "-c", FRESH, str(src_path), str(n), json.dumps(TIMINGS[timing])],
             capture_output=True,
             text=True,
             check=True,
+            env=env,
         )
-        fresh.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        (cold if r == 0 else fresh).append(json.loads(proc.stdout.strip().splitlines()[-1]))
     config_file = tmp / f"e2e_{timing}.json"
     config_file.write_text(json.dumps(TIMINGS[timing]))
     cli = []
@@ -186,6 +207,9 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
         "pairs": pairs,
         "parse": t_parse,
         "first": float(np.median([f["first"] for f in fresh])),
+        "first_cold": cold[0]["first"],
+        "kernel": fresh[0]["kernel"],
+        "cli_writer": t_cli_writer,
         "warm": float(np.median([f["warm"] for f in fresh])),
         "imports": float(np.median([f["imports"] for f in fresh])),
         "synth": t_synth,
@@ -206,8 +230,8 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
             per = lambda t, r=r: f"{1e6 * t / r['pairs']:.1f} / {1e3 * t / n:.2f}"  # noqa: E731
             rows.append(
                 f"| {points} | {timing} | {r['T']:.0f} | {1e3 * r['parse']:.1f} | {per(r['first'])} | {per(r['warm'])} "
-                f"| {r['first'] / r['warm']:.2f}x | {per(r['synth'])} | {per(r['write'])} "
-                f"| {r['write'] / r['synth']:.2f}x "
+                f"| {r['first'] / r['warm']:.2f}x | {r['first_cold'] / r['warm']:.1f}x | {per(r['synth'])} "
+                f"| {per(r['write'])} | {r['write'] / r['synth']:.2f}x | {r['cli_writer'] / r['write']:.2f}x "
                 f"| {per(r['cli'])} | {r['imports']:.2f} | {per(r['copy'])} | {r['warm'] / r['copy']:.0f}x |"
             )
             print(rows[-1], flush=True)
@@ -217,9 +241,12 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         f"{ENV_ID}, one source demo, {n} random targets, medians of {repeats} runs in one run of this script; each "
         "figure is µs per obs-action pair / ms per trajectory (T: frames per generated demo; the default timing adds "
         "settle frames before each skill). Parse: `parse_source` warm (the candidate responses are built once per "
-        "process). First / warm: the first and the second `generate()` of a fresh process (numba's dispatch and the "
-        "response kernels in the first; imports not counted, shown apart). Synthesis: `generate_batch` in memory; "
-        "+ write: the same through `save_demos` (zarr, staged commits, checksums). CLI: the whole "
+        "process). First / warm: the first and the second `generate()` of a fresh process (the kernel's load and the "
+        f"response kernels in the first; imports not counted, shown apart; kernel build: {runs[0]['kernel']}); cold "
+        "cache: the same in a process with an empty cache folder (the C kernel is compiled there, once per machine). "
+        "Synthesis: `generate_batch` in memory; + write: the same through `save_demos` (zarr, staged commits, "
+        "checksums: one commit); CLI writer: the same through generate.py's writer (`BufferedCommits`: commits by "
+        "time and size from a thread), as a ratio to one commit. CLI: the whole "
         "`scripts/generate.py` process, start-up included. Floor: one copy of the output arrays. "
         f"Load average (1 min) {load[0]:.1f} at the start, {load_after[0]:.1f} at the end: compare within a row. "
         + (
@@ -229,15 +256,17 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         ),
         "",
         "| points | timing | T | parse (ms/source) | first generate() | warm generate() | first / warm "
-        "| synthesis | synthesis + write | write / synthesis | CLI process | imports (s) | copy floor | warm / floor |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cold cache / warm | synthesis | synthesis + write | write / synthesis | CLI writer / one commit "
+        "| CLI process | imports (s) | copy floor | warm / floor |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     # Against issue 34's goals: parse <= 20 ms, first generate() <= 1.5x a warm one, the write <= 3x the synthesis.
     summary = (
         f"parse {spread((1e3 * r['parse'] for r in runs), '{:.1f}')} ms per source, first / warm generate() "
         f"{spread((r['first'] / r['warm'] for r in runs), '{:.1f}')}x, synthesis + write "
-        f"{spread(r['write'] / r['synth'] for r in runs)}x the synthesis, imports "
+        f"{spread(r['write'] / r['synth'] for r in runs)}x the synthesis, the CLI's writer "
+        f"{spread(r['cli_writer'] / r['write'] for r in runs)}x one commit, imports "
         f"{spread((r['imports'] for r in runs), '{:.1f}')} s ({n} targets, 512 and 1024 points)"
     )
     write_section(
