@@ -264,9 +264,9 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
     # Against issue 34's goals: parse <= 20 ms, first generate() <= 1.5x a warm one, the write <= 3x the synthesis.
     summary = (
         f"parse {spread((1e3 * r['parse'] for r in runs), '{:.1f}')} ms per source, first / warm generate() "
-        f"{spread((r['first'] / r['warm'] for r in runs), '{:.1f}')}x, synthesis + write "
-        f"{spread(r['write'] / r['synth'] for r in runs)}x the synthesis, the CLI's writer "
-        f"{spread(r['cli_writer'] / r['write'] for r in runs)}x one commit, imports "
+        f"{spread((r['first'] / r['warm'] for r in runs), '{:.2f}')}x (goal ≤ 1.5), synthesis + write "
+        f"{spread((r['write'] / r['synth'] for r in runs), '{:.1f}')}x the synthesis (goal ≤ 3), the CLI's writer "
+        f"{spread((r['cli_writer'] / r['write'] for r in runs), '{:.2f}')}x one commit (goal ≤ 1), imports "
         f"{spread((r['imports'] for r in runs), '{:.1f}')} s ({n} targets, 512 and 1024 points)"
     )
     write_section(
