@@ -28,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -42,7 +43,13 @@ from demogen_gym.data.dataset import load_dataset  # noqa: E402
 from demogen_gym.experts.collect import collect  # noqa: E402
 from demogen_gym.generation import GenerationConfig, random_targets  # noqa: E402
 from demogen_gym.generation.dataset_io import sources_from_dataset, workspace_from_dataset  # noqa: E402
-from demogen_gym.generation.pipeline import generate_batch, generate_one, parse_source, target_seed  # noqa: E402
+from demogen_gym.generation.pipeline import (  # noqa: E402
+    generate,
+    generate_batch,
+    generate_one,
+    parse_source,
+    target_seed,
+)
 
 ENV_ID = "DemoGen/PickCube-v0"
 ROOT = Path(__file__).resolve().parents[1]
@@ -219,6 +226,185 @@ def end_to_end(num_points: int, n: int, repeats: int, tmp: Path, timing: str) ->
     }
 
 
+OFFICIAL_ENV = "DEMOGEN_OFFICIAL"
+"""Names a checkout of the official DemoGen code (TEA-Lab/DemoGen); unset, it is not timed."""
+OFFICIAL_PYTHON_ENV = "DEMOGEN_OFFICIAL_PYTHON"
+"""The interpreter of the official code's own environment (zarr 2, hydra; default: this one)."""
+OFFICIAL_TASKS = {"mug": (16, ("pink mug", "cup rack"), (0, 5, 39, 46))}
+"""Release task: demos per source in the official run, mask names in object order, parsing frames."""
+
+OFFICIAL_DRIVER = """
+import json, os, sys, time
+t0 = time.perf_counter()
+checkout, task, n, data_root = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+sys.path[:0] = [os.path.join(checkout, "demo_generation"), os.path.join(checkout, "diffusion_policies")]
+from omegaconf import OmegaConf
+from demo_generation.demogen import DemoGen
+t1 = time.perf_counter()
+cfg = OmegaConf.load(os.path.join(checkout, "demo_generation", "demo_generation", "config", task + ".yaml"))
+cfg.data_root = data_root
+cfg.generation.render_video = False
+cfg.generation.n_gen_per_source = n
+OmegaConf.resolve(cfg)
+saved = {}
+save = DemoGen.save_episodes
+def timed_save(self, episodes, save_dir):
+    saved["pairs"] = int(sum(len(e["action"]) for e in episodes))
+    saved["trajectories"] = len(episodes)
+    a = time.perf_counter(); save(self, episodes, save_dir); saved["save"] = time.perf_counter() - a
+DemoGen.save_episodes = timed_save
+a = time.perf_counter(); generator = DemoGen(cfg); b = time.perf_counter()
+generator.generate_demo(); c = time.perf_counter()
+print(json.dumps({"imports": t1 - t0, "load": b - a, "generate_and_save": c - b, **saved}))
+"""
+"""The official generator, timed in its own process: its ``generate_demo()`` with the save apart (zarr and hdf5, as
+it ships), video rendering off, everything else as its task config says."""
+
+
+def _official_commit(checkout: str) -> str:
+    import subprocess
+
+    done = subprocess.run(["git", "-C", checkout, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or "unknown"
+
+
+def official_comparison(repeats: int, tmp: Path) -> list[dict[str, Any]]:
+    """The official generator and this one on the same release source, at the same trajectory count, in one run.
+
+    Ours: the release's source imported (:func:`~demogen_gym.interop.demogen_import.import_demogen`, its parsing
+    frames as manual segments), the paper's timing; warm ``generate()`` with its parse, ``save_demos`` of what
+    ``generate()`` returns, and the whole ``scripts/generate.py`` process, against the official ``generate_demo()``
+    without / with its save and its whole process.
+    """
+    import json
+    import subprocess
+
+    from demogen_gym.generation import config_for_dataset, save_demos
+    from demogen_gym.interop.demogen_import import import_demogen
+
+    checkout = Path(os.environ[OFFICIAL_ENV]).resolve()
+    python = os.environ.get(OFFICIAL_PYTHON_ENV, sys.executable)
+    data_root = tmp / "official_data"
+    (data_root / "datasets").mkdir(parents=True, exist_ok=True)
+    for link, target in (
+        (data_root / "datasets" / "source", checkout / "data" / "datasets" / "source"),
+        (data_root / "sam_mask", checkout / "data" / "sam_mask"),
+    ):
+        if not link.exists():
+            link.symlink_to(target)
+    rows = []
+    for task, (per_source, objects, frames) in OFFICIAL_TASKS.items():
+        official, walls = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            proc = subprocess.run(
+                [python, "-c", OFFICIAL_DRIVER, str(checkout), task, str(per_source), str(data_root)],
+                capture_output=True,
+                text=True,
+                check=True,
+                cwd=tmp,
+            )
+            walls.append(time.perf_counter() - t0)
+            official.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        off = {k: float(np.median([o[k] for o in official])) for k in ("generate_and_save", "save", "imports")}
+        off["process"] = float(np.median(walls))
+        off["generate"] = off["generate_and_save"] - off["save"]
+        trajectories, off_pairs = official[0]["trajectories"], official[0]["pairs"]
+        src = tmp / f"release_{task}.zarr"
+        imported = import_demogen(
+            checkout / "data" / "datasets" / "source" / f"{task}.zarr",
+            checkout / "data" / "sam_mask" / task,
+            objects,
+            frames,
+            src,
+            overwrite=True,
+        )
+        fields = {**TIMINGS["paper"], "manual_segments": [list(s) for s in imported.manual_segments]}
+        ds = load_dataset(src)
+        targets = random_targets(workspace_from_dataset(ds, "generation"), trajectories, seed=0)
+        cfg = config_for_dataset(ds, **fields)
+        fresh = []
+        for _ in range(repeats):
+            proc = subprocess.run(
+                [sys.executable, "-c", FRESH, str(src), str(trajectories), json.dumps(fields)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            fresh.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        pairs = fresh[0]["pairs"]
+        outs = iter(tmp / f"release_{task}_{i}.zarr" for i in range(repeats + 1))
+        t_write = _median_time(
+            lambda ds=ds, targets=targets, cfg=cfg, outs=outs: save_demos(
+                generate(ds, targets, cfg), next(outs), like=ds
+            ),
+            repeats,
+        )
+        config_file = tmp / f"release_{task}.json"
+        config_file.write_text(json.dumps(fields))
+        cli = []
+        for r in range(repeats):
+            out = tmp / f"release_cli_{task}_{r}.zarr"
+            cmd = [sys.executable, "scripts/generate.py", "--source", str(src), "--n", str(trajectories)]
+            t0 = time.perf_counter()
+            subprocess.run(
+                [*cmd, "--out", str(out), "--config", str(config_file)], capture_output=True, check=True, cwd=ROOT
+            )
+            cli.append(time.perf_counter() - t0)
+        ours = {
+            "warm": float(np.median([f["warm"] for f in fresh])),
+            "write": t_write,
+            "process": float(np.median(cli)),
+        }
+        rows.append(
+            {
+                "task": task,
+                "trajectories": trajectories,
+                "official_pairs": off_pairs,
+                "pairs": pairs,
+                "official": off,
+                "ours": ours,
+                "points": tuple(ds.data[keys.DATA_POINT_CLOUD].shape[1:]),
+            }
+        )
+    return rows
+
+
+def official_lines(rows: list[dict[str, Any]]) -> tuple[list[str], str]:
+    """The comparison's table (official / ours, > 1: this project faster) and its summary against issue 34's goals."""
+    lines = [
+        "",
+        "Against the official generator (same run; official / ours, so > 1 means this project is faster; per pair / "
+        "per trajectory): warm `generate()` with its parse against the official `generate_demo()` without its save; "
+        "synthesis + write: `save_demos(generate(...))` against `generate_demo()` with its save (zarr and hdf5, as it "
+        "ships); the whole process at the same trajectory count. Goals (issue 34): >= 20x / >= 10x, >= 10x per pair, "
+        ">= 5x.",
+        "",
+        "| release task | trajectories | pairs official / ours | cloud | generate | synthesis + write | whole process "
+        "| official generate / save / process (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    verdicts = []
+    for r in rows:
+        o, u = r["official"], r["ours"]
+
+        def ratio(off: float, ours: float, r: dict[str, Any] = r) -> str:
+            return f"{(off / r['official_pairs']) / (ours / r['pairs']):.1f}x / {off / ours:.1f}x"
+
+        lines.append(
+            f"| {r['task']} | {r['trajectories']} | {r['official_pairs']} / {r['pairs']} | {r['points'][0]} x "
+            f"{r['points'][1]} | {ratio(o['generate'], u['warm'])} | {ratio(o['generate_and_save'], u['write'])} "
+            f"| {o['process'] / u['process']:.1f}x | {o['generate']:.2f} / {o['save']:.2f} / {o['process']:.2f} |"
+        )
+        per_pair = (o["generate"] / r["official_pairs"]) / (u["warm"] / r["pairs"])
+        verdicts.append(
+            f"{r['task']}: warm generate() {per_pair:.1f}x per pair, {o['generate'] / u['warm']:.1f}x per trajectory, "
+            f"synthesis + write {(o['generate_and_save'] / r['official_pairs']) / (u['write'] / r['pairs']):.1f}x, "
+            f"process {o['process'] / u['process']:.1f}x the official"
+        )
+    return lines, "; ".join(verdicts)
+
+
 def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
     """The section "Generation end to end" (issue 34) of its page."""
     load = os.getloadavg()
@@ -235,8 +421,9 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
                 f"| {per(r['cli'])} | {r['imports']:.2f} | {per(r['copy'])} | {r['warm'] / r['copy']:.0f}x |"
             )
             print(rows[-1], flush=True)
+    official = os.environ.get(OFFICIAL_ENV)
+    official_rows = official_comparison(repeats, tmp) if official else []
     load_after = os.getloadavg()
-    official = os.environ.get("DEMOGEN_OFFICIAL")
     body = [
         f"{ENV_ID}, one source demo, {n} random targets, medians of {repeats} runs in one run of this script; each "
         "figure is µs per obs-action pair / ms per trajectory (T: frames per generated demo; the default timing adds "
@@ -250,9 +437,10 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         "`scripts/generate.py` process, start-up included. Floor: one copy of the output arrays. "
         f"Load average (1 min) {load[0]:.1f} at the start, {load_after[0]:.1f} at the end: compare within a row. "
         + (
-            f"The official generator at {official} was not timed (not wired in this run)."
+            f"The official generator: the checkout {official} (git {_official_commit(official)}), in its own "
+            "environment, below."
             if official
-            else "The official DemoGen generator was not timed (DEMOGEN_OFFICIAL names no checkout here)."
+            else f"The official DemoGen generator was not timed ({OFFICIAL_ENV} names no checkout here)."
         ),
         "",
         "| points | timing | T | parse (ms/source) | first generate() | warm generate() | first / warm "
@@ -261,6 +449,10 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
+    official_summary = ""
+    if official_rows:
+        more, official_summary = official_lines(official_rows)
+        body.extend(more)
     # Against issue 34's goals: parse <= 20 ms, first generate() <= 1.5x a warm one, the write <= 3x the synthesis.
     summary = (
         f"parse {spread((1e3 * r['parse'] for r in runs), '{:.1f}')} ms per source, first / warm generate() "
@@ -268,6 +460,7 @@ def end_to_end_section(n: int, repeats: int, tmp: Path) -> None:
         f"{spread((r['write'] / r['synth'] for r in runs), '{:.1f}')}x the synthesis (goal ≤ 3), the CLI's writer "
         f"{spread((r['cli_writer'] / r['write'] for r in runs), '{:.2f}')}x one commit (goal ≤ 1), imports "
         f"{spread((r['imports'] for r in runs), '{:.1f}')} s ({n} targets, 512 and 1024 points)"
+        + (f"; against the official generator: {official_summary}" if official_summary else "")
     )
     write_section(
         "Generation end to end",
