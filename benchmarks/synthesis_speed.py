@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import inspect
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -296,6 +297,7 @@ def official_comparison(repeats: int, tmp: Path) -> list[dict[str, Any]]:
     for task, (per_source, objects, frames) in OFFICIAL_TASKS.items():
         official, walls = [], []
         for _ in range(repeats):
+            shutil.rmtree(data_root / "datasets" / "generated", ignore_errors=True)  # it refuses to write over its own
             t0 = time.perf_counter()
             proc = subprocess.run(
                 [python, "-c", OFFICIAL_DRIVER, str(checkout), task, str(per_source), str(data_root)],
