@@ -14,7 +14,7 @@ from demogen_gym.cli.generate import GenerateArgs, main, make_targets, run_gener
 from demogen_gym.data import keys
 from demogen_gym.data.dataset import load_dataset
 from demogen_gym.distributed import INSTALL_RAY
-from demogen_gym.exceptions import MalformedDatasetError, WorkspaceError
+from demogen_gym.exceptions import DatasetError, MalformedDatasetError, WorkspaceError
 from demogen_gym.experts.collect import collect
 from demogen_gym.generation import GenerationConfig, generate
 from demogen_gym.generation.dataset_io import source_from_dataset, sources_from_dataset, workspace_from_dataset
@@ -403,3 +403,39 @@ def test_save_demos_of_generate_writes_what_generate_py_writes(source, tmp_path,
     )
     with pytest.raises(Exception, match="exists"):
         save_demos(demos, tmp_path / "api.zarr", like=ds)
+
+
+def test_the_source_is_read_once_and_the_output_not_again_for_its_summary(source, tmp_path, monkeypatch, capsys):
+    """The input check's load serves the generation; the summary line reads the counts alone."""
+    import demogen_gym.cli.generate as generate_cli
+    import demogen_gym.data.dataset as dataset_module
+
+    loads = []
+    real = dataset_module.load_dataset
+
+    def counting(path, *args, **kwargs):
+        loads.append(Path(path).resolve())
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(dataset_module, "load_dataset", counting)
+    monkeypatch.setattr(generate_cli, "load_dataset", counting)
+    out = tmp_path / "g.zarr"
+    assert cli(source, out, n=3) == 0
+    assert loads == [Path(source).resolve()]
+    ds = load_dataset(out)
+    assert f"{out}: 3 episodes (3 written now), {ds.num_steps} obs-action pairs" in capsys.readouterr().out
+
+
+def test_dataset_size_is_what_a_load_counts_and_refuses_a_non_dataset(source, tmp_path):
+    from demogen_gym.data.dataset import DemoWriter, dataset_size
+
+    ds = load_dataset(source)
+    assert dataset_size(source) == (ds.num_episodes, ds.num_steps)
+    out = tmp_path / "d.zarr"
+    with DemoWriter.create_like(out, ds) as w:
+        w.append(ds.episode(0))
+        w._append_rows(keys.META_EPISODE_ENDS, np.array([10**6]), 1)  # an unfinished commit's ends
+    assert dataset_size(out) == (1, ds.episode(0).length)
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(DatasetError, match="plain: not a dataset"):
+        dataset_size(tmp_path / "plain")

@@ -438,6 +438,17 @@ def _checked_parse(command: Command) -> Iterator[None]:
 DATASET_INPUTS = ("--source", "--dataset", "--generated", "--hold-out")
 """The options whose paths are this package's datasets, held to :func:`~demogen_gym.data.dataset.check_dataset`."""
 
+_CHECKED = "_checked_input_datasets"  # the namespace's record of what _check_input_datasets loaded
+
+
+def checked_input(ns: argparse.Namespace, path: str | Path) -> Any:
+    """The dataset at ``path`` as the command's input check loaded and checked it, or None.
+
+    A command that reads the same input again may take it from here instead (loading a dataset
+    checks every chunk against its digests: a tenth of a second for a small source).
+    """
+    return getattr(ns, _CHECKED, {}).get(str(Path(path)))
+
 
 def _check_input_datasets(command: Command, ns: argparse.Namespace) -> None:
     """Every input dataset's content checked before any work (one that does not load: the command says why)."""
@@ -445,6 +456,7 @@ def _check_input_datasets(command: Command, ns: argparse.Namespace) -> None:
         return
     from demogen_gym.data.dataset import check_dataset, load_dataset
 
+    checked = {}
     for option, path in command.inputs(ns):
         if option not in DATASET_INPUTS or not Path(path).is_dir():
             continue
@@ -454,6 +466,8 @@ def _check_input_datasets(command: Command, ns: argparse.Namespace) -> None:
             continue
         check_dataset(ds)
         _check_dataset_env(ds)
+        checked[str(Path(path))] = ds
+    setattr(ns, _CHECKED, checked)
 
 
 def _check_dataset_env(ds: Any) -> None:

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from demogen_gym.cli.args import positive_arg, run_command, seed_arg
+from demogen_gym.cli.args import checked_input, positive_arg, run_command, seed_arg
 from demogen_gym.data import keys
-from demogen_gym.data.dataset import BufferedCommits, DemoDataset, DemoWriter, load_dataset
+from demogen_gym.data.dataset import BufferedCommits, DemoDataset, DemoWriter, dataset_size, load_dataset
 from demogen_gym.data.safe_io import refuse_self_overwrite
 from demogen_gym.distributed import actor_pool, add_worker_args, start_ray, uses_ray
 from demogen_gym.envs.registry import env_crop
@@ -316,7 +316,7 @@ class GenerationSetup:
     generator: DemoGenerator
 
 
-def setup_generation(args: GenerateArgs) -> GenerationSetup:
+def setup_generation(args: GenerateArgs, dataset: DemoDataset | None = None) -> GenerationSetup:
     """The source, config and parses that :func:`run_generation` generates ``args`` from.
 
     Public so that a tool can regenerate a stored demo exactly: the generated dataset's
@@ -324,10 +324,14 @@ def setup_generation(args: GenerateArgs) -> GenerationSetup:
     target and config gives its demo back (with what a dataset does not store, e.g. each
     frame's source frame).
 
+    Args:
+        args: the run.
+        dataset: ``args.source`` already loaded (None: loaded here).
+
     Raises:
         DemoGenError: for bad input (unreadable source, bad config, a parse without skills).
     """
-    ds = load_dataset(args.source)
+    ds = load_dataset(args.source) if dataset is None else dataset
     if ds.num_episodes == 0:
         raise DatasetError(f"{ds.path}: the source dataset has no episodes")
     sources = sources_from_dataset(ds)
@@ -413,6 +417,7 @@ def run_generation(
     commit_seconds: float = 1.0,
     workers: int = 1,
     ray_address: str | None = None,
+    source: DemoDataset | None = None,
 ) -> int:
     """Generate ``args.n`` episodes into ``out``, resuming a partial ``out`` of the same run.
 
@@ -428,7 +433,8 @@ def run_generation(
     :data:`~.pipeline.BATCH_TARGETS` per task, and written in index order: the output is
     the same for any number of workers. What is shipped: the parsed sources, the targets
     and the config once per worker, two integers per task; the demos come back through
-    Ray's object store.
+    Ray's object store. ``source``: ``args.source`` already loaded (the command's input check
+    loaded and checked it); None loads it.
 
     Returns:
         The number of episodes written by this call.
@@ -444,7 +450,7 @@ def run_generation(
         raise GenerationError(f"workers must be positive, got {workers}")
     if uses_ray(workers, ray_address):
         start_ray(workers, ray_address)  # before any work: a missing extra is said at once
-    setup = setup_generation(args)
+    setup = setup_generation(args, source)
     ds, sources, workspace = setup.dataset, setup.sources, setup.workspace
     cfg, generator = setup.config, setup.generator
     on_ray = uses_ray(workers, ray_address)
@@ -559,9 +565,10 @@ def main(argv: list[str] | None = None) -> int:
             commit_seconds=a.commit_seconds,
             workers=a.workers,
             ray_address=a.ray_address,
+            source=checked_input(a, a.source),
         )
-        ds = load_dataset(a.out)
-        print(f"{a.out}: {ds.num_episodes} episodes ({written} written now), {ds.num_steps} obs-action pairs")
+        episodes, steps = dataset_size(a.out)  # (not a whole read of what was just written and checked)
+        print(f"{a.out}: {episodes} episodes ({written} written now), {steps} obs-action pairs")
         return 0
 
     return run_command(body)

@@ -96,7 +96,16 @@ from demogen_gym.exceptions import (
 )
 from demogen_gym.geometry.pose import POSE_DIM
 
-__all__ = ["Episode", "DatasetInfo", "DemoDataset", "DemoWriter", "BufferedCommits", "check_dataset", "load_dataset"]
+__all__ = [
+    "Episode",
+    "DatasetInfo",
+    "DemoDataset",
+    "DemoWriter",
+    "BufferedCommits",
+    "check_dataset",
+    "dataset_size",
+    "load_dataset",
+]
 
 _STEP_KEYS = (keys.DATA_POINT_CLOUD, keys.DATA_AGENT_POS, keys.DATA_ACTION)
 _DATA_POINT_LABELS = f"{keys.DATA_GROUP}/{keys.POINT_LABELS}"
@@ -882,6 +891,25 @@ def _read(group: zarr.Group, key: str, path: Path, rows: int | None = None, whol
                 "unfinished write)"
             )
     return value
+
+
+def dataset_size(path: str | Path) -> tuple[int, int]:
+    """The committed episodes and steps of a dataset, from its attributes and episode ends alone.
+
+    For a summary line: no array is read or checked but the ends (:func:`load_dataset` checks all).
+
+    Raises:
+        DatasetError: ``path`` is not a dataset of this layout.
+    """
+    path = Path(path)
+    try:
+        root = zarr.open_group(str(path), mode="r", zarr_format=2)
+        ends = root[keys.META_EPISODE_ENDS]
+        committed = root.attrs.get(keys.ATTR_COMMITTED_EPISODES)
+        n = ends.shape[0] if committed is None else int(committed)
+        return n, int(ends[n - 1]) if n else 0
+    except (KeyError, OSError, ValueError, TypeError, zarr.errors.BaseZarrError) as err:
+        raise DatasetError(f"{path}: not a dataset ({type(err).__name__}: {err})") from None
 
 
 def load_dataset(path: str | Path, repair: bool = False) -> DemoDataset:
