@@ -649,7 +649,11 @@ def _chunks_swapped(path: Path, rng: random.Random, other: Path) -> str:
 
 
 def _transplant_pairs(path: Path, source: Path) -> list[tuple[str, str, Path]]:
-    """``(from key, to key, chunk)``: full chunks of ``source`` that decode as the same chunk of another array."""
+    """``(from key, to key, chunk)``: chunks of ``source`` that decode as the same chunk of another array.
+
+    Full chunks; and, between arrays of as many rows (proprio and actions: one partial chunk each in a
+    small dataset), every chunk.
+    """
     ours, theirs = _arrays(path), _arrays(source)
     pairs = []
     for to_key, meta in ours.items():
@@ -658,6 +662,10 @@ def _transplant_pairs(path: Path, source: Path) -> list[tuple[str, str, Path]]:
                 m["shape"][1:] == meta["shape"][1:]
             )
             if not same or (source == path and from_key == to_key):
+                continue
+            if m["shape"][0] == meta["shape"][0]:  # the same rows: every chunk, the last one padded alike
+                here = {f.name for f in _chunk_files(path, to_key)}
+                pairs += [(from_key, to_key, f) for f in _chunk_files(source, from_key) if f.name in here]
                 continue
             full_here = {f.name for f in _full_chunks(path, to_key)}  # a full chunk replaces a full chunk
             pairs += [(from_key, to_key, f) for f in _full_chunks(source, from_key) if f.name in full_here]
