@@ -230,21 +230,18 @@ def _codecs() -> dict[str, Any]:
     }
 
 
-def _chunk_rows(value: NDArray[Any] | Rows) -> int:
-    """Rows per chunk of a per-step array: ``_CHUNK_STEPS``, doubled while a chunk stays within ``_CHUNK_BYTES``."""
+def _chunk_rows(key: str, value: NDArray[Any] | Rows) -> int:
+    """Rows per chunk of array ``key``: a power of two from ``_CHUNK_STEPS``, the largest within ``_CHUNK_BYTES``.
+
+    Per-step arrays (``data/*``) start from ``_CHUNK_STEPS`` and double; per-episode ones start
+    from ``_CHUNK_EPISODES`` and halve; neither goes below ``_CHUNK_STEPS``.
+    """
     row_bytes = max(1, math.prod(value.shape[1:]) * value.dtype.itemsize)
+    fits = max(1, _CHUNK_BYTES // row_bytes)  # rows of a chunk within the budget
+    ceiling = _CHUNK_EPISODES if not key.startswith(keys.DATA_GROUP + "/") else fits
     rows = _CHUNK_STEPS
-    while 2 * rows * row_bytes <= _CHUNK_BYTES:
+    while 2 * rows <= min(fits, ceiling):
         rows *= 2
-    return rows
-
-
-def _episode_chunk_rows(value: NDArray[Any]) -> int:
-    """Rows (episodes) per chunk of a per-episode array: ``_CHUNK_EPISODES``, halved while above ``_CHUNK_BYTES``."""
-    row_bytes = max(1, math.prod(value.shape[1:]) * value.dtype.itemsize)
-    rows = _CHUNK_EPISODES
-    while rows > _CHUNK_STEPS and rows * row_bytes > _CHUNK_BYTES:
-        rows //= 2
     return rows
 
 
@@ -601,7 +598,7 @@ class DemoWriter:
             ArraySpec(
                 key,
                 tuple(value.shape[1:]),
-                _chunk_rows(value) if key.startswith(keys.DATA_GROUP + "/") else _episode_chunk_rows(value),
+                _chunk_rows(key, value),
                 value.dtype,
                 _fill_value(value.dtype),
                 tuple(_codecs()["filters"]),
