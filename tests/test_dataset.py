@@ -156,8 +156,8 @@ calls = []
 def dying_put(path, value, exclusive=False):
     calls.append(path)
     out = real(path, value, exclusive)
-    if len(calls) == 12:  # the new shapes and some chunks of the third episode on disk, before its commit
-        os._exit(9)
+    if len(calls) >= 12:  # the new shapes and some chunks of the third episode on disk, before its commit
+        os._exit(9)  # (>=: the chunks are written from a pool, two threads may count past 12 together)
     return out
 local._put = dying_put
 w.append(make_episode(7, 2))
