@@ -66,7 +66,8 @@ def _map(fn: Callable[[_T], _R], items: Sequence[_T]) -> list[_R]:
     """``fn`` over ``items`` in the pool, in order; a single item runs here.
 
     Every task has ended when this returns or raises (those not started are cancelled after a
-    failure): no file write of a failed commit lands after the caller has seen it fail.
+    failure or an interrupt): no file write of a failed commit lands after the caller has seen it
+    fail.
     """
     if len(items) <= 1:
         return [fn(item) for item in items]
@@ -76,10 +77,12 @@ def _map(fn: Callable[[_T], _R], items: Sequence[_T]) -> list[_R]:
             _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)), thread_name_prefix="chunks")
         pool = _POOL
     futures = [pool.submit(fn, item) for item in items]
-    _, pending = wait(futures, return_when=FIRST_EXCEPTION)
-    for future in pending:
-        future.cancel()
-    wait(futures)
+    try:
+        wait(futures, return_when=FIRST_EXCEPTION)
+    finally:  # after a failure, and after an interrupt of this wait (Ctrl-C) too
+        for future in futures:
+            future.cancel()  # those not started; the others finish their file (each write is one rename)
+        wait(futures)
     for future in futures:  # a failure, not the cancellations it caused
         if not future.cancelled() and future.exception() is not None:
             raise future.exception()  # type: ignore[misc]
