@@ -23,7 +23,6 @@ than the first axis, Fortran order) are written through zarr's API.
 
 from __future__ import annotations
 
-import json
 import os
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -149,36 +148,6 @@ class ArraySpec:
 
 def _metadata_files(meta: ArrayV2Metadata | GroupMetadata) -> dict[str, bytes]:
     return {name: buf.to_bytes() for name, buf in meta.to_buffer_dict(default_buffer_prototype()).items()}
-
-
-_ZARRAY_TEMPLATES: dict[tuple[Any, ...], dict[str, Any]] = {}
-
-
-def _zarray(meta: ArrayV2Metadata) -> bytes:
-    """The ``.zarray`` bytes of ``meta``, as ``to_buffer_dict`` renders them.
-
-    Every commit rewrites each array's ``.zarray`` with a new shape; zarr's rendering (~0.5 ms)
-    was a quarter of a one-episode commit. The document of an array but for its shape is rendered
-    once and kept; only the shape is put in (the key order, hence the bytes, stay zarr's: tested).
-    """
-    ident = (
-        meta.chunks,
-        str(meta.dtype),
-        repr(meta.fill_value),
-        meta.order,
-        meta.dimension_separator,
-        tuple(repr(f) for f in meta.filters or ()),
-        repr(meta.compressor),
-        len(meta.shape),
-    )
-    template = _ZARRAY_TEMPLATES.get(ident)
-    if template is None:
-        if len(_ZARRAY_TEMPLATES) > 256:
-            _ZARRAY_TEMPLATES.clear()
-        template = _ZARRAY_TEMPLATES[ident] = {k: v for k, v in meta.to_dict().items() if k != "attributes"}
-    doc = dict(template)
-    doc["shape"] = list(meta.shape)
-    return json.dumps(doc, indent=zarr.config.get("json_indent"), allow_nan=True).encode()
 
 
 def write_group(store_path: StorePath, attributes: Mapping[str, Any], new: bool = False) -> zarr.Group:
@@ -359,7 +328,7 @@ def append_rows(
         folder = _local_root(arr.store_path) / arr.store_path.path
         parts.append((i, _Rows(meta, folder, rows, head, before, arr.dtype)))
         out.append((zarr.Array(AsyncArray(meta, arr.store_path)), {}))
-    _map(lambda item: _put(*item), [(p.folder / ".zarray", _zarray(p.meta)) for _, p in parts])
+    _map(lambda item: _put(*item), [(p.folder / ".zarray", _metadata_files(p.meta)[".zarray"]) for _, p in parts])
 
     def store(task: tuple[int, _Rows, int]) -> tuple[int, str, str]:
         i, part, start = task
